@@ -1,0 +1,58 @@
+"""``fleetbench bench env``: simulator throughput at full fidelity, side by side with the same work
+done with one Clarabel solve per environment per iteration (the official simulator's structure).
+
+Both variants run the same scenario, seeds and action sequence in one process, so the ratio is a
+like-for-like measurement on this machine. The official simulator's cost (about 45 ms per
+30-iteration RL step at N = 7, REFERENCE section 1 / issue 2) is quoted for context, not re-measured.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+import scenarios
+from scenarios.policies import random_actions
+
+OFFICIAL_MS_PER_STEP_N7 = 45.0
+
+
+def _time_env(scenario: str, num_envs: int, steps: int, seed: int, **overrides) -> dict:
+    env = scenarios.make(scenario, num_envs=num_envs, seed=seed, **overrides)
+    rng = np.random.default_rng(seed)
+    result = env.reset()
+    result = env.step(random_actions(rng, result.action_mask))  # warm-up (compiled kernels, caches)
+    fallbacks = 0
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        result = env.step(random_actions(rng, result.action_mask))
+        fallbacks += int(result.info["solver_fallbacks"].sum())
+    dt = time.perf_counter() - t0
+    return {"env_steps_per_s": steps * num_envs / dt, "ms_per_env_step": 1e3 * dt / (steps * num_envs),
+            "solver_fallbacks": fallbacks}
+
+
+def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_steps: int = 3, seed: int = 0,
+              out: str | None = None, echo=print) -> list[dict]:
+    rows = []
+    echo(f"{'N':>3} {'E':>4} {'fast env-steps/s':>17} {'ms/env-step':>12} {'clarabel env-steps/s':>21} "
+         f"{'speed-up':>9} {'vs official':>12}")
+    for n in sizes:
+        for e in envs:
+            name = f"navigation-n{n}"
+            fast = _time_env(name, e, max(steps // max(1, e // 16), 5), seed)
+            slow = _time_env(name, e, clarabel_steps, seed, qp_method="clarabel")
+            row = {"N": n, "E": e, "fast": fast, "clarabel": slow,
+                   "speedup_vs_clarabel": fast["env_steps_per_s"] / slow["env_steps_per_s"],
+                   "speedup_vs_official_quote": (OFFICIAL_MS_PER_STEP_N7 / fast["ms_per_env_step"]) if n == 7 else None}
+            rows.append(row)
+            off = f"{row['speedup_vs_official_quote']:.0f}x" if n == 7 else "-"
+            echo(f"{n:>3} {e:>4} {fast['env_steps_per_s']:>17.0f} {fast['ms_per_env_step']:>12.3f} "
+                 f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12}")
+    if out:
+        from .io import atomic_write_text
+
+        atomic_write_text(out, json.dumps(rows, indent=2) + "\n")
+    return rows

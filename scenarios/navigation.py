@@ -1,0 +1,303 @@
+"""Navigation: N robots drive to random goals through the CLF controller and the barrier filter.
+
+Batched over E environments. One RL step = ``substeps`` simulator iterations (30 by default, one
+second at 30 Hz) toward a waypoint chosen by a discrete action. See docs/scenarios.md for the
+observation layout, the reward terms and the autoreset rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .fleet import ROBOTARIUM, FleetSim, IterationStats
+from .registry import ConfigError, register_scenario
+
+__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS"]
+
+#: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
+ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
+NUM_ACTIONS = 5
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Every default of the navigation scenario, once. Units: metres, RL steps, battery fraction."""
+
+    num_agents: int = 7
+    horizon: int = 100  # RL steps before truncation
+    substeps: int = 30  # simulator iterations per RL step
+    filter_every: int = 1  # recompute CLF+barrier every k iterations (1 = testbed fidelity)
+    goal_radius: float = 0.1
+    step_size: float = 0.2  # waypoint displacement per action
+    waypoint_inset: float = 0.1  # waypoints are clipped this far inside the arena
+    spawn_half_extent: tuple[float, float] = (1.25, 0.75)  # starts and goals in a 2.5 x 1.5 m box
+    min_spacing: float = 0.3  # between any two of the 2N start/goal points (fits N = 14)
+    initial_battery: float = 1.0
+    qp_method: str = "auto"  # "auto" (fast exact path) or "clarabel" (one Clarabel solve per env per iteration)
+
+    def validate(self) -> None:
+        def need(ok: bool, name: str, rule: str) -> None:
+            if not ok:
+                raise ConfigError(f"{name}: must be {rule}, got {getattr(self, name)!r}")
+
+        need(self.num_agents >= 1, "num_agents", ">= 1")
+        need(self.horizon >= 1, "horizon", ">= 1")
+        need(self.substeps >= 1, "substeps", ">= 1")
+        need(1 <= self.filter_every <= self.substeps, "filter_every", "in [1, substeps]")
+        need(self.goal_radius > 0, "goal_radius", "> 0")
+        need(self.step_size > 0, "step_size", "> 0")
+        need(0 <= self.waypoint_inset < 1.0, "waypoint_inset", "in [0, 1)")
+        need(len(self.spawn_half_extent) == 2 and 0 < self.spawn_half_extent[0] <= 1.5
+             and 0 < self.spawn_half_extent[1] <= 0.9, "spawn_half_extent", "(hx, hy) with 0 < hx <= 1.5, 0 < hy <= 0.9")
+        need(self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
+        need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
+        need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
+        # can 2N points with this spacing be placed? (random sequential addition jams near 0.547)
+        hx, hy = self.spawn_half_extent
+        area = (2 * hx + self.min_spacing) * (2 * hy + self.min_spacing)
+        capacity = 0.5 * area / (np.pi * (self.min_spacing / 2) ** 2)
+        if 2 * self.num_agents > capacity:
+            raise ConfigError(f"min_spacing: {self.min_spacing} m leaves room for about {int(capacity)} "
+                              f"start/goal points in the spawn box, {2 * self.num_agents} needed")
+
+
+@dataclass(frozen=True)
+class NavN4Config(NavigationConfig):
+    num_agents: int = 4
+
+
+@dataclass(frozen=True)
+class NavN7Config(NavigationConfig):
+    num_agents: int = 7
+
+
+@dataclass(frozen=True)
+class NavN14Config(NavigationConfig):
+    num_agents: int = 14
+
+
+@dataclass
+class StepResult:
+    """What crosses the env/algorithm boundary. Fields are attributes, also readable as ``r["name"]``."""
+
+    obs: np.ndarray  # [E, N, D] float32
+    state: np.ndarray  # [E, N, S] float32, agent-specific global state for a centralised critic
+    action_mask: np.ndarray  # [E, N, 5] bool, True = allowed; column 0 (null) is always True
+    reward_terms: dict[str, np.ndarray]  # each [E, N]
+    cost: np.ndarray  # [E, N]
+    terminated: np.ndarray  # [E] bool
+    truncated: np.ndarray  # [E] bool
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> Any:
+        return getattr(self, key)
+
+    def keys(self) -> list[str]:
+        return [f.name for f in dataclasses.fields(self)]
+
+
+def _env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        # prefix-stable: env e's seed does not depend on num_envs
+        return [int(s) for s in np.random.SeedSequence(int(seed)).generate_state(num_envs, dtype=np.uint64)]
+    seeds = list(seed)
+    if len(seeds) != num_envs or not all(isinstance(s, (int, np.integer)) for s in seeds):
+        raise ConfigError(f"seed: must be an int or a sequence of {num_envs} ints, got {seed!r}")
+    return [int(s) for s in seeds]
+
+
+@register_scenario("navigation-n4", NavN4Config)
+@register_scenario("navigation-n7", NavN7Config)
+@register_scenario("navigation-n14", NavN14Config)
+class NavigationEnv:
+    """Batched navigation environment. ``reset()`` and ``step(actions [E, N])`` return :class:`StepResult`."""
+
+    def __init__(self, config: NavigationConfig, num_envs: int = 1, seed: int | Sequence[int] = 0,
+                 name: str = "navigation"):
+        self.config = config
+        self.name = name
+        self.num_envs = num_envs
+        self.num_agents = config.num_agents
+        self.fleet = FleetSim(ROBOTARIUM, qp_method=config.qp_method)
+        c = ROBOTARIUM
+        ins = config.waypoint_inset
+        self._wp_lo = np.array([c.arena[0] + ins, c.arena[2] + ins])
+        self._wp_hi = np.array([c.arena[1] - ins, c.arena[3] - ins])
+        self._corners = np.array([[self._wp_lo[0], self._wp_lo[1]], [self._wp_lo[0], self._wp_hi[1]],
+                                  [self._wp_hi[0], self._wp_lo[1]], [self._wp_hi[0], self._wp_hi[1]]])
+        self.obs_dim = 6 + self.num_agents
+        self.state_dim = 6 + 9 * self.num_agents
+        self._seed_all(seed)
+        e, n = num_envs, self.num_agents
+        self.poses = np.zeros((e, n, 3))
+        self.goals = np.zeros((e, n, 2))
+        self.battery = np.full((e, n), config.initial_battery)
+        self.lost = np.zeros((e, n), dtype=bool)
+        self.reached = np.zeros((e, n), dtype=bool)
+        self.velocities = np.zeros((e, n, 2))  # last applied (v, w)
+        self.t = np.zeros(e, dtype=np.int64)
+        self._ep = IterationStats.zeros(e)  # per-episode counters
+        self._needs_reset = True
+
+    # --- seeding and sampling ---------------------------------------------------------------
+    def _seed_all(self, seed: int | Sequence[int]) -> None:
+        self.env_seeds = _env_seeds(seed, self.num_envs)
+        self._rngs = [np.random.default_rng(s) for s in self.env_seeds]
+
+    def _sample_layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """2N points with pairwise spacing >= min_spacing by greedy acceptance of random candidates."""
+        n = self.num_agents
+        hx, hy = self.config.spawn_half_extent
+        s2 = self.config.min_spacing ** 2
+        while True:
+            cand = rng.uniform([-hx, -hy], [hx, hy], size=(64 * 2 * n, 2))
+            mind = np.full(len(cand), np.inf)
+            picked = []
+            for _ in range(2 * n):
+                ok = np.flatnonzero(mind >= s2)
+                if ok.size == 0:
+                    break
+                k = ok[0]
+                picked.append(k)
+                mind = np.minimum(mind, np.sum((cand - cand[k]) ** 2, axis=1))
+            if len(picked) == 2 * n:
+                pts = cand[picked]
+                theta = rng.uniform(-np.pi, np.pi, size=n)
+                return pts[:n], pts[n:], theta
+
+    def _reset_envs(self, idx: np.ndarray) -> None:
+        for e in idx:
+            starts, goals, theta = self._sample_layout(self._rngs[e])
+            self.poses[e, :, :2] = starts
+            self.poses[e, :, 2] = theta
+            self.goals[e] = goals
+        self.battery[idx] = self.config.initial_battery
+        self.lost[idx] = False
+        self.velocities[idx] = 0.0
+        self.t[idx] = 0
+        for arr in (self._ep.collisions, self._ep.boundary_violations, self._ep.solver_fallbacks,
+                    self._ep.solver_brakes):
+            arr[idx] = 0
+        self.reached[idx] = self._at_goal()[idx]
+
+    # --- observation ------------------------------------------------------------------------
+    def _at_goal(self) -> np.ndarray:
+        d = self.goals - self.poses[..., :2]
+        return np.sum(d * d, axis=-1) <= self.config.goal_radius ** 2
+
+    def _observe(self) -> tuple[np.ndarray, np.ndarray]:
+        e, n = self.num_envs, self.num_agents
+        disp = self.goals - self.poses[..., :2]  # [E, N, 2]
+        fleet_b = np.broadcast_to(self.battery[:, None, :], (e, n, n))
+        obs = np.concatenate([self.poses, disp, self.battery[..., None], fleet_b], axis=-1)
+        glob = np.concatenate([self.poses.reshape(e, 3 * n), disp.reshape(e, 2 * n),
+                               self.velocities.reshape(e, 2 * n)], axis=-1)  # [E, 7N]
+        state = np.concatenate([obs, np.broadcast_to(glob[:, None, :], (e, n, 7 * n)),
+                                np.broadcast_to(np.eye(n), (e, n, n))], axis=-1)
+        return obs.astype(np.float32), state.astype(np.float32)
+
+    def action_mask(self) -> np.ndarray:
+        """[E, N, 5] allowed actions. Without an energy model every action is allowed."""
+        return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
+
+    def _result(self, terms, cost, terminated, truncated, info) -> StepResult:
+        obs, state = self._observe()
+        return StepResult(obs, state, self.action_mask(), terms, cost, terminated, truncated, info)
+
+    # --- API ----------------------------------------------------------------------------------
+    def reset(self, seed: int | Sequence[int] | None = None) -> StepResult:
+        if seed is not None:
+            self._seed_all(seed)
+        self._reset_envs(np.arange(self.num_envs))
+        self._needs_reset = False
+        e, n = self.num_envs, self.num_agents
+        zeros = np.zeros((e, n))
+        terms = {k: zeros.copy() for k in self.reward_term_names}
+        return self._result(terms, zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
+
+    reward_term_names = ("task",)
+
+    def _check_actions(self, actions: Any) -> np.ndarray:
+        a = np.asarray(actions)
+        shape = (self.num_envs, self.num_agents)
+        if a.shape != shape:
+            raise ConfigError(f"actions: must have shape [E, N] = {list(shape)}, got {list(a.shape)}")
+        if not np.issubdtype(a.dtype, np.integer):
+            if np.issubdtype(a.dtype, np.floating) and np.all(np.isfinite(a)) and np.all(a == np.round(a)):
+                a = a.astype(np.int64)
+            else:
+                raise ConfigError(f"actions: must be integers in [0, {NUM_ACTIONS}), got dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() >= NUM_ACTIONS):
+            raise ConfigError(f"actions: must be integers in [0, {NUM_ACTIONS}), got values in [{a.min()}, {a.max()}]")
+        return a
+
+    def waypoints_for(self, actions: np.ndarray) -> np.ndarray:
+        """Waypoint per robot [E, N, 2]: position + step * direction, clipped inside the arena.
+
+        Lost (depleted) robots ignore their action and head to the nearest arena corner.
+        """
+        wp = np.clip(self.poses[..., :2] + self.config.step_size * ACTIONS[actions], self._wp_lo, self._wp_hi)
+        if self.lost.any():
+            d = np.sum((self.poses[..., None, :2] - self._corners) ** 2, axis=-1)  # [E, N, 4]
+            wp = np.where(self.lost[..., None], self._corners[np.argmin(d, axis=-1)], wp)
+        return wp
+
+    def step(self, actions: Any) -> StepResult:
+        if self._needs_reset:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_actions(actions)
+        e = self.num_envs
+        wp = self.waypoints_for(a)
+        stats = IterationStats.zeros(e)
+        x, y, th = (np.ascontiguousarray(self.poses[..., k]) for k in range(3))
+        wx, wy = np.ascontiguousarray(wp[..., 0]), np.ascontiguousarray(wp[..., 1])
+        held = None
+        fe = self.config.filter_every
+        for k in range(self.config.substeps):
+            x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held)
+            held = (v, w)
+        self.poses = np.stack([x, y, th], axis=-1)
+        self.velocities = np.stack([v, w], axis=-1)
+        self.t += 1
+        for name in ("collisions", "boundary_violations", "solver_fallbacks", "solver_brakes"):
+            getattr(self._ep, name)[:] += getattr(stats, name)
+
+        at_goal = self._at_goal()
+        self.reached |= at_goal & ~self.lost
+        dist = np.sqrt(np.sum((self.goals - self.poses[..., :2]) ** 2, axis=-1))
+        terms = {"task": -dist}
+        cost = np.zeros((e, self.num_agents))
+        terminated = np.all(at_goal | self.lost, axis=1)
+        truncated = (self.t >= self.config.horizon) & ~terminated
+        done = terminated | truncated
+        info: dict[str, Any] = {
+            "collisions": stats.collisions, "boundary_violations": stats.boundary_violations,
+            "solver_fallbacks": stats.solver_fallbacks, "solver_brakes": stats.solver_brakes,
+            "done": done,
+        }
+        if done.any():
+            info["final_obs"], info["final_state"] = self._observe()
+            info["final_poses"], info["final_battery"] = self.poses.copy(), self.battery.copy()
+            info["episode"] = self._episode_metrics(done)
+            self._reset_envs(np.flatnonzero(done))
+        return self._result(terms, cost, terminated, truncated, info)
+
+    def _episode_metrics(self, done: np.ndarray) -> dict[str, np.ndarray]:
+        """Metrics of the episodes that just ended (paper 3.8), [E] arrays, valid where ``done``."""
+        b = self.battery
+        return {
+            "goal_completion": np.mean(self.reached & ~self.lost, axis=1),
+            "depletion_rate": np.mean(self.lost, axis=1),
+            "mean_battery": b.mean(axis=1),
+            "battery_variance": b.var(axis=1),
+            "length": self.t.copy(),
+            "collisions": self._ep.collisions.copy(),
+            "boundary_violations": self._ep.boundary_violations.copy(),
+            "solver_fallbacks": self._ep.solver_fallbacks.copy(),
+            "solver_brakes": self._ep.solver_brakes.copy(),
+            "done": done.copy(),
+        }

@@ -1,0 +1,64 @@
+"""Scripted reference policies (no learning): used by the demo, the calibration tests and benchmarks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .navigation import ACTIONS, NavigationEnv
+
+__all__ = ["GoToGoal", "random_actions"]
+
+
+class GoToGoal:
+    """Greedy go-to-goal with deadlock breaking; ``policy(env, action_mask) -> [E, N]`` ints.
+
+    Greedy part: the allowed action whose *expected landing point* is closest to the goal. Within
+    one RL step the CLF controller covers roughly half of the way to a waypoint (v = 0.8 d decays
+    over the 1 s step and the robot turns first), so the landing point is estimated as
+    position + step / 2 * direction; aiming at the waypoint itself would stall robots just outside
+    the goal radius, where every waypoint overshoots.
+
+    Deadlocks: a robot away from its goal that did not get closer during the last step (the barrier
+    is holding it against a teammate) takes a random sideways detour for ``detour_steps`` steps.
+    """
+
+    def __init__(self, seed: int = 0, detour_steps: int = 2):
+        self.rng = np.random.default_rng(seed)
+        self.detour_steps = detour_steps
+        self._last_d = None
+        self._detour = None  # [E, N] action held, 0 = none
+        self._left = None  # [E, N] steps left on the detour
+
+    def __call__(self, env: NavigationEnv, action_mask: np.ndarray | None = None) -> np.ndarray:
+        e, n = env.num_envs, env.num_agents
+        if self._detour is None or self._detour.shape != (e, n):
+            self._detour = np.zeros((e, n), dtype=np.int64)
+            self._left = np.zeros((e, n), dtype=np.int64)
+            self._last_d = np.full((e, n), np.inf)
+        land = env.poses[..., None, :2] + 0.5 * env.config.step_size * ACTIONS  # [E, N, 5, 2]
+        d = np.sum((land - env.goals[..., None, :]) ** 2, axis=-1)  # [E, N, 5]
+        if action_mask is not None:
+            d = np.where(action_mask, d, np.inf)
+        act = np.argmin(d, axis=-1)
+        dist = np.sqrt(d[..., 0] if action_mask is None else np.sum((env.poses[..., :2] - env.goals) ** 2, -1))
+        fresh = env.t[:, None] == 0
+        stuck = (~fresh) & (dist > env.config.goal_radius) & (dist > self._last_d - 0.002) & (self._left == 0)
+        if stuck.any():
+            # sideways relative to the greedy move: up/down <-> left/right
+            side = np.where(np.isin(act, (1, 2)), 3, 1) + self.rng.integers(0, 2, size=act.shape)
+            self._detour = np.where(stuck, side, self._detour)
+            self._left = np.where(stuck, self.detour_steps, self._left)
+        self._left = np.where(fresh, 0, self._left)
+        use = self._left > 0
+        if action_mask is not None:
+            use &= np.take_along_axis(action_mask, self._detour[..., None], axis=-1)[..., 0]
+        act = np.where(use, self._detour, act)
+        self._left = np.maximum(self._left - 1, 0)
+        self._last_d = dist
+        return act
+
+
+def random_actions(rng: np.random.Generator, action_mask: np.ndarray) -> np.ndarray:
+    """Uniform over the allowed actions of each agent ([E, N] ints); never samples a masked action."""
+    u = rng.random(action_mask.shape) * action_mask  # masked entries get 0
+    return np.argmax(u + action_mask * 1e-12, axis=-1)

@@ -1,0 +1,107 @@
+"""Scenario registry: ``@register_scenario(name, ConfigClass)`` and ``make(name, ...)``.
+
+A scenario is an environment class plus a typed dataclass config holding every default once.
+Overrides are checked by name and by the config's own ``validate()``; any problem is a
+:class:`ConfigError` whose one-line message names the field and the rule.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from typing import Any, Callable
+
+__all__ = ["ConfigError", "register_scenario", "make", "scenario_names", "scenario_config", "apply_overrides"]
+
+
+class ConfigError(ValueError):
+    """Bad user input: the message is one line naming the field and the rule (CLI exit code 2)."""
+
+
+_SCENARIOS: dict[str, tuple[type, type]] = {}
+
+
+def register_scenario(name: str, config_cls: type) -> Callable[[type], type]:
+    """Class decorator registering ``env_cls`` under ``name`` with its config dataclass."""
+    if not dataclasses.is_dataclass(config_cls):
+        raise TypeError(f"config class for scenario {name!r} must be a dataclass")
+
+    def deco(env_cls: type) -> type:
+        if name in _SCENARIOS and _SCENARIOS[name][0] is not env_cls:
+            raise ValueError(f"scenario {name!r} is already registered")
+        _SCENARIOS[name] = (env_cls, config_cls)
+        return env_cls
+
+    return deco
+
+
+def scenario_names() -> list[str]:
+    return sorted(_SCENARIOS)
+
+
+def _lookup(name: str) -> tuple[type, type]:
+    if name not in _SCENARIOS:
+        raise ConfigError(f"scenario: unknown name {name!r}; valid choices: {', '.join(scenario_names())}")
+    return _SCENARIOS[name]
+
+
+def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
+    """Convert strings from the command line to the field's type; reject obvious type mismatches."""
+    origin = typing.get_origin(hint)
+    if isinstance(value, str) and hint in (int, float, bool):
+        try:
+            if hint is bool:
+                if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError
+                return value.lower() in ("true", "1", "yes")
+            return hint(value)
+        except ValueError:
+            raise ConfigError(f"{owner}.{field.name}: expected {hint.__name__}, got {value!r}") from None
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise ConfigError(f"{owner}.{field.name}: expected int, got {value!r}")
+    if hint is float and not isinstance(value, (int, float)):
+        raise ConfigError(f"{owner}.{field.name}: expected float, got {value!r}")
+    if origin is tuple and isinstance(value, str):
+        try:
+            return tuple(float(v) for v in value.strip("()[] ").split(","))
+        except ValueError:
+            raise ConfigError(f"{owner}.{field.name}: expected comma-separated numbers, got {value!r}") from None
+    return value
+
+
+def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
+    """Return ``config`` with ``overrides`` applied and validated (unknown keys list the valid ones)."""
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    hints = typing.get_type_hints(type(config))
+    changes = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ConfigError(f"{owner}: unknown config key {key!r}; valid keys: {', '.join(sorted(fields))}")
+        changes[key] = _coerce(fields[key], hints.get(key), value, owner)
+    new = dataclasses.replace(config, **changes)
+    if hasattr(new, "validate"):
+        new.validate()
+    return new
+
+
+def scenario_config(name: str, **overrides: Any) -> Any:
+    """The resolved, validated config of a registered scenario."""
+    _, cfg_cls = _lookup(name)
+    return apply_overrides(cfg_cls(), overrides, name)
+
+
+def make(name: str, num_envs: int = 1, seed: int | typing.Sequence[int] = 0, **overrides: Any):
+    """Build the batched environment ``name`` with ``num_envs`` environments.
+
+    ``seed`` is an int (each environment then gets its own independent stream derived from it)
+    or a sequence of ``num_envs`` per-environment seeds (``env.env_seeds`` shows the ones in use).
+    """
+    env_cls, _ = _lookup(name)
+    if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
+        raise ConfigError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+    cfg = scenario_config(name, **overrides)
+    return env_cls(cfg, num_envs=num_envs, seed=seed, name=name)
