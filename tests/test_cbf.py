@@ -1,0 +1,127 @@
+"""The barrier QP: exactness against Clarabel (directly and through cvxpy), statuses, fallbacks."""
+
+import numpy as np
+import pytest
+
+import scenarios.cbf as cbf
+from scenarios.cbf import QPStatus, barrier_constraints, clarabel_reference, solve_barrier_qp
+from conftest import safe_instances
+
+
+@pytest.mark.parametrize("n,count", [(4, 1200), (7, 1200), (14, 600)])
+def test_fast_path_matches_clarabel(n, count, rng):
+    x = safe_instances(rng, count, n)
+    u_nom = rng.normal(0.0, 0.2, size=(count, n, 2))
+    u, status = solve_barrier_qp(x, u_nom)
+    ref = clarabel_reference(x, u_nom)
+    assert not np.isnan(ref).any(), "Clarabel failed on a feasible instance"
+    assert np.abs(u - ref).max() < 1e-6
+    assert np.isin(status, [QPStatus.NOMINAL, QPStatus.ACTIVE_SET, QPStatus.CLARABEL]).all()
+    # the instances exercise the solver: most need a real solve
+    assert (status != QPStatus.NOMINAL).mean() > 0.5
+    # and the answer is feasible for every row
+    a, b = barrier_constraints(x)
+    assert (np.einsum("bmd,bd->bm", a, u.reshape(count, -1)) - b).max() <= 1e-9
+
+
+def test_numpy_path_equals_compiled_path(rng):
+    for n in (4, 7, 14):
+        x = safe_instances(rng, 200, n)
+        u_nom = rng.normal(0.0, 0.2, size=(200, n, 2))
+        u_fast, st_fast = solve_barrier_qp(x, u_nom, method="auto")
+        u_np, st_np = solve_barrier_qp(x, u_nom, method="numpy")
+        assert np.abs(u_fast - u_np).max() < 1e-9
+        assert ((st_fast == QPStatus.NOMINAL) == (st_np == QPStatus.NOMINAL)).all()
+
+
+def test_independent_cvxpy_formulation_agrees(rng):
+    """The reference is built by barrier_constraints; check it against cvxpy written from the formulas."""
+    cp = pytest.importorskip("cvxpy")
+    n = 5
+    x = safe_instances(rng, 40, n)
+    u_nom = rng.normal(0.0, 0.25, size=(40, n, 2))
+    u_fast, _ = solve_barrier_qp(x, u_nom)
+    g, r_s = 100.0, 0.17
+    for k in range(40):
+        norms = np.linalg.norm(u_nom[k], axis=1, keepdims=True)
+        uh = u_nom[k] * np.minimum(1.0, 0.2 / norms)
+        u = cp.Variable((n, 2))
+        cons = []
+        for i in range(n):
+            for j in range(i + 1, n):
+                e = x[k, i] - x[k, j]
+                cons.append(-2 * e @ (u[i] - u[j]) <= g * (e @ e - r_s**2) ** 3)
+            px, py = x[k, i]
+            cons += [u[i, 1] <= 0.4 * g * (1.0 - r_s / 2 - py) ** 3, -u[i, 1] <= 0.4 * g * (py + 1.0 - r_s / 2) ** 3,
+                     u[i, 0] <= 0.4 * g * (1.6 - r_s / 2 - px) ** 3, -u[i, 0] <= 0.4 * g * (px + 1.6 - r_s / 2) ** 3]
+        prob = cp.Problem(cp.Minimize(cp.sum_squares(u - uh)), cons)
+        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12,
+                   static_regularization_enable=False, max_iter=500)
+        assert prob.status == "optimal"
+        assert np.abs(u.value - u_fast[k]).max() < 1e-6
+
+
+def test_nominal_command_is_returned_when_it_satisfies_every_row():
+    x = np.array([[[-1.0, 0.0], [0.0, 0.0], [1.0, 0.0]]])
+    u_nom = np.array([[[0.05, 0.0], [0.0, 0.05], [0.3, 0.4]]])  # last one gets rescaled to 0.2
+    u, st = solve_barrier_qp(x, u_nom)
+    assert st[0] == QPStatus.NOMINAL
+    np.testing.assert_allclose(u[0], [[0.05, 0.0], [0.0, 0.05], [0.12, 0.16]], atol=1e-15)
+
+
+def test_head_on_pair_is_slowed_and_stays_safe():
+    x = np.array([[[-0.1, 0.0], [0.1, 0.0]]])  # 0.2 apart, barely above r_s = 0.17
+    u, st = solve_barrier_qp(x, np.array([[[0.2, 0.0], [-0.2, 0.0]]]))
+    assert st[0] == QPStatus.ACTIVE_SET
+    e = x[0, 0] - x[0, 1]
+    h = e @ e - 0.17**2
+    assert -2 * e @ (u[0, 0] - u[0, 1]) <= 100 * h**3 + 1e-12
+    assert u[0, 0, 0] < 0.2 and u[0, 1, 0] > -0.2
+
+
+def _column_of_overlapping_robots():
+    # 13 robots stacked from wall to wall 0.158 apart (< r_s): every pair row demands separation,
+    # both walls push inwards -> the QP is infeasible.
+    y = np.linspace(-0.95, 0.95, 13)
+    return np.stack([np.zeros(13), y], axis=-1)[None]
+
+
+def test_infeasible_qp_brakes_without_nan():
+    x = _column_of_overlapping_robots()
+    u, st = solve_barrier_qp(x, np.full((1, 13, 2), 0.1))
+    assert st[0] == QPStatus.BRAKE
+    assert np.all(u == 0.0) and not np.isnan(u).any()
+
+
+def test_injected_solver_failures_brake(monkeypatch, rng):
+    """Fast path reports failure and Clarabel raises: every env needing a solve brakes."""
+    x = safe_instances(rng, 50, 7)
+    u_nom = rng.normal(0.0, 0.2, size=(50, 7, 2))
+    _, st_ok = solve_barrier_qp(x, u_nom)
+
+    real_kernel = cbf._filter_kernel
+
+    def failing_kernel(*args):  # the real kernel, then every env that needed a solve "fails"
+        status = args[-1]
+        real_kernel(*args)
+        status[status != 0] = cbf._KERNEL_FAILED
+
+    def raising_clarabel(*a, **k):
+        raise RuntimeError("injected solver failure")
+
+    monkeypatch.setattr(cbf, "_filter_kernel", failing_kernel)
+    monkeypatch.setattr(cbf, "_active_set", lambda a_c, b_c, valid, uh: (uh * np.nan, np.zeros(len(uh), bool)))
+    monkeypatch.setattr(cbf, "_clarabel_solve", raising_clarabel)
+    u, st = solve_barrier_qp(x, u_nom)
+    needed = st_ok != QPStatus.NOMINAL
+    assert (st[needed] == QPStatus.BRAKE).all() and (st[~needed] == QPStatus.NOMINAL).all()
+    assert np.all(u[needed] == 0.0) and not np.isnan(u).any()
+    u2, st2 = solve_barrier_qp(x, u_nom, method="numpy")
+    assert (st2[needed] == QPStatus.BRAKE).all() and not np.isnan(u2).any()
+
+
+def test_bad_shapes_are_rejected():
+    with pytest.raises(ValueError, match="shape"):
+        solve_barrier_qp(np.zeros((2, 3)), np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="method"):
+        solve_barrier_qp(np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), method="cvxopt")
