@@ -8,7 +8,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
+
+# One BLAS thread: at these matrix sizes a second OpenBLAS thread costs more than it gives (on this
+# 2-core machine its spinning halves the simulator's speed); set before numpy is first imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 def _cmd_demo(args) -> int:
@@ -24,6 +29,21 @@ def _cmd_bench_env(args) -> int:
 
     bench_env(sizes=tuple(args.sizes), envs=tuple(args.envs), steps=args.steps, clarabel_steps=args.clarabel_steps,
               seed=args.seed, out=args.out)
+    return 0
+
+
+def _cmd_energy(args) -> int:
+    from . import energy_cmd as ec
+
+    if args.what == "telemetry":
+        out = ec.cmd_telemetry(args.out, args.seed, args.robots, args.samples)
+    elif args.what == "train":
+        out = ec.cmd_train(args.telemetry, args.out, args.seed, args.epochs, echo=lambda s: print(s, file=sys.stderr))
+    elif args.what == "eval":
+        out = ec.cmd_eval(args.weights, args.telemetry, args.protocol, args.seed, echo=lambda s: print(s, file=sys.stderr))
+    else:
+        out = ec.cmd_sim2real(args.scenario, args.episodes, args.seed)
+    print(ec.dumps(out))
     return 0
 
 
@@ -71,6 +91,30 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--out", default=None, help="also write the rows as JSON here")
     be.set_defaults(func=_cmd_bench_env)
 
+    en = sub.add_parser("energy", help="GTernal telemetry, the energy predictor, the sim-to-real protocol")
+    esub = en.add_subparsers(dest="what", required=True)
+    t = esub.add_parser("telemetry", help="generate six-trial telemetry from the physical model (CSV)")
+    t.add_argument("--out", default="telemetry.csv")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--robots", type=int, default=8)
+    t.add_argument("--samples", type=int, default=1000, help="samples per robot and trial (30 Hz)")
+    tr = esub.add_parser("train", help="train the 7,041-parameter predictor")
+    tr.add_argument("--telemetry", default=None, help="CSV to train on (default: generated with --seed)")
+    tr.add_argument("--out", default="gternal_predictor.npz")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--epochs", type=int, default=40)
+    ev = esub.add_parser("eval", help="R^2 / MAE teacher-forced and autoregressive, latency")
+    ev.add_argument("--weights", default=None, help="default: the shipped predictor")
+    ev.add_argument("--telemetry", default=None, help="evaluate on this CSV instead of fresh held-out sets")
+    ev.add_argument("--protocol", action="store_true", help="also run leave-one-motion-pattern-out retraining")
+    ev.add_argument("--seed", type=int, default=0)
+    s2r = esub.add_parser("sim2real", help="battery from the physical model, mask from the predictor (Table 9 analogue)")
+    s2r.add_argument("--scenario", default="navigation-n7")
+    s2r.add_argument("--episodes", type=int, default=10)
+    s2r.add_argument("--seed", type=int, default=0)
+    for q in (t, tr, ev, s2r):
+        q.set_defaults(func=_cmd_energy)
+
     ls = sub.add_parser("list", help="registered scenarios (and algorithms) with their config fields")
     ls.set_defaults(func=_cmd_list)
     return p
@@ -83,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ConfigError as exc:
+    except ConfigError as exc:  # includes TelemetryError
         print(f"fleetbench: error: {exc}", file=sys.stderr)
         return 2
 

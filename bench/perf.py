@@ -34,16 +34,33 @@ def _time_env(scenario: str, num_envs: int, steps: int, seed: int, **overrides) 
             "solver_fallbacks": fallbacks}
 
 
+def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 40, seed: int = 0, repeats: int = 3, echo=print) -> dict:
+    """Cost of the battery model and the masks on top of the bare simulator (same actions, one run)."""
+    variants = {"simulator only (battery off)": dict(battery="off"), "+ predictor battery": dict(),
+                "+ paper mask": dict(mask="paper"), "+ invariant mask": dict(mask="invariant")}
+    best = {}
+    for _ in range(repeats):  # interleaved repeats, best of each: robust to background load
+        for name, kw in variants.items():
+            t = _time_env(f"navigation-n{n}", num_envs, steps, seed, **kw)["ms_per_env_step"]
+            best[name] = min(best.get(name, np.inf), t)
+    base = best["simulator only (battery off)"]
+    echo(f"\nenergy model and masks, N = {n}, E = {num_envs} (best of {repeats}):")
+    for name, t in best.items():
+        echo(f"  {name:32s} {t:.3f} ms/env-step  ({100 * (t / base - 1):+.0f}%)")
+    return {"N": n, "E": num_envs, "ms_per_env_step": best}
+
+
 def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_steps: int = 3, seed: int = 0,
               out: str | None = None, echo=print) -> list[dict]:
+    """Simulator only (battery off): the fast QP path against one Clarabel solve per env per iteration."""
     rows = []
     echo(f"{'N':>3} {'E':>4} {'fast env-steps/s':>17} {'ms/env-step':>12} {'clarabel env-steps/s':>21} "
          f"{'speed-up':>9} {'vs official':>12}")
     for n in sizes:
         for e in envs:
             name = f"navigation-n{n}"
-            fast = _time_env(name, e, max(steps // max(1, e // 16), 5), seed)
-            slow = _time_env(name, e, clarabel_steps, seed, qp_method="clarabel")
+            fast = _time_env(name, e, max(steps // max(1, e // 16), 5), seed, battery="off")
+            slow = _time_env(name, e, clarabel_steps, seed, qp_method="clarabel", battery="off")
             row = {"N": n, "E": e, "fast": fast, "clarabel": slow,
                    "speedup_vs_clarabel": fast["env_steps_per_s"] / slow["env_steps_per_s"],
                    "speedup_vs_official_quote": (OFFICIAL_MS_PER_STEP_N7 / fast["ms_per_env_step"]) if n == 7 else None}
@@ -51,8 +68,9 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
             off = f"{row['speedup_vs_official_quote']:.0f}x" if n == 7 else "-"
             echo(f"{n:>3} {e:>4} {fast['env_steps_per_s']:>17.0f} {fast['ms_per_env_step']:>12.3f} "
                  f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12}")
+    energy = bench_energy(steps=steps, seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
     if out:
         from .io import atomic_write_text
 
-        atomic_write_text(out, json.dumps(rows, indent=2) + "\n")
+        atomic_write_text(out, json.dumps({"simulator": rows, "energy": energy}, indent=2) + "\n")
     return rows

@@ -13,8 +13,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .energy.battery import BATTERY_SOURCES, MASK_MODES, Battery
 from .fleet import ROBOTARIUM, FleetSim, IterationStats
 from .registry import ConfigError, register_scenario
+
+#: Effective battery capacity (J) behind ``b``; calibrated in docs/energy.md.
+CAPACITY_J = 122.0
 
 __all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS"]
 
@@ -37,7 +41,17 @@ class NavigationConfig:
     spawn_half_extent: tuple[float, float] = (1.25, 0.75)  # starts and goals in a 2.5 x 1.5 m box
     min_spacing: float = 0.3  # between any two of the 2N start/goal points (fits N = 14)
     initial_battery: float = 1.0
+    initial_battery_spread: float = 0.0  # > 0: initial batteries uniform in [b0 - spread, b0] per episode
     qp_method: str = "auto"  # "auto" (fast exact path) or "clarabel" (one Clarabel solve per env per iteration)
+    # --- energy (docs/energy.md) ---
+    battery: str = "predictor"  # what drains the battery: "predictor" | "measured" (physics + noise) | "off"
+    capacity_J: float = CAPACITY_J  # effective capacity; calibrated, see docs/energy.md
+    capacity_spread: float = 0.0  # > 0: per-robot capacities uniform in [1 - s, 1 + s] x capacity_J (heterogeneous fleet)
+    energy_cost_multiplier: float = 0.4  # paper Table 1
+    b_crit: float = 0.15  # below this a robot is depleted (lost)
+    b_mask: float = 0.155  # threshold fallback: no movement below this
+    mask: str = "off"  # safety mask: "off" | "threshold" | "paper" | "invariant"
+    predictor_weights: str = ""  # path to predictor weights (.npz); empty = the shipped GTernal predictor
 
     def validate(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -56,6 +70,15 @@ class NavigationConfig:
         need(self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
         need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
+        need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
+        need(self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
+        need(self.capacity_J > 0, "capacity_J", "> 0")
+        need(0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
+        need(self.energy_cost_multiplier > 0, "energy_cost_multiplier", "> 0")
+        need(0 < self.b_crit < self.initial_battery, "b_crit", "in (0, initial_battery)")
+        need(self.b_crit <= self.b_mask < 1, "b_mask", f">= b_crit ({self.b_crit}) and < 1")
+        need(self.mask in MASK_MODES, "mask", f"one of {', '.join(MASK_MODES)}")
+        need(self.mask == "off" or self.battery != "off", "mask", "'off' when battery = 'off'")
         # can 2N points with this spacing be placed? (random sequential addition jams near 0.547)
         hx, hy = self.spawn_half_extent
         area = (2 * hx + self.min_spacing) * (2 * hy + self.min_spacing)
@@ -100,6 +123,18 @@ class StepResult:
         return [f.name for f in dataclasses.fields(self)]
 
 
+_PREDICTORS: dict[str, Any] = {}
+
+
+def _predictor(path: str):
+    """Load (once per process) the numpy predictor the battery runs on."""
+    if path not in _PREDICTORS:
+        from .energy.predictor import SHIPPED_WEIGHTS, load_numpy_predictor
+
+        _PREDICTORS[path] = load_numpy_predictor(path or SHIPPED_WEIGHTS)
+    return _PREDICTORS[path]
+
+
 def _env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
     if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
         # prefix-stable: env e's seed does not depend on num_envs
@@ -135,7 +170,11 @@ class NavigationEnv:
         e, n = num_envs, self.num_agents
         self.poses = np.zeros((e, n, 3))
         self.goals = np.zeros((e, n, 2))
-        self.battery = np.full((e, n), config.initial_battery)
+        self._battery = None
+        if config.battery != "off":
+            self._battery = Battery(config, e, n, _predictor(config.predictor_weights), self.fleet, self._rngs)
+        self._const_battery = np.full((e, n), config.initial_battery)
+        self.mask_now = np.ones((e, n, NUM_ACTIONS), dtype=bool)
         self.lost = np.zeros((e, n), dtype=bool)
         self.reached = np.zeros((e, n), dtype=bool)
         self.velocities = np.zeros((e, n, 2))  # last applied (v, w)
@@ -175,7 +214,8 @@ class NavigationEnv:
             self.poses[e, :, :2] = starts
             self.poses[e, :, 2] = theta
             self.goals[e] = goals
-        self.battery[idx] = self.config.initial_battery
+        if self._battery is not None:
+            self._battery.reset(idx, self._rngs)
         self.lost[idx] = False
         self.velocities[idx] = 0.0
         self.t[idx] = 0
@@ -200,13 +240,25 @@ class NavigationEnv:
                                 np.broadcast_to(np.eye(n), (e, n, n))], axis=-1)
         return obs.astype(np.float32), state.astype(np.float32)
 
+    @property
+    def battery(self) -> np.ndarray:
+        """Battery fraction per robot [E, N] (constant when ``battery="off"``)."""
+        return self._battery.level if self._battery is not None else self._const_battery
+
+    def candidate_waypoints(self) -> np.ndarray:
+        """The waypoint each action would set, [E, N, 5, 2]."""
+        return np.clip(self.poses[..., None, :2] + self.config.step_size * ACTIONS, self._wp_lo, self._wp_hi)
+
     def action_mask(self) -> np.ndarray:
-        """[E, N, 5] allowed actions. Without an energy model every action is allowed."""
-        return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
+        """[E, N, 5] allowed actions under the scenario's mask mode (null is always allowed)."""
+        if self._battery is None or self.config.mask == "off":
+            return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
+        return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t)
 
     def _result(self, terms, cost, terminated, truncated, info) -> StepResult:
         obs, state = self._observe()
-        return StepResult(obs, state, self.action_mask(), terms, cost, terminated, truncated, info)
+        self.mask_now = self.action_mask()
+        return StepResult(obs, state, self.mask_now, terms, cost, terminated, truncated, info)
 
     # --- API ----------------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None) -> StepResult:
@@ -219,7 +271,7 @@ class NavigationEnv:
         terms = {k: zeros.copy() for k in self.reward_term_names}
         return self._result(terms, zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
 
-    reward_term_names = ("task",)
+    reward_term_names = ("task", "energy", "balance", "safety", "ready", "deplete")
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions)
@@ -251,8 +303,19 @@ class NavigationEnv:
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
         e = self.num_envs
+        # The safety layer enforces its own mask: a masked move becomes null (counted).
+        overridden = ~np.take_along_axis(self.mask_now, a[..., None], axis=-1)[..., 0]
+        if overridden.any():
+            a = np.where(overridden, 0, a)
         wp = self.waypoints_for(a)
         stats = IterationStats.zeros(e)
+        bat = self._battery
+        normals = None
+        if bat is not None:
+            bat.step_use[:] = 0.0
+            if self.config.battery == "measured":  # per-env streams keep batched == separate runs
+                normals = np.concatenate([r.standard_normal((self.config.substeps, 2, self.num_agents))
+                                          for r in self._rngs], axis=2)
         x, y, th = (np.ascontiguousarray(self.poses[..., k]) for k in range(3))
         wx, wy = np.ascontiguousarray(wp[..., 0]), np.ascontiguousarray(wp[..., 1])
         held = None
@@ -260,24 +323,40 @@ class NavigationEnv:
         for k in range(self.config.substeps):
             x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held)
             held = (v, w)
+            if bat is not None:
+                bat.iterate(v, w, None if normals is None else normals[k])
         self.poses = np.stack([x, y, th], axis=-1)
         self.velocities = np.stack([v, w], axis=-1)
         self.t += 1
         for name in ("collisions", "boundary_violations", "solver_fallbacks", "solver_brakes"):
             getattr(self._ep, name)[:] += getattr(stats, name)
 
+        cfg = self.config
+        b = self.battery
+        np.maximum(b, 0.0, out=b)
+        depleted = (b < cfg.b_crit) & ~self.lost  # depletion events of this step
+        self.lost |= depleted
         at_goal = self._at_goal()
         self.reached |= at_goal & ~self.lost
         dist = np.sqrt(np.sum((self.goals - self.poses[..., :2]) ** 2, axis=-1))
-        terms = {"task": -dist}
-        cost = np.zeros((e, self.num_agents))
+        n = self.num_agents
+        terms = {
+            "task": -dist,
+            "energy": -(bat.step_use.copy() if bat is not None else np.zeros((e, n))),
+            "balance": np.broadcast_to(-b.var(axis=1, keepdims=True), (e, n)).copy(),
+            "safety": (b > cfg.b_crit).astype(np.float64),
+            "ready": (b > cfg.b_mask).astype(np.float64),
+            "deplete": -depleted.astype(np.float64),
+        }
+        cost = depleted.astype(np.float64)
         terminated = np.all(at_goal | self.lost, axis=1)
         truncated = (self.t >= self.config.horizon) & ~terminated
         done = terminated | truncated
         info: dict[str, Any] = {
             "collisions": stats.collisions, "boundary_violations": stats.boundary_violations,
             "solver_fallbacks": stats.solver_fallbacks, "solver_brakes": stats.solver_brakes,
-            "done": done,
+            "done": done, "depletion_events": depleted.sum(axis=1), "lost": self.lost.copy(),
+            "mask_overrides": overridden.sum(axis=1),
         }
         if done.any():
             info["final_obs"], info["final_state"] = self._observe()
@@ -294,6 +373,7 @@ class NavigationEnv:
             "depletion_rate": np.mean(self.lost, axis=1),
             "mean_battery": b.mean(axis=1),
             "battery_variance": b.var(axis=1),
+            "readiness": np.mean(b > self.config.b_mask, axis=1),
             "length": self.t.copy(),
             "collisions": self._ep.collisions.copy(),
             "boundary_violations": self._ep.boundary_violations.copy(),

@@ -1,0 +1,183 @@
+"""Battery dynamics and the safety mask of the fleet simulator, batched over [E, N].
+
+Each simulator iteration every robot's power P (mW) drains its battery fraction:
+
+    delta_b = energy_cost_multiplier * P * dt / capacity_J        (delta_b >= 0 since P >= 0)
+
+where P comes from the autoregressive predictor fed its own predictions ("predictor", the
+paper's simulation setting) or from the physical power model with noise ("measured", the
+sim-to-real protocol, where the predictor is still run teacher-forced on the measured power so
+its R^2 against the measurements can be reported). The mask logic (paper section 5.4, and our
+"invariant" mode) lives here too; docs/energy.md explains both.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dataclasses import fields
+
+from .physics import PowerModel, RobotParams, sample_robot_params
+from .predictor import LAGS, NumpyPredictor
+
+__all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES"]
+
+MASK_MODES = ("off", "threshold", "paper", "invariant")
+BATTERY_SOURCES = ("predictor", "measured", "off")
+
+
+class Battery:
+    """Battery state [E, N], the predictor's lag state and the mask computation."""
+
+    def __init__(self, cfg, num_envs: int, num_agents: int, predictor: NumpyPredictor, fleet, env_rngs):
+        self.cfg = cfg
+        self.e, self.n = num_envs, num_agents
+        self.pred = predictor
+        self.fleet = fleet
+        m = num_envs * num_agents
+        self.level = np.full((num_envs, num_agents), cfg.initial_battery)
+        self.capacity = np.full((num_envs, num_agents), cfg.capacity_J)
+        self.idle_mW = predictor.idle_power()
+        self.feat = np.zeros((m, 6 + LAGS), dtype=np.float32)  # v, w, dv, dw, |v|, |w|, lags (mW)
+        self.feat[:, 6:] = self.idle_mW
+        self.step_use = np.zeros((num_envs, num_agents))
+        self._dt = fleet.c.time_step
+        # per-iteration drain per mW, [E, N]
+        self._k = cfg.energy_cost_multiplier * 1e-3 * self._dt / self.capacity
+        if cfg.battery == "measured":  # each env's robots get their own physical parameters
+            params = [sample_robot_params(r, num_agents) for r in env_rngs]
+            self.physics = PowerModel(RobotParams(**{f.name: np.concatenate([getattr(p, f.name) for p in params])
+                                                     for f in fields(RobotParams)}))
+            self._r2 = np.zeros(4)  # n, sum y, sum y^2, sum residual^2
+        # the idle tail bound used by the invariant mask (see _idle_tail_bound)
+        self.idle_tail_mW = self._idle_tail_bound() if cfg.mask == "invariant" else self.idle_mW
+
+    # --- episode bookkeeping -------------------------------------------------------------------
+    def reset(self, idx: np.ndarray, rngs) -> None:
+        cfg = self.cfg
+        for e in idx:
+            rng = rngs[e]
+            lo, hi = cfg.initial_battery - cfg.initial_battery_spread, cfg.initial_battery
+            self.level[e] = rng.uniform(lo, hi, self.n) if cfg.initial_battery_spread > 0 else hi
+            if cfg.capacity_spread > 0:
+                self.capacity[e] = cfg.capacity_J * rng.uniform(1 - cfg.capacity_spread, 1 + cfg.capacity_spread, self.n)
+        self._k = cfg.energy_cost_multiplier * 1e-3 * self._dt / self.capacity
+        rows = (idx[:, None] * self.n + np.arange(self.n)).ravel()
+        self.feat[rows, :6] = 0.0
+        self.feat[rows, 6:] = self.idle_mW
+        if cfg.battery == "measured":
+            self.physics.reset(rows)
+
+    # --- the hot path: one simulator iteration ---------------------------------------------------
+    def iterate(self, v: np.ndarray, w: np.ndarray, normals: np.ndarray | None = None) -> None:
+        """Drain every battery for one iteration under the applied command (v, w) [E, N]."""
+        f = self.feat
+        vf, wf = v.reshape(-1), w.reshape(-1)
+        f[:, 2] = vf - f[:, 0]
+        f[:, 3] = wf - f[:, 1]
+        f[:, 0] = vf
+        f[:, 1] = wf
+        f[:, 4] = np.abs(vf)
+        f[:, 5] = np.abs(wf)
+        p = self.pred.fast(f)  # [E*N] mW (a reused buffer)
+        if self.cfg.battery == "measured":
+            meas = self.physics.step(vf, wf, normals=normals)
+            y = meas
+            r = self._r2
+            r[0] += y.size
+            r[1] += y.sum()
+            r[2] += (y * y).sum()
+            r[3] += ((y - p) ** 2).sum()
+            p = meas  # the battery follows the measurement; the predictor stays teacher-forced
+        f[:, 7:] = f[:, 6:-1].copy()
+        f[:, 6] = p
+        use = self._k * p.reshape(self.e, self.n)
+        self.level -= use
+        self.step_use += use
+
+    def predictor_r2(self) -> float:
+        """R^2 of the teacher-forced predictor against the measured power so far ("measured" mode)."""
+        n, s, s2, rss = self._r2
+        return float(1.0 - rss / (s2 - s * s / n)) if n > 1 else float("nan")
+
+    # --- the safety mask -------------------------------------------------------------------------
+    def mask(self, poses: np.ndarray, waypoints_all: np.ndarray, lost: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """[E, N, 5] allowed actions; column 0 (null) always True. ``waypoints_all`` [E, N, 5, 2]."""
+        cfg = self.cfg
+        mask = np.ones((self.e, self.n, 5), dtype=bool)
+        if cfg.mask == "off":
+            return mask
+        b = self.level
+        move_ok = b >= cfg.b_mask  # threshold fallback
+        if cfg.mask in ("paper", "invariant"):
+            steps_left = np.maximum(cfg.horizon - t - 1, 0)[:, None]  # RL steps after this one [E, 1]
+            reserve = np.zeros_like(b)
+            if cfg.mask == "invariant":
+                reserve = self._k * self.idle_tail_mW * cfg.substeps * steps_left
+            # Predictor outputs are clamped to p_max: a robot with this much headroom cannot fail the check.
+            worst = self._k * self.pred.p_max * cfg.substeps * (2 if cfg.mask == "invariant" else 1)
+            band = np.flatnonzero((b - worst - reserve < cfg.b_crit).ravel() & ~lost.ravel())
+            if band.size:
+                use = self._rollout_use(poses, waypoints_all, band)  # [K, 5]
+                # invariant: keep the idle reserve above b_mask, so that the b_mask - b_crit margin
+                # absorbs the gap between the held-command prediction and the filtered command run
+                floor = cfg.b_mask if cfg.mask == "invariant" else cfg.b_crit
+                need = floor + reserve.ravel()[band][:, None]
+                ok = b.ravel()[band][:, None] - use >= need
+                flat = mask.reshape(-1, 5)
+                flat[band, 1:] &= ok[:, 1:]
+        mask[..., 1:] &= move_ok[..., None]
+        mask[..., 0] = True
+        return mask
+
+    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray) -> np.ndarray:
+        """Predicted battery use over one RL step for each candidate action of robots ``rows`` [K] -> [K, 5].
+
+        The candidate's command is what the CLF controller issues toward that waypoint from the
+        current pose (wheel-clipped), held for the whole step: the CLF command only shrinks as the
+        robot closes in, so holding its first value over-estimates the step's motion. In
+        "invariant" mode the step is followed by one idle step, whose transient (the lags still
+        high from moving) is charged too; the idle tail after that is the reserve.
+        """
+        cfg = self.cfg
+        k = rows.size
+        e_idx, n_idx = rows // self.n, rows % self.n
+        pose = poses[e_idx, n_idx][:, None, :]  # [K, 1, 3]
+        dxu = self.fleet.clip_wheels(self.fleet.clf(pose, waypoints_all[e_idx, n_idx]))  # [K, 5, 2]
+        f = np.repeat(self.feat[rows][:, None, :], 5, axis=1).reshape(k * 5, -1)
+        v, w = dxu[..., 0].reshape(-1), dxu[..., 1].reshape(-1)
+        f[:, 2], f[:, 3] = v - f[:, 0], w - f[:, 1]
+        f[:, 0], f[:, 1], f[:, 4], f[:, 5] = v, w, np.abs(v), np.abs(w)
+        total = np.zeros(k * 5)
+        phases = [(v, w)] + ([(np.zeros_like(v), np.zeros_like(w))] if cfg.mask == "invariant" else [])
+        for ph, (pv, pw) in enumerate(phases):
+            for it in range(cfg.substeps):
+                if ph == 1 and it == 0:  # switch to idle: the command steps to zero
+                    f[:, 2], f[:, 3] = -f[:, 0], -f[:, 1]
+                    f[:, 0] = f[:, 1] = f[:, 4] = f[:, 5] = 0.0
+                p = self.pred.fast(f)
+                total += p
+                f[:, 7:] = f[:, 6:-1].copy()
+                f[:, 6] = p
+                if it == 0:
+                    f[:, 2] = f[:, 3] = 0.0
+        kk = np.repeat(self._k.reshape(-1)[rows], 5)
+        return (kk * total).reshape(k, 5)
+
+    def _idle_tail_bound(self) -> float:
+        """Largest idle power the predictor produces after one idle RL step, from any start lag state.
+
+        Rolled out from lag states spanning the telemetry's range (1 to 8 W); it bounds the idle
+        reserve's power per iteration in "invariant" mode. A margin of 1% absorbs the grid.
+        """
+        starts = np.linspace(1000.0, self.pred.p_max, 64)
+        f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
+        f[:, 6:] = starts[:, None]
+        worst = 0.0
+        for it in range(30 * 20):
+            p = self.pred.fast(f)
+            if it >= self.cfg.substeps:
+                worst = max(worst, float(p.max()))
+            f[:, 7:] = f[:, 6:-1].copy()
+            f[:, 6] = p
+        return 1.01 * max(worst, self.idle_mW)

@@ -1,0 +1,220 @@
+"""Energy: the physical model's published facts, the predictor, battery calibration, the masks."""
+
+import numpy as np
+import pytest
+
+import scenarios
+from scenarios import ConfigError
+from scenarios.energy import (TRIALS, TelemetryError, evaluate, features_from_telemetry, generate_telemetry,
+                              load_numpy_predictor, load_predictor, load_telemetry, write_telemetry)
+from scenarios.energy.predictor import NumpyPredictor, TrainConfig, train_predictor
+from scenarios.policies import GoToGoal, random_actions
+
+
+def test_predictor_has_exactly_7041_parameters():
+    model = load_predictor()
+    assert sum(p.numel() for p in model.parameters()) == 7041
+    shapes = [tuple(p.shape) for p in model.parameters()]
+    assert shapes == [(64, 11), (64,), (64, 64), (64,), (32, 64), (32,), (1, 32), (1,)]
+
+
+def test_generator_reproduces_the_published_power_statistics():
+    d = generate_telemetry(seed=3)
+    assert len(d["t"]) == 48_000
+    driving = np.abs(d["v"]) > 0.05
+    mean_w = d["power_mW"][driving].mean() / 1e3
+    assert 3.2 <= mean_w <= 3.8, mean_w  # "typical total power about 3.5 W while driving"
+    rhos = {}
+    for trial in TRIALS:
+        per_robot = []
+        for rid in np.unique(d["robot_id"]):
+            p = d["power_mW"][(d["trial"] == trial) & (d["robot_id"] == rid)]
+            p = p - p.mean()
+            per_robot.append(np.sum(p[1:] * p[:-1]) / np.sum(p * p))
+        rhos[trial] = np.mean(per_robot)
+    assert all(0.88 <= r <= 0.99 for r in rhos.values()), rhos
+    assert 0.93 <= np.mean(list(rhos.values())) <= 0.97, rhos  # "lag-1 autocorrelation 0.95"
+    assert np.all(np.mod(d["power_mW"], 10) == 0)  # INA260 10 mW resolution
+
+
+def test_shipped_weights_meet_the_paper_targets_on_fresh_data():
+    pred = load_numpy_predictor()
+    held = generate_telemetry(robots=8, trials=("random_walk",), seed=777)
+    zero = generate_telemetry(robots=7, seed=888, robot_id_offset=100)  # parameters never seen
+    r_held, r_zero = evaluate(pred, held), evaluate(pred, zero)
+    assert r_held["teacher_forced"]["r2"] >= 0.88, r_held
+    assert r_zero["teacher_forced"]["r2"] >= 0.85, r_zero
+    for r in (r_held, r_zero):
+        assert r["autoregressive"]["r2"] < r["teacher_forced"]["r2"]  # both modes reported, AR harder
+
+
+def test_numpy_predictor_matches_torch_module():
+    import torch
+
+    model = load_predictor()
+    pred = load_numpy_predictor()
+    x, _ = features_from_telemetry(generate_telemetry(robots=2, samples_per_trial=100, seed=5))
+    with torch.no_grad():
+        ref = model(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(pred(x), np.clip(ref, 0, None), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(pred.fast(x.astype(np.float32)), pred(x), rtol=1e-4, atol=0.5)
+
+
+def test_retraining_on_a_small_set_is_reproducible_and_shipped_weights_still_load(tmp_path):
+    data = generate_telemetry(robots=2, samples_per_trial=300, seed=11)
+    path = tmp_path / "t.csv"
+    write_telemetry(data, path)
+    loaded = load_telemetry(path)
+    x, y = features_from_telemetry(loaded)
+    m1 = NumpyPredictor.from_torch(train_predictor(x, y, TrainConfig(seed=1, epochs=3)))
+    m2 = NumpyPredictor.from_torch(train_predictor(x, y, TrainConfig(seed=1, epochs=3)))
+    m3 = NumpyPredictor.from_torch(train_predictor(x, y, TrainConfig(seed=2, epochs=3)))
+    np.testing.assert_array_equal(m1(x[:50]), m2(x[:50]))
+    assert not np.array_equal(m1(x[:50]), m3(x[:50]))
+    assert evaluate(m1, loaded)["teacher_forced"]["r2"] > 0.5  # it learned something in 3 epochs
+    shipped = load_numpy_predictor()
+    assert np.all(np.isfinite(shipped(x))) and 1000 < shipped(x).mean() < 5000
+
+
+@pytest.mark.parametrize("mutate,needle", [
+    (lambda rows: [r[:3] + r[4:] for r in rows], "missing column"),
+    (lambda rows: [rows[0]] + [r[:3] + [str(float(r[3]) / 1000)] + r[4:] for r in rows[1:]], "watts"),
+    (lambda rows: [rows[0], rows[1][:1] + ["nan"] + rows[1][2:]] + rows[2:], "NaN"),
+    (lambda rows: [rows[0], rows[2], rows[1]] + rows[3:], "not strictly increasing"),
+    (lambda rows: [rows[0]] + [r[:1] + [str(float(r[1]) * 1000)] + r[2:] for r in rows[1:]], "m/s"),
+])
+def test_bad_telemetry_gets_one_line_errors(tmp_path, mutate, needle):
+    import csv
+
+    path = tmp_path / "t.csv"
+    write_telemetry(generate_telemetry(robots=1, samples_per_trial=20, trials=("straight",), seed=0), path)
+    rows = list(csv.reader(open(path)))
+    bad = tmp_path / "bad.csv"
+    with open(bad, "w", newline="") as f:
+        csv.writer(f).writerows(mutate(rows))
+    with pytest.raises(TelemetryError) as exc:
+        load_telemetry(bad)
+    assert needle in str(exc.value) and "\n" not in str(exc.value)
+
+
+def _run(mask: str, policy: str, episodes: int, seed: int, n: int = 7, envs: int = 16):
+    env = scenarios.make(f"navigation-n{n}", num_envs=envs, seed=seed, mask=mask)
+    rng = np.random.default_rng(seed)
+    gtg = GoToGoal(seed)
+    r = env.reset()
+    eps, events, all_masked = [], 0, 0
+    while len(eps) < episodes:
+        a = random_actions(rng, r.action_mask) if policy == "random" else gtg(env, r.action_mask)
+        r = env.step(a)
+        events += int(r.info["depletion_events"].sum())
+        all_masked += int((~r.action_mask.any(axis=-1)).sum())
+        assert r.action_mask[..., 0].all()
+        if "episode" in r.info:
+            ep = r.info["episode"]
+            eps += [{k: v[e] for k, v in ep.items()} for e in np.flatnonzero(ep["done"])]
+    return eps, events, all_masked
+
+
+def test_calibration_random_policy_depletes_a_substantial_part_of_the_fleet():
+    eps, events, _ = _run("off", "random", 16, seed=0)
+    depletion = np.mean([e["depletion_rate"] for e in eps])
+    assert depletion >= 0.2, depletion
+    assert max(e["depletion_rate"] for e in eps) >= 0.4
+
+
+def test_calibration_go_to_goal_finishes_without_depletion():
+    """Fixed seeds on which the scripted policy finishes (see test_navigation); docs/energy.md."""
+    bs = []
+    for seed in (0, 1, 3, 4, 5, 6):
+        env = scenarios.make("navigation-n7", num_envs=1, seed=seed)
+        pol = GoToGoal(seed)
+        r = env.reset()
+        while not r.info.get("done", [False])[0]:
+            r = env.step(pol(env, r.action_mask))
+        ep = r.info["episode"]
+        assert ep["depletion_rate"][0] == 0.0 and ep["goal_completion"][0] == 1.0
+        bs.append(ep["mean_battery"][0])
+    assert 0.6 <= np.mean(bs) <= 0.85, bs
+
+
+def test_masks_off_threshold_paper_invariant():
+    """Negative control, the paper's one-step mask, and the invariant mask (zero depletion)."""
+    off = _run("off", "random", 32, seed=1)
+    paper = _run("paper", "random", 32, seed=1)
+    inv = _run("invariant", "random", 48, seed=2)
+    assert off[1] > 50  # masking off: depletions do happen
+    assert paper[1] < off[1]
+    assert inv[1] == 0  # the predictor drives the battery: the invariant mask is exact
+    assert off[2] == paper[2] == inv[2] == 0  # a mask row is never all zeros
+
+
+def test_threshold_mask_blocks_moves_below_b_mask():
+    env = scenarios.make("navigation-n4", num_envs=2, seed=0, mask="threshold")
+    env.reset()
+    env.battery[0, 0] = 0.152
+    mask = env.action_mask()
+    assert mask[0, 0].tolist() == [True, False, False, False, False]
+    assert mask[1].all() and mask[0, 1:].all()
+
+
+def test_depletion_makes_a_robot_lost_and_costs_one():
+    env = scenarios.make("navigation-n4", num_envs=1, seed=0)
+    env.reset()
+    env.battery[0, 2] = 0.1501
+    r = env.step(np.array([[4, 4, 4, 4]]))
+    assert r.cost[0].tolist() == [0.0, 0.0, 1.0, 0.0]
+    assert r.reward_terms["deplete"][0, 2] == -1.0 and r.info["depletion_events"][0] == 1
+    assert env.lost[0, 2]
+    corner = env.waypoints_for(np.array([[1, 1, 1, 1]]))[0, 2]
+    assert np.allclose(np.abs(corner), [1.5, 0.9])  # heads for the nearest corner, ignores its action
+    r = env.step(np.array([[0, 0, 0, 0]]))
+    assert r.cost[0, 2] == 0.0  # the event is counted once
+
+
+def test_reward_terms_come_from_the_battery():
+    env = scenarios.make("navigation-n7", num_envs=2, seed=0)
+    env.reset()
+    b0 = env.battery.copy()
+    r = env.step(np.ones((2, 7), int))
+    np.testing.assert_allclose(-r.reward_terms["energy"], b0 - env.battery, atol=1e-12)
+    assert (r.reward_terms["energy"] < 0).all()
+    np.testing.assert_allclose(r.reward_terms["balance"][:, 0], -env.battery.var(axis=1))
+    assert (r.reward_terms["safety"] == 1).all() and (r.reward_terms["ready"] == 1).all()
+    np.testing.assert_allclose(r.obs[..., 5], env.battery, atol=1e-6)
+    np.testing.assert_allclose(r.obs[:, 0, 6:], env.battery, atol=1e-6)
+
+
+def test_heterogeneous_batteries_are_a_config_away():
+    env = scenarios.make("navigation-n7", num_envs=3, seed=0, initial_battery_spread=0.3, capacity_spread=0.2)
+    env.reset()
+    assert env.battery.min() >= 0.7 and env.battery.max() <= 1.0 and env.battery.std() > 0.01
+    assert env._battery.capacity.std() > 0
+
+
+def test_measured_mode_reports_predictor_r2():
+    env = scenarios.make("navigation-n4", num_envs=2, seed=0, battery="measured", mask="paper")
+    r = env.reset()
+    pol = GoToGoal(0)
+    for _ in range(15):
+        r = env.step(pol(env, r.action_mask))
+    assert 0.5 < env._battery.predictor_r2() <= 1.0
+    assert (env.battery < 1.0).all()
+
+
+@pytest.mark.parametrize("overrides,field", [
+    ({"b_mask": 0.1}, "b_mask"), ({"mask": "magic"}, "mask"), ({"capacity_J": -1.0}, "capacity_J"),
+    ({"battery": "off", "mask": "paper"}, "mask"), ({"battery": "solar"}, "battery"),
+])
+def test_bad_energy_config(overrides, field):
+    with pytest.raises(ConfigError) as exc:
+        scenarios.make("navigation-n7", **overrides)
+    assert field in str(exc.value)
+
+
+def test_missing_or_corrupt_predictor_weights(tmp_path):
+    bad = tmp_path / "w.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ConfigError, match="predictor"):
+        scenarios.make("navigation-n7", predictor_weights=str(bad))
+    with pytest.raises(ConfigError, match="predictor"):
+        scenarios.make("navigation-n7", predictor_weights=str(tmp_path / "none.npz"))
