@@ -1,1 +1,18 @@
-"""fleetbench algorithms: the plugin registry of MAPPO variants (issue 4; not built yet)."""
+"""fleetbench algorithms: a registry of recurrent MAPPO variants sharing one core.
+
+    from algorithms import algorithm_entry, algorithm_config
+    cls, cfg_cls = algorithm_entry("sea-mappo")
+
+Registered: mappo, ea-mappo, sea-mappo, mappo-lag, mappo-pidlag (+ entry-point plugins).
+"""
+
+from .config import EAMAPPOConfig, MAPPOConfig, MAPPOLagConfig, MAPPOPIDLagConfig, SEAMAPPOConfig
+from .core import MAPPO, RecurrentNet, RolloutBuffer, ValueNorm, compute_gae, masked_categorical
+from .lagrange import Lagrange, PIDLagrange
+from .registry import ENTRY_POINT_GROUP, algorithm_config, algorithm_entry, algorithm_names, register_algorithm
+from .variants import EAMAPPO, SEAMAPPO, MAPPOLag, MAPPOPIDLag
+
+__all__ = ["MAPPO", "EAMAPPO", "SEAMAPPO", "MAPPOLag", "MAPPOPIDLag", "MAPPOConfig", "EAMAPPOConfig",
+           "SEAMAPPOConfig", "MAPPOLagConfig", "MAPPOPIDLagConfig", "RecurrentNet", "RolloutBuffer", "ValueNorm",
+           "compute_gae", "masked_categorical", "Lagrange", "PIDLagrange", "register_algorithm", "algorithm_names",
+           "algorithm_entry", "algorithm_config", "ENTRY_POINT_GROUP"]

@@ -47,10 +47,41 @@ def _cmd_energy(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from .trainer import resolve, train
+
+    spec = resolve(args.algo, args.scenario, args.seed, _parse_overrides(args.set))
+    out = args.out or f"runs/{args.algo}/{args.scenario}/seed{args.seed}"
+    summary = train(spec, args.steps, out, device=args.device, progress=not args.quiet,
+                    echo=lambda s: print(s, file=sys.stderr), stop_after=args.stop_after)
+    print(json.dumps(summary, indent=2, default=float))
+    return 0
+
+
+def _cmd_eval(args) -> int:
+    from .policy_io import eval_run
+
+    print(json.dumps(eval_run(args.run, episodes=args.episodes, seed=args.seed, device=args.device), indent=2, default=float))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from .policy_io import render_run
+
+    print(render_run(args.run, out=args.out, seed=args.seed))
+    return 0
+
+
 def _cmd_list(args) -> int:
     import scenarios
+    from algorithms import algorithm_config, algorithm_names
 
-    print("scenarios:")
+    print("algorithms:")
+    for name in algorithm_names():
+        cfg = algorithm_config(name)
+        fields = ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg))
+        print(f"  {name}: {fields}")
+    print("scenarios (override with --set env.KEY=VALUE):")
     for name in scenarios.scenario_names():
         cfg = scenarios.scenario_config(name)
         fields = ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg))
@@ -114,6 +145,33 @@ def build_parser() -> argparse.ArgumentParser:
     s2r.add_argument("--seed", type=int, default=0)
     for q in (t, tr, ev, s2r):
         q.set_defaults(func=_cmd_energy)
+
+    tr = sub.add_parser("train", help="train an algorithm on a scenario (re-running resumes)")
+    tr.add_argument("--algo", required=True)
+    tr.add_argument("--scenario", required=True)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--steps", type=int, required=True, help="environment steps (each env step = all N robots)")
+    tr.add_argument("--out", default=None, help="run directory (default runs/ALGO/SCENARIO/seedS)")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override: algorithm field, env.FIELD (scenario) or train.FIELD (trainer)")
+    tr.add_argument("--device", default="cpu")
+    tr.add_argument("--quiet", action="store_true")
+    tr.add_argument("--stop-after", type=int, default=None, metavar="UPDATES",
+                    help="end this invocation after UPDATES updates (checkpointed); rerun to continue")
+    tr.set_defaults(func=_cmd_train)
+
+    ev = sub.add_parser("eval", help="greedy evaluation of a run's checkpoint")
+    ev.add_argument("--run", required=True)
+    ev.add_argument("--episodes", type=int, default=64)
+    ev.add_argument("--seed", type=int, default=12345)
+    ev.add_argument("--device", default="cpu")
+    ev.set_defaults(func=_cmd_eval)
+
+    rd = sub.add_parser("render", help="an episode of a run's policy: trajectories and batteries (PNG)")
+    rd.add_argument("--run", required=True)
+    rd.add_argument("--out", default=None)
+    rd.add_argument("--seed", type=int, default=0)
+    rd.set_defaults(func=_cmd_render)
 
     ls = sub.add_parser("list", help="registered scenarios (and algorithms) with their config fields")
     ls.set_defaults(func=_cmd_list)

@@ -271,6 +271,43 @@ class NavigationEnv:
         terms = {k: zeros.copy() for k in self.reward_term_names}
         return self._result(terms, zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
 
+    # --- exact resume ----------------------------------------------------------------------------
+    _STATE = ("poses", "goals", "lost", "reached", "velocities", "t", "mask_now")
+
+    def get_state(self) -> dict:
+        """Everything that evolves: arrays, episode counters, every env's RNG, the battery."""
+        st = {k: getattr(self, k).copy() for k in self._STATE}
+        st["episode_counters"] = {k: getattr(self._ep, k).copy() for k in vars(self._ep)}
+        st["rngs"] = [r.bit_generator.state for r in self._rngs]
+        st["env_seeds"] = list(self.env_seeds)
+        st["battery"] = self._battery.get_state() if self._battery is not None else None
+        st["shape"] = (self.num_envs, self.num_agents)
+        return st
+
+    def set_state(self, st: dict) -> None:
+        if tuple(st["shape"]) != (self.num_envs, self.num_agents):
+            raise ConfigError(f"env state: saved for [E, N] = {list(st['shape'])}, this env is "
+                              f"{[self.num_envs, self.num_agents]}")
+        for k in self._STATE:
+            setattr(self, k, st[k].copy())
+        for k, v in st["episode_counters"].items():
+            getattr(self._ep, k)[:] = v
+        self.env_seeds = list(st["env_seeds"])
+        self._rngs = [np.random.default_rng() for _ in st["rngs"]]
+        for r, s in zip(self._rngs, st["rngs"]):
+            r.bit_generator.state = s
+        if self._battery is not None:
+            self._battery.set_state(st["battery"])
+        self._needs_reset = False
+
+    def current(self) -> StepResult:
+        """The current observation as a result (after ``set_state``), without stepping."""
+        obs, state = self._observe()
+        e, n = self.num_envs, self.num_agents
+        zeros = np.zeros((e, n))
+        return StepResult(obs, state, self.mask_now.copy(), {k: zeros.copy() for k in self.reward_term_names},
+                          zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
+
     reward_term_names = ("task", "energy", "balance", "safety", "ready", "deplete")
 
     def _check_actions(self, actions: Any) -> np.ndarray:

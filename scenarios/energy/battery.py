@@ -95,6 +95,26 @@ class Battery:
         self.level -= use
         self.step_use += use
 
+    # --- exact resume ----------------------------------------------------------------------------
+    _STATE = ("level", "capacity", "feat", "step_use", "_k")
+
+    def get_state(self) -> dict:
+        st = {k: getattr(self, k).copy() for k in self._STATE}
+        if self.cfg.battery == "measured":
+            st["physics"] = {k: getattr(self.physics, k).copy() for k in ("wheels", "activity", "filtered", "true_power")}
+            st["physics_params"] = {f.name: getattr(self.physics.p, f.name).copy() for f in fields(RobotParams)}
+            st["r2"] = self._r2.copy()
+        return st
+
+    def set_state(self, st: dict) -> None:
+        for k in self._STATE:
+            getattr(self, k)[...] = st[k]
+        if self.cfg.battery == "measured":
+            for k, v in st["physics"].items():
+                setattr(self.physics, k, v.copy())
+            self.physics.p = RobotParams(**{k: v.copy() for k, v in st["physics_params"].items()})
+            self._r2[:] = st["r2"]
+
     def predictor_r2(self) -> float:
         """R^2 of the teacher-forced predictor against the measured power so far ("measured" mode)."""
         n, s, s2, rss = self._r2

@@ -1,0 +1,123 @@
+"""Typed configs of the algorithms: every default once (paper Tables 2, 3 and A2; REFERENCE 4-5)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from scenarios.registry import ConfigError
+
+__all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "MAPPOLagConfig", "MAPPOPIDLagConfig", "REWARD_TERMS"]
+
+REWARD_TERMS = ("task", "energy", "balance", "safety", "ready", "deplete")
+
+
+@dataclass(frozen=True)
+class MAPPOConfig:
+    """Recurrent MAPPO with the paper's hyperparameters. MAPPO proper: task reward only, no battery obs."""
+
+    # optimisation (Table A2)
+    lr: float = 0.002
+    critic_lr: float = 0.002
+    adam_eps: float = 1e-5
+    max_grad_norm: float = 0.5
+    # PPO
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    value_clip: float = 0.2
+    huber_delta: float = 10.0
+    ppo_epochs: int = 10
+    num_minibatches: int = 4
+    use_valuenorm: bool = True
+    # rollout
+    num_envs: int = 16
+    rollout_steps: int = 100  # RL steps per env per update (one navigation horizon)
+    chunk_length: int = 10  # recurrent training chunks (data_chunk_length)
+    # network
+    hidden: int = 256
+    # what the method sees and optimises (paper 3.6, Table 3)
+    energy_obs: bool = False  # battery fields in the actor's observation and the critic's state
+    use_mask: bool = False  # masked softmax over the simulator's action mask, acting and in the update
+    env_mask: str = "off"  # the scenario safety-layer mode this method runs with
+    w_task: float = 1.0
+    w_energy: float = 0.0  # beta
+    w_balance: float = 0.0  # gamma_b
+    w_safety: float = 0.0  # alpha_s
+    w_ready: float = 0.0
+    w_deplete: float = 0.0  # lambda_d
+
+    def weights(self) -> dict[str, float]:
+        return {t: getattr(self, f"w_{t}") for t in REWARD_TERMS}
+
+    def validate(self) -> None:
+        def need(ok: bool, name: str, rule: str) -> None:
+            if not ok:
+                raise ConfigError(f"{name}: must be {rule}, got {getattr(self, name)!r}")
+
+        for name in ("lr", "critic_lr", "adam_eps", "max_grad_norm", "clip", "huber_delta"):
+            need(getattr(self, name) > 0, name, "> 0")
+        need(0 < self.gamma <= 1, "gamma", "in (0, 1]")
+        need(0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]")
+        need(self.entropy_coef >= 0, "entropy_coef", ">= 0")
+        need(self.value_coef > 0, "value_coef", "> 0")
+        need(self.value_clip >= 0, "value_clip", ">= 0")
+        for name in ("ppo_epochs", "num_minibatches", "num_envs", "rollout_steps", "chunk_length", "hidden"):
+            need(getattr(self, name) >= 1, name, ">= 1")
+        need(self.rollout_steps % self.chunk_length == 0, "chunk_length", f"a divisor of rollout_steps ({self.rollout_steps})")
+        chunks = self.num_envs * self.rollout_steps // self.chunk_length
+        need(chunks % self.num_minibatches == 0, "num_minibatches",
+             f"a divisor of num_envs * rollout_steps / chunk_length ({chunks}) so the batch splits evenly")
+        need(self.env_mask in ("off", "threshold", "paper", "invariant"), "env_mask", "one of off, threshold, paper, invariant")
+        need(not self.use_mask or self.env_mask != "off", "use_mask", "False when env_mask = 'off'")
+
+
+@dataclass(frozen=True)
+class EAMAPPOConfig(MAPPOConfig):
+    """EA-MAPPO: battery observation, energy and balance reward terms (beta 0.4, gamma_b 0.2)."""
+
+    energy_obs: bool = True
+    w_energy: float = 0.4
+    w_balance: float = 0.2
+
+
+@dataclass(frozen=True)
+class SEAMAPPOConfig(EAMAPPOConfig):
+    """SEA-MAPPO: EA-MAPPO + safety shaping + predictive action masking (paper 5.4, Table A1)."""
+
+    w_safety: float = 0.85
+    w_ready: float = 0.1
+    w_deplete: float = 3.5
+    use_mask: bool = True
+    env_mask: str = "paper"  # or "invariant"
+
+
+@dataclass(frozen=True)
+class MAPPOLagConfig(EAMAPPOConfig):
+    """EA-MAPPO's reward + a cost critic and a Lagrange multiplier on depletions (OmniSafe's factoring)."""
+
+    cost_limit: float = 0.1  # tolerated depletion events per episode (fleet total)
+    lambda_init: float = 0.001
+    lambda_lr: float = 0.035
+    lambda_upper: float = 100.0
+
+    def validate(self) -> None:
+        super().validate()
+        if self.cost_limit < 0:
+            raise ConfigError(f"cost_limit: must be >= 0, got {self.cost_limit!r}")
+        if self.lambda_init < 0:
+            raise ConfigError(f"lambda_init: must be >= 0, got {self.lambda_init!r}")
+        if self.lambda_lr <= 0:
+            raise ConfigError(f"lambda_lr: must be > 0, got {self.lambda_lr!r}")
+
+
+@dataclass(frozen=True)
+class MAPPOPIDLagConfig(MAPPOLagConfig):
+    """PID Lagrangian (Stooke et al. 2020; safepo/OmniSafe CPPOPID defaults)."""
+
+    pid_kp: float = 0.1
+    pid_ki: float = 0.01
+    pid_kd: float = 0.01
+    pid_delay: int = 10
+    pid_ema: float = 0.95

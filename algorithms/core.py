@@ -1,0 +1,431 @@
+"""Recurrent MAPPO: networks, ValueNorm, rollout buffer, GAE, the PPO update (REFERENCE 4).
+
+Shapes: ``T`` rollout steps, ``E`` environments, ``N`` agents, ``B = E * N`` agent streams
+(parameter sharing: every agent is one stream of the same actor and critic), ``H`` hidden size,
+``L`` training chunk length, ``C = B * T / L`` chunks.
+
+Variants override small hooks rather than copying this file:
+
+- ``uses_cost`` (class attribute): also train a cost critic and keep cost advantages;
+- ``policy_advantage(adv_r, adv_c)``: what the policy loss maximises;
+- ``after_rollout(episode_costs)``: once per iteration, e.g. a Lagrange multiplier update.
+
+Reward weights, the battery observation and the mask are config fields (``config.py``), so
+EA-MAPPO and SEA-MAPPO are MAPPO with other configs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import MAPPOConfig
+from .registry import register_algorithm
+
+__all__ = ["MAPPO", "RecurrentNet", "ValueNorm", "RolloutBuffer", "compute_gae", "masked_categorical"]
+
+
+# --- networks -----------------------------------------------------------------------------------
+
+def _ortho(layer: nn.Linear, gain: float) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, gain)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+class RecurrentNet(nn.Module):
+    """Input -> Dense(H) -> ReLU -> GRU(H) -> Dense(H) -> ReLU -> Dense(out) (paper 5.1).
+
+    Training chunks may contain an episode start (``starts``) where the hidden state must be
+    reset. ``sequence`` runs the fused ``nn.GRU`` over the segments between such positions and
+    resets the affected rows in between, so a chunk without starts is a single fused call.
+    """
+
+    def __init__(self, in_dim: int, hidden: int, out_dim: int, out_gain: float):
+        super().__init__()
+        self.hidden = hidden
+        self.inp = _ortho(nn.Linear(in_dim, hidden), math.sqrt(2))
+        self.gru = nn.GRU(hidden, hidden, batch_first=True)
+        for name, p in self.gru.named_parameters():
+            if name.startswith("weight"):
+                nn.init.orthogonal_(p)
+            else:
+                nn.init.zeros_(p)
+        self.mid = _ortho(nn.Linear(hidden, hidden), math.sqrt(2))
+        self.out = _ortho(nn.Linear(hidden, out_dim), out_gain)
+
+    def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step: x [B, D], h [B, H] (already reset where an episode starts) -> (out [B, out], h')."""
+        y, h = self.gru(torch.relu(self.inp(x))[:, None], h[None])
+        return self.out(torch.relu(self.mid(y[:, 0]))), h[0]
+
+    def sequence(self, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        """x [C, L, D], h0 [C, H], starts [C, L] (1 where an episode starts) -> out [C, L, out]."""
+        z = torch.relu(self.inp(x))
+        l = x.shape[1]
+        cuts = [0] + [t for t in range(1, l) if bool(starts[:, t].any())] + [l]
+        h = (h0 * (1.0 - starts[:, 0:1]))[None]
+        ys = []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            if a > 0:
+                h = h * (1.0 - starts[:, a])[None, :, None]
+            y, h = self.gru(z[:, a:b], h)
+            ys.append(y)
+        y = torch.cat(ys, dim=1) if len(ys) > 1 else ys[0]
+        return self.out(torch.relu(self.mid(y)))
+
+
+def masked_categorical(logits: torch.Tensor, mask: torch.Tensor | None):
+    """(log_probs, probs) of a softmax restricted to the valid actions (mask True).
+
+    Invalid actions get a logit of -1e9, so their probability underflows to exactly 0 and they add
+    nothing to the entropy, while every gradient stays finite (a -inf fill makes 0 * -inf = NaN in
+    the entropy's backward pass). A row with no valid action is a bug upstream (the simulator
+    never produces one): it raises instead of silently sampling an invalid action.
+    """
+    if mask is not None:
+        if not bool(mask.any(dim=-1).all()):
+            raise ValueError("action_mask: a row has no valid action (null must always be allowed)")
+        logits = logits.masked_fill(~mask, -1e9)
+    logp = torch.log_softmax(logits, dim=-1)
+    return logp, logp.exp()
+
+
+def entropy_of(logp: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    return -(p * logp).sum(-1)
+
+
+class ValueNorm(nn.Module):
+    """Debiased running mean / variance of the value targets (MAPPO's ValueNorm)."""
+
+    def __init__(self, beta: float = 0.99999, eps: float = 1e-5, var_floor: float = 1e-2):
+        super().__init__()
+        self.beta, self.eps, self.var_floor = beta, eps, var_floor
+        self.register_buffer("mean", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean_sq", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("debias", torch.zeros((), dtype=torch.float64))
+
+    def _stats(self):
+        mean = self.mean / self.debias.clamp(min=self.eps)
+        var = (self.mean_sq / self.debias.clamp(min=self.eps) - mean**2).clamp(min=self.var_floor)
+        return mean, var
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.double()
+        self.mean.mul_(self.beta).add_((1 - self.beta) * x.mean())
+        self.mean_sq.mul_(self.beta).add_((1 - self.beta) * (x**2).mean())
+        self.debias.mul_(self.beta).add_(1 - self.beta)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, var = self._stats()
+        return ((x.double() - mean) / var.sqrt()).to(x.dtype)
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, var = self._stats()
+        return (x.double() * var.sqrt() + mean).to(x.dtype)
+
+
+class _Identity(nn.Module):
+    def update(self, x):
+        pass
+
+    def normalize(self, x):
+        return x
+
+    def denormalize(self, x):
+        return x
+
+
+# --- rollout storage and GAE -------------------------------------------------------------------
+
+@dataclass
+class RolloutBuffer:
+    """One iteration of experience, ``[T, B, ...]`` tensors (B = E * N agent streams)."""
+
+    obs: torch.Tensor
+    state: torch.Tensor
+    mask: torch.Tensor  # [T, B, A] bool
+    starts: torch.Tensor  # [T, B] 1.0 where an episode starts at this step
+    h_actor: torch.Tensor  # [T, B, H] hidden before processing step t (already reset)
+    h_critic: torch.Tensor
+    actions: torch.Tensor  # [T, B] long
+    logp: torch.Tensor
+    values: torch.Tensor  # de-normalised
+    rewards: torch.Tensor
+    terminated: torch.Tensor  # [T, B] 1.0 where the episode terminated after step t
+    truncated: torch.Tensor
+    boot: torch.Tensor  # V(final state) where truncated
+    costs: torch.Tensor
+    cost_values: torch.Tensor
+    cost_boot: torch.Tensor
+    h_cost: torch.Tensor
+    t: int = 0
+
+    @classmethod
+    def allocate(cls, t: int, b: int, obs_dim: int, state_dim: int, actions: int, hidden: int, device) -> "RolloutBuffer":
+        z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
+        return cls(z(t, b, obs_dim), z(t, b, state_dim), z(t, b, actions, dtype=torch.bool), z(t, b),
+                   z(t, b, hidden), z(t, b, hidden), z(t, b, dtype=torch.long), z(t, b), z(t, b), z(t, b),
+                   z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b, hidden))
+
+    def add(self, **fields) -> None:
+        for k, v in fields.items():
+            getattr(self, k)[self.t] = v
+        self.t += 1
+
+
+def compute_gae(rewards, values, terminated, truncated, boot, last_value, gamma: float, lam: float):
+    """GAE over [T, B] tensors. Truncation bootstraps from V(final state); termination from 0.
+
+    ``last_value [B]`` is the value of the state after the rollout (for the unfinished episodes).
+    Returns ``(advantages, returns)``.
+    """
+    t_len = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    gae = torch.zeros_like(last_value)
+    for t in reversed(range(t_len)):
+        done = torch.clamp(terminated[t] + truncated[t], max=1.0)
+        nxt = last_value if t == t_len - 1 else values[t + 1]
+        nxt = torch.where(done > 0, truncated[t] * boot[t], nxt)  # 0 on termination, V(s_T) on truncation
+        delta = rewards[t] + gamma * nxt - values[t]
+        gae = delta + gamma * lam * (1.0 - done) * gae
+        adv[t] = gae
+    return adv, adv + values
+
+
+def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
+    a = x.abs()
+    return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
+
+
+# --- the algorithm ------------------------------------------------------------------------------
+
+@register_algorithm("mappo", MAPPOConfig)
+class MAPPO:
+    """Recurrent MAPPO with a shared GRU actor and a centralised GRU critic."""
+
+    uses_cost = False
+
+    def __init__(self, cfg: MAPPOConfig, obs_dim: int, state_dim: int, num_agents: int, num_actions: int = 5,
+                 device: str = "cpu", seed: int = 0):
+        self.cfg = cfg
+        self.device = torch.device(device)
+        self.num_agents = num_agents
+        self.num_actions = num_actions
+        self.obs_dim, self.state_dim = obs_dim, state_dim
+        torch.manual_seed(seed)
+        self.gen = torch.Generator(device="cpu").manual_seed(seed)
+        h = cfg.hidden
+        self.actor = RecurrentNet(obs_dim, h, num_actions, 0.01).to(self.device)
+        self.critic = RecurrentNet(state_dim, h, 1, 1.0).to(self.device)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+        self.value_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
+        if self.uses_cost:
+            self.cost_critic = RecurrentNet(state_dim, h, 1, 1.0).to(self.device)
+            self.cost_opt = torch.optim.Adam(self.cost_critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+            self.cost_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
+        self.h_actor = self.h_critic = self.h_cost = None
+
+    # --- what the method sees and optimises ---------------------------------------------------
+    def reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
+        """Weighted sum of the simulator's reward terms [E, N] (weights from the config)."""
+        total = 0.0
+        for name, w in self.cfg.weights().items():
+            if w:
+                total = total + w * terms[name]
+        return np.asarray(total, dtype=np.float32)
+
+    @staticmethod
+    def obs_dim_for(env_obs_dim: int, num_agents: int, energy_obs: bool) -> int:
+        return env_obs_dim if energy_obs else env_obs_dim - (1 + num_agents)
+
+    @staticmethod
+    def state_dim_for(env_state_dim: int, num_agents: int, energy_obs: bool) -> int:
+        return env_state_dim if energy_obs else env_state_dim - (1 + num_agents)
+
+    def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
+
+        Without ``energy_obs`` the battery fields (own battery and the fleet's N) are dropped:
+        observation columns 5 .. 5 + N, which are also the first ones of the state's own-observation part.
+        """
+        n = self.num_agents
+        if not self.cfg.energy_obs:
+            obs = np.concatenate([obs[..., :5], obs[..., 6 + n:]], axis=-1)
+            state = np.concatenate([state[..., :5], state[..., 6 + n:]], axis=-1)
+        b = obs.shape[0] * obs.shape[1]
+        return (torch.from_numpy(np.ascontiguousarray(obs.reshape(b, -1), dtype=np.float32)).to(self.device),
+                torch.from_numpy(np.ascontiguousarray(state.reshape(b, -1), dtype=np.float32)).to(self.device))
+
+    def policy_mask(self, action_mask: np.ndarray) -> torch.Tensor | None:
+        if not self.cfg.use_mask:
+            return None
+        return torch.from_numpy(action_mask.reshape(-1, self.num_actions)).to(self.device)
+
+    # --- acting ------------------------------------------------------------------------------
+    def reset_hidden(self, b: int) -> None:
+        z = lambda: torch.zeros(b, self.cfg.hidden, device=self.device)  # noqa: E731
+        self.h_actor, self.h_critic = z(), z()
+        self.h_cost = z() if self.uses_cost else None
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, state: torch.Tensor, mask: torch.Tensor | None, starts: torch.Tensor,
+            deterministic: bool = False) -> dict:
+        """One step for all B streams. ``starts [B]`` resets the hidden states first."""
+        keep = (1.0 - starts).unsqueeze(-1)
+        self.h_actor = self.h_actor * keep
+        self.h_critic = self.h_critic * keep
+        out = {"h_actor": self.h_actor, "h_critic": self.h_critic}
+        logits, self.h_actor = self.actor.step(obs, self.h_actor)
+        logp_all, p = masked_categorical(logits, mask)
+        if deterministic:
+            a = torch.argmax(logp_all, dim=-1)
+        else:
+            a = torch.multinomial(p.cpu(), 1, generator=self.gen)[:, 0].to(self.device)
+        out["actions"] = a
+        out["logp"] = logp_all.gather(-1, a[:, None])[:, 0]
+        if not deterministic:
+            v, self.h_critic = self.critic.step(state, self.h_critic)
+            out["values"] = self.value_norm.denormalize(v[:, 0])
+            if self.uses_cost:
+                self.h_cost = self.h_cost * keep
+                out["h_cost"] = self.h_cost
+                c, self.h_cost = self.cost_critic.step(state, self.h_cost)
+                out["cost_values"] = self.cost_norm.denormalize(c[:, 0])
+        return out
+
+    @torch.no_grad()
+    def values_of(self, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """V (and V_c) of ``state`` with the current hidden states, without advancing them."""
+        v, _ = self.critic.step(state, self.h_critic)
+        c = None
+        if self.uses_cost:
+            cv, _ = self.cost_critic.step(state, self.h_cost)
+            c = self.cost_norm.denormalize(cv[:, 0])
+        return self.value_norm.denormalize(v[:, 0]), c
+
+    # --- hooks for variants --------------------------------------------------------------------
+    def policy_advantage(self, adv_r: torch.Tensor, adv_c: torch.Tensor | None) -> torch.Tensor:
+        return adv_r
+
+    def after_rollout(self, episode_costs: list[float]) -> dict:
+        return {}
+
+    # --- the update ----------------------------------------------------------------------------
+    def _chunks(self, x: torch.Tensor) -> torch.Tensor:
+        """[T, B, ...] -> [C, L, ...] with chunks of one stream's consecutive steps."""
+        t, b, rest = x.shape[0], x.shape[1], x.shape[2:]
+        l = self.cfg.chunk_length
+        return x.transpose(0, 1).reshape(b * (t // l), l, *rest)
+
+    def _value_loss(self, net, norm, h0, state, starts, old_values, returns) -> torch.Tensor:
+        cfg = self.cfg
+        v = net.sequence(state, h0, starts)[..., 0]
+        old_n = norm.normalize(old_values)
+        ret_n = norm.normalize(returns)
+        v_clip = old_n + (v - old_n).clamp(-cfg.value_clip, cfg.value_clip)
+        return torch.max(_huber(v - ret_n, cfg.huber_delta), _huber(v_clip - ret_n, cfg.huber_delta)).mean()
+
+    def update(self, buf: RolloutBuffer, last_value: torch.Tensor, last_cost_value: torch.Tensor | None) -> dict:
+        cfg = self.cfg
+        adv_r, ret = compute_gae(buf.rewards, buf.values, buf.terminated, buf.truncated, buf.boot, last_value,
+                                 cfg.gamma, cfg.gae_lambda)
+        self.value_norm.update(ret)
+        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_c = ret_c = None
+        if self.uses_cost:
+            adv_c, ret_c = compute_gae(buf.costs, buf.cost_values, buf.terminated, buf.truncated, buf.cost_boot,
+                                       last_cost_value, cfg.gamma, cfg.gae_lambda)
+            self.cost_norm.update(ret_c)
+            adv_c = (adv_c - adv_c.mean()) / (adv_c.std() + 1e-8)
+        adv = self.policy_advantage(adv_r, adv_c)
+
+        ch = self._chunks
+        obs, state, mask, starts = ch(buf.obs), ch(buf.state), ch(buf.mask), ch(buf.starts)
+        actions, old_logp, old_v, rets, advs = ch(buf.actions), ch(buf.logp), ch(buf.values), ch(ret), ch(adv)
+        h_a, h_c = ch(buf.h_actor)[:, 0], ch(buf.h_critic)[:, 0]
+        if self.uses_cost:
+            old_cv, rets_c, h_k = ch(buf.cost_values), ch(ret_c), ch(buf.h_cost)[:, 0]
+        n_chunks = obs.shape[0]
+        per = n_chunks // cfg.num_minibatches
+        stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0,
+                 "first_minibatch_max_logp_diff": None}
+        if self.uses_cost:
+            stats["cost_value_loss"] = 0.0
+        n_steps = 0
+        for epoch in range(cfg.ppo_epochs):
+            perm = torch.randperm(n_chunks, generator=self.gen).to(self.device)
+            for k in range(cfg.num_minibatches):
+                idx = perm[k * per:(k + 1) * per]
+                logits = self.actor.sequence(obs[idx], h_a[idx], starts[idx])
+                logp_all, p = masked_categorical(logits, mask[idx] if cfg.use_mask else None)
+                logp = logp_all.gather(-1, actions[idx].unsqueeze(-1))[..., 0]
+                if epoch == 0 and k == 0:
+                    stats["first_minibatch_max_logp_diff"] = float((logp.detach() - old_logp[idx]).abs().max())
+                ratio = torch.exp(logp - old_logp[idx])
+                a = advs[idx]
+                surr = torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
+                ent = entropy_of(logp_all, p).mean()
+                policy_loss = -surr.mean() - cfg.entropy_coef * ent
+                self.actor_opt.zero_grad()
+                policy_loss.backward()
+                nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
+                self.actor_opt.step()
+
+                value_loss = self._value_loss(self.critic, self.value_norm, h_c[idx], state[idx], starts[idx],
+                                              old_v[idx], rets[idx])
+                self.critic_opt.zero_grad()
+                (cfg.value_coef * value_loss).backward()
+                nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                self.critic_opt.step()
+                if self.uses_cost:
+                    cost_loss = self._value_loss(self.cost_critic, self.cost_norm, h_k[idx], state[idx], starts[idx],
+                                                 old_cv[idx], rets_c[idx])
+                    self.cost_opt.zero_grad()
+                    (cfg.value_coef * cost_loss).backward()
+                    nn.utils.clip_grad_norm_(self.cost_critic.parameters(), cfg.max_grad_norm)
+                    self.cost_opt.step()
+                    stats["cost_value_loss"] += float(cost_loss.detach())
+                with torch.no_grad():
+                    stats["policy_loss"] += float(policy_loss)
+                    stats["value_loss"] += float(value_loss)
+                    stats["entropy"] += float(ent)
+                    stats["approx_kl"] += float((old_logp[idx] - logp).mean())
+                    stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                n_steps += 1
+        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "cost_value_loss"):
+            if k in stats:
+                stats[k] /= n_steps
+        return stats
+
+    # --- checkpointing -------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        sd = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+              "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
+              "value_norm": self.value_norm.state_dict(), "gen": self.gen.get_state(),
+              "torch_rng": torch.get_rng_state(), "h_actor": self.h_actor, "h_critic": self.h_critic}
+        if self.uses_cost:
+            sd.update(cost_critic=self.cost_critic.state_dict(), cost_opt=self.cost_opt.state_dict(),
+                      cost_norm=self.cost_norm.state_dict(), h_cost=self.h_cost)
+        return sd
+
+    def load_state_dict(self, sd: dict) -> None:
+        self.actor.load_state_dict(sd["actor"])
+        self.critic.load_state_dict(sd["critic"])
+        self.actor_opt.load_state_dict(sd["actor_opt"])
+        self.critic_opt.load_state_dict(sd["critic_opt"])
+        self.value_norm.load_state_dict(sd["value_norm"])
+        self.gen.set_state(sd["gen"])
+        torch.set_rng_state(sd["torch_rng"])
+        self.h_actor, self.h_critic = sd["h_actor"], sd["h_critic"]
+        if self.uses_cost:
+            self.cost_critic.load_state_dict(sd["cost_critic"])
+            self.cost_opt.load_state_dict(sd["cost_opt"])
+            self.cost_norm.load_state_dict(sd["cost_norm"])
+            self.h_cost = sd["h_cost"]

@@ -1,0 +1,68 @@
+"""EA-MAPPO, SEA-MAPPO and the Lagrangian baselines as small overrides of :class:`MAPPO`."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import EAMAPPOConfig, MAPPOLagConfig, MAPPOPIDLagConfig, SEAMAPPOConfig
+from .core import MAPPO
+from .lagrange import Lagrange, PIDLagrange
+from .registry import register_algorithm
+
+__all__ = ["EAMAPPO", "SEAMAPPO", "MAPPOLag", "MAPPOPIDLag"]
+
+
+@register_algorithm("ea-mappo", EAMAPPOConfig)
+class EAMAPPO(MAPPO):
+    """Energy-aware MAPPO: only the config differs (battery observation, energy and balance terms)."""
+
+
+@register_algorithm("sea-mappo", SEAMAPPOConfig)
+class SEAMAPPO(EAMAPPO):
+    """Safe energy-aware MAPPO: config only (safety terms, masked softmax, the simulator's mask)."""
+
+
+@register_algorithm("mappo-lag", MAPPOLagConfig)
+class MAPPOLag(EAMAPPO):
+    """EA-MAPPO's reward with depletion cost handled by a Lagrange multiplier (OmniSafe's hook)."""
+
+    uses_cost = True
+
+    def __init__(self, cfg, *args, **kwargs):
+        super().__init__(cfg, *args, **kwargs)
+        self.multiplier = self.make_multiplier(cfg)
+        self._last_jc = None
+
+    def make_multiplier(self, cfg):
+        return Lagrange(cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr, cfg.lambda_upper)
+
+    def policy_advantage(self, adv_r, adv_c):
+        lam = self.multiplier.value
+        return (adv_r - lam * adv_c) / (1.0 + lam)
+
+    def after_rollout(self, episode_costs: list[float]) -> dict:
+        """Once per iteration: update lambda from the mean cost of the episodes that finished."""
+        if episode_costs:
+            self._last_jc = float(np.mean(episode_costs))
+            self.multiplier.update(self._last_jc)
+        return {"lambda": self.multiplier.value, "episode_cost_for_lambda": self._last_jc}
+
+    def state_dict(self) -> dict:
+        sd = super().state_dict()
+        sd["multiplier"] = self.multiplier.state_dict()
+        sd["last_jc"] = self._last_jc
+        return sd
+
+    def load_state_dict(self, sd: dict) -> None:
+        super().load_state_dict(sd)
+        self.multiplier.load_state_dict(sd["multiplier"])
+        self._last_jc = sd["last_jc"]
+
+
+@register_algorithm("mappo-pidlag", MAPPOPIDLagConfig)
+class MAPPOPIDLag(MAPPOLag):
+    """The same with a PID-controlled multiplier (Stooke et al. 2020)."""
+
+    def make_multiplier(self, cfg):
+        return PIDLagrange(cfg.cost_limit, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_delay, cfg.pid_ema,
+                           cfg.lambda_upper, cfg.lambda_init)

@@ -1,0 +1,97 @@
+"""Loading a trained policy from a run directory: ``fleetbench eval`` and ``fleetbench render``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import scenarios
+from algorithms import algorithm_config
+from scenarios.registry import ConfigError
+
+from .io import atomic_write, atomic_write_text
+from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_policy, load_run
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu", num_envs: int | None = None):
+    """(spec, algo) restored from the newest checkpoint of ``run_dir``."""
+    meta, ckpt = load_run(run_dir)
+    spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **meta["algo_config"]),
+                   meta["env_overrides"], TrainerConfig(**meta["trainer_config"]))
+    env, algo = build(spec, device)
+    ck = _load_checkpoint(ckpt, spec, env.num_agents)
+    algo.load_state_dict(ck["algo"])
+    return spec, algo, ck
+
+
+def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu") -> dict:
+    spec, algo, ck = load_policy(run_dir, device)
+    env = scenarios.make(spec.scenario, num_envs=episodes, seed=seed, **spec.env_overrides)
+    weights = spec.algo_cfg.weights()
+    res = evaluate_policy(algo, env, list(env.env_seeds),
+                          lambda t: sum(w * t[k] for k, w in weights.items() if w))
+    out = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario, "checkpoint_update": ck["counters"]["update"],
+           "env_steps": ck["counters"]["env_steps"], "episodes": episodes, "seed": seed, **res}
+    atomic_write_text(Path(run_dir) / "eval.json", json.dumps(out, indent=2, default=float) + "\n")
+    return out
+
+
+def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> str:
+    """One greedy episode: trajectories (left) and battery levels (right), as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle, Rectangle
+
+    spec, algo, ck = load_policy(run_dir)
+    env = scenarios.make(spec.scenario, num_envs=1, seed=seed, **spec.env_overrides)
+    n = env.num_agents
+    algo.reset_hidden(n)
+    r = env.reset()
+    goals = env.goals[0].copy()
+    traj, bats = [env.poses[0, :, :2].copy()], [env.battery[0].copy()]
+    starts = torch.ones(n)
+    while True:
+        obs, state = algo.view(r.obs, r.state)
+        a = algo.act(obs, state, algo.policy_mask(r.action_mask), starts, deterministic=True)["actions"]
+        starts = torch.zeros(n)
+        r = env.step(a.numpy().reshape(1, n))
+        if r.info["done"][0]:
+            traj.append(r.info["final_poses"][0, :, :2])
+            bats.append(r.info["final_battery"][0])
+            ep = {k: float(v[0]) for k, v in r.info["episode"].items() if k != "done"}
+            break
+        traj.append(env.poses[0, :, :2].copy())
+        bats.append(env.battery[0].copy())
+    traj, bats = np.array(traj), np.array(bats)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
+    ax.add_patch(Rectangle((-1.6, -1.0), 3.2, 2.0, fill=False, lw=2))
+    colors = plt.cm.tab10(np.arange(n) % 10)
+    for i in range(n):
+        ax.plot(traj[:, i, 0], traj[:, i, 1], "-", color=colors[i])
+        ax.plot(*traj[0, i], "o", color=colors[i], mfc="white", mew=2)
+        ax.plot(*traj[-1, i], "o", color=colors[i])
+        ax.add_patch(Circle(goals[i], 0.1, fill=False, ls="--", color=colors[i]))
+        bx.plot(bats[:, i], color=colors[i], label=f"robot {i}")
+    ax.set_aspect("equal")
+    ax.set_xlim(-1.7, 1.7)
+    ax.set_ylim(-1.1, 1.1)
+    ax.set_title(f"{spec.algo} on {spec.scenario} after {ck['counters']['env_steps']:,} steps (seed {seed})\n"
+                 f"goal completion {ep['goal_completion']:.0%}, depletion {ep['depletion_rate']:.0%}, "
+                 f"{int(ep['collisions'])} collisions", fontsize=10)
+    cfg = env.config
+    bx.axhline(cfg.b_crit, color="red", ls="--", lw=1, label="b_crit")
+    bx.set_xlabel("RL step")
+    bx.set_ylabel("battery")
+    bx.set_ylim(0, 1.02)
+    bx.set_title("battery per robot")
+    bx.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path = Path(out) if out else Path(run_dir) / f"render_seed{seed}.png"
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+    return str(path)

@@ -1,0 +1,254 @@
+"""Algorithms and trainer: every plugin trains, GAE, log-prob consistency, masks, multipliers,
+determinism, exact resume (also after a kill during a checkpoint write), bad input."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import scenarios
+from algorithms import (Lagrange, PIDLagrange, algorithm_config, algorithm_entry, algorithm_names, compute_gae,
+                        masked_categorical)
+from bench.trainer import resolve, train
+from scenarios import ConfigError
+
+TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
+        "train.torch_threads": "1"}
+TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update"}
+
+
+def _rows(run: Path) -> list[dict]:
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING} for line in open(run / "metrics.jsonl")]
+
+
+def _train(tmp_path, algo="sea-mappo", scenario="navigation-n4", seed=0, steps=40, name="run", stop_after=None, **extra):
+    spec = resolve(algo, scenario, seed, {**TINY, **extra})
+    out = tmp_path / name
+    return train(spec, steps, out, progress=False, echo=lambda s: None, stop_after=stop_after), out
+
+
+EXPECTED = {"mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"}
+
+
+def test_registry_has_the_five_algorithms():
+    assert EXPECTED <= set(algorithm_names())
+
+
+@pytest.mark.parametrize("algo", sorted(EXPECTED))
+@pytest.mark.parametrize("scenario", ["navigation-n4", "navigation-n7", "navigation-n14"])
+def test_every_algorithm_trains_two_iterations_on_every_scenario(tmp_path, algo, scenario):
+    summary, run = _train(tmp_path, algo, scenario, steps=40)
+    rows = _rows(run)
+    updates = [r for r in rows if r["kind"] == "update"]
+    assert len(updates) == 2 and summary["env_steps"] == 40
+    assert all(np.isfinite(r["policy_loss"]) and np.isfinite(r["value_loss"]) for r in updates)
+    assert any(r["kind"] == "eval" for r in rows) and (run / "DONE").exists()
+    if algo.startswith("mappo-") and algo != "mappo":
+        assert all(r["lambda"] is not None and r["lambda"] >= 0 for r in updates)
+
+
+def test_gae_matches_a_hand_computation():
+    g, lam = 0.9, 0.8
+    # one stream, 4 steps: episode terminates after step 1, a new one is truncated after step 3
+    r = torch.tensor([[1.0], [2.0], [3.0], [4.0]])
+    v = torch.tensor([[0.5], [0.6], [0.7], [0.8]])
+    term = torch.tensor([[0.0], [1.0], [0.0], [0.0]])
+    trunc = torch.tensor([[0.0], [0.0], [0.0], [1.0]])
+    boot = torch.tensor([[0.0], [0.0], [0.0], [2.0]])
+    last = torch.tensor([9.0])  # ignored: the last step is a truncation
+    adv, ret = compute_gae(r, v, term, trunc, boot, last, g, lam)
+    d3 = 4.0 + g * 2.0 - 0.8  # truncated: bootstrap V(s_T) = 2
+    d2 = 3.0 + g * 0.8 - 0.7
+    d1 = 2.0 + 0.0 - 0.6  # terminated: no bootstrap
+    d0 = 1.0 + g * 0.6 - 0.5
+    a3, a2 = d3, d2 + g * lam * d3
+    a1 = d1  # the episode ended: nothing flows back across it
+    a0 = d0 + g * lam * a1
+    np.testing.assert_allclose(adv[:, 0].numpy(), [a0, a1, a2, a3], rtol=1e-6)
+    np.testing.assert_allclose(ret.numpy(), (adv + v).numpy())
+    # an unfinished episode bootstraps from the value after the rollout
+    adv2, _ = compute_gae(r[:1], v[:1], term[:1] * 0, trunc[:1] * 0, boot[:1], torch.tensor([3.0]), g, lam)
+    np.testing.assert_allclose(adv2[0, 0].item(), 1.0 + g * 3.0 - 0.5, rtol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ["mappo", "sea-mappo", "mappo-lag"])
+def test_first_minibatch_logprobs_equal_the_stored_ones(tmp_path, algo):
+    _, run = _train(tmp_path, algo, "navigation-n7", steps=60)
+    diffs = [r["first_minibatch_max_logp_diff"] for r in _rows(run) if r["kind"] == "update"]
+    assert max(diffs) < 1e-5, diffs
+
+
+def test_masked_actions_are_never_sampled_nor_given_probability():
+    torch.manual_seed(0)
+    logits = torch.randn(2000, 5) * 3
+    mask = torch.rand(2000, 5) > 0.5
+    mask[:, 0] = True
+    logp, p = masked_categorical(logits, mask)
+    assert (p[~mask] == 0).all() and torch.allclose(p.sum(-1), torch.ones(2000))
+    samples = torch.multinomial(p, 50, replacement=True)
+    assert mask.gather(1, samples).all()
+    bad = mask.clone()
+    bad[7] = False
+    with pytest.raises(ValueError, match="no valid action"):
+        masked_categorical(logits, bad)
+    # and the gradient through a masked softmax with entropy stays finite
+    lg = logits.clone().requires_grad_(True)
+    lp, pp = masked_categorical(lg, mask)
+    (-(pp * lp).sum(-1).mean()).backward()
+    assert torch.isfinite(lg.grad).all()
+
+
+def test_sea_mappo_acts_only_within_the_simulator_mask(tmp_path):
+    spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "env.mask": "threshold"})
+    from bench.trainer import build
+
+    env, algo = build(spec, "cpu")
+    r = env.reset()
+    env.battery[:, :2] = 0.152  # below b_mask: only null allowed for these robots
+    r = env.current()
+    algo.reset_hidden(env.num_envs * env.num_agents)
+    for _ in range(20):
+        obs, state = algo.view(r.obs, r.state)
+        out = algo.act(obs, state, algo.policy_mask(r.action_mask), torch.zeros(8))
+        a = out["actions"].numpy().reshape(2, 4)
+        assert r.action_mask[np.arange(2)[:, None], np.arange(4)[None], a].all()
+        r = env.step(a)
+        assert r.info["mask_overrides"].sum() == 0
+
+
+def test_lagrange_multiplier_rises_above_the_limit_and_falls_below():
+    for mult in (Lagrange(cost_limit=1.0, lambda_init=0.5, lambda_lr=0.05, upper=10.0),
+                 PIDLagrange(cost_limit=1.0, kp=0.1, ki=0.05, kd=0.01, delay=3, ema=0.5, upper=10.0, lambda_init=0.5)):
+        values = [mult.value]
+        for _ in range(20):
+            values.append(mult.update(3.0))  # cost above the limit
+        assert values[-1] > values[0] and all(v >= 0 for v in values)
+        high = values[-1]
+        for _ in range(200):
+            v = mult.update(0.0)  # below the limit
+            assert v >= 0.0
+        assert v < high and v >= 0.0
+        state = mult.state_dict()
+        clone = type(mult)(**{"cost_limit": 1.0, "lambda_init": 0.0, "lambda_lr": 0.05, "upper": 10.0}) \
+            if isinstance(mult, Lagrange) else PIDLagrange(1.0, 0.1, 0.05, 0.01, 3, 0.5, 10.0)
+        clone.load_state_dict(state)
+        assert clone.value == mult.value and clone.update(2.0) == mult.update(2.0)
+
+
+def test_same_seed_same_metrics_other_seed_differs(tmp_path):
+    _, a = _train(tmp_path, seed=3, name="a")
+    _, b = _train(tmp_path, seed=3, name="b")
+    _, c = _train(tmp_path, seed=4, name="c")
+    assert _rows(a) == _rows(b)
+    assert _rows(a) != _rows(c)
+
+
+def test_resume_matches_an_uninterrupted_run_exactly(tmp_path):
+    _, full = _train(tmp_path, "mappo-lag", steps=80, name="full", **{"train.checkpoint_every": "3"})
+    s1, part = _train(tmp_path, "mappo-lag", steps=80, name="part", stop_after=2, **{"train.checkpoint_every": "3"})
+    assert s1["paused"] and not (part / "DONE").exists()
+    summary, part = _train(tmp_path, "mappo-lag", steps=80, name="part", **{"train.checkpoint_every": "3"})
+    assert summary["resumed"] and (part / "DONE").exists()
+    assert _rows(part) == _rows(full)
+    # a finished run given a larger budget continues (and says so)
+    summary, part = _train(tmp_path, "mappo-lag", steps=120, name="part", **{"train.checkpoint_every": "3"})
+    assert summary["resumed"] and summary["env_steps"] == 120
+
+
+def _cli(args, env=None):
+    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, cwd=Path(__file__).parents[1])
+
+
+def _cli_train(out, steps, env=None, extra=()):
+    sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    return _cli(["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", str(steps), "--out", str(out),
+                 "--quiet", *sets, *extra], env)
+
+
+def test_kill_during_a_checkpoint_write_then_resume_is_exact(tmp_path):
+    ref = tmp_path / "ref"
+    assert _cli_train(ref, 100).returncode == 0
+    run = tmp_path / "killed"
+    p = _cli_train(run, 100, env={"FLEETBENCH_CRASH_DURING_CHECKPOINT": "3"})
+    assert p.returncode == 17  # died half-way through writing checkpoint 3
+    assert [c.name for c in (run / "checkpoints").glob("ckpt_*.pt")] == ["ckpt_0000002.pt"]
+    p = _cli_train(run, 100)
+    assert p.returncode == 0 and "resumed at update 2" in p.stderr
+    assert _rows(run) == _rows(ref)
+
+
+def test_bad_input_is_one_line_exit_2_and_nothing_overwritten(tmp_path):
+    run = tmp_path / "r"
+    assert _cli_train(run, 20).returncode == 0
+    before = (run / "metrics.jsonl").read_bytes()
+    cases = [
+        (["train", "--algo", "ppo-magic", "--scenario", "navigation-n4", "--steps", "10"], "algo: unknown name"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n99", "--steps", "10"], "scenario: unknown name"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "lr=-1"], "lr: must be > 0"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "colour=red"], "unknown config key"),
+        (["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "env.b_mask=0.1"], "b_mask"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "num_minibatches=7"],
+         "num_minibatches"),
+        (["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "env.mask=off"], "env.mask"),
+    ]
+    for args, needle in cases:
+        p = _cli(args + ["--out", str(tmp_path / "x")])
+        assert p.returncode == 2, (args, p.stderr)
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and needle in lines[0], (args, p.stderr)
+    # a checkpoint from another fleet size
+    other = tmp_path / "n7"
+    sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    assert _cli(["train", "--algo", "sea-mappo", "--scenario", "navigation-n7", "--steps", "20", "--out", str(other),
+                 "--quiet", *sets]).returncode == 0
+    ck7 = next((other / "checkpoints").glob("ckpt_*.pt"))
+    ck4 = next((run / "checkpoints").glob("ckpt_*.pt"))
+    ck4_bytes = ck4.read_bytes()
+    ck4.write_bytes(ck7.read_bytes())
+    p = _cli_train(run, 40)
+    assert p.returncode == 2 and "navigation-n7" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    # a corrupted checkpoint
+    ck4.write_bytes(b"garbage")
+    p = _cli_train(run, 40)
+    assert p.returncode == 2 and "corrupted" in p.stderr
+    assert ck4.read_bytes() == b"garbage" and (run / "metrics.jsonl").read_bytes() == before  # nothing touched
+    ck4.write_bytes(ck4_bytes)
+    # another config in the same directory
+    p = _cli_train(run, 40, extra=("--set", "lr=0.001"))
+    assert p.returncode == 2 and "another config" in p.stderr
+
+
+def test_third_party_plugin_registers_through_an_entry_point(tmp_path):
+    pkg = tmp_path / "site"
+    (pkg / "my_plugin").mkdir(parents=True)
+    (pkg / "my_plugin" / "__init__.py").write_text(textwrap.dedent('''
+        from dataclasses import dataclass
+        from algorithms import MAPPO, MAPPOConfig, register_algorithm
+
+        @dataclass(frozen=True)
+        class GreedyConfig(MAPPOConfig):
+            entropy_coef: float = 0.0
+
+        @register_algorithm("greedy-mappo", GreedyConfig)
+        class GreedyMAPPO(MAPPO):
+            pass
+    '''))
+    dist = pkg / "my_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[fleetbench.algorithms]\ngreedy-mappo = my_plugin\n")
+    code = ("import algorithms; print(algorithms.algorithm_names()); "
+            "print(algorithms.algorithm_config('greedy-mappo').entropy_coef)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env={**os.environ, "PYTHONPATH": f"{pkg}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"},
+                       cwd=Path(__file__).parents[1])
+    assert p.returncode == 0, p.stderr
+    assert "greedy-mappo" in p.stdout and "0.0" in p.stdout.splitlines()[-1]
