@@ -72,6 +72,20 @@ def _cmd_render(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from .export import export_policy
+
+    print(json.dumps(export_policy(args.run, args.out, args.scenario), indent=2))
+    return 0
+
+
+def _cmd_testbed(args) -> int:
+    from .export import testbed_run
+
+    print(json.dumps(testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes)))
+    return 0
+
+
 def _cmd_list(args) -> int:
     import scenarios
     from algorithms import algorithm_config, algorithm_names
@@ -172,6 +186,20 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--out", default=None)
     rd.add_argument("--seed", type=int, default=0)
     rd.set_defaults(func=_cmd_render)
+
+    ex = sub.add_parser("export", help="a trained policy as a Robotarium testbed submission (main.py + policy.npz)")
+    ex.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--scenario", default=None, help="refuse the export if the run's fleet size differs")
+    ex.set_defaults(func=_cmd_export)
+
+    tb = sub.add_parser("testbed", help="run an export's unchanged main.py on fleetbench's simulator")
+    tbsub = tb.add_subparsers(dest="what", required=True)
+    tbr = tbsub.add_parser("run")
+    tbr.add_argument("export_dir")
+    tbr.add_argument("--seed", type=int, default=0)
+    tbr.add_argument("--episodes", type=int, default=1)
+    tbr.set_defaults(func=_cmd_testbed)
 
     ls = sub.add_parser("list", help="registered scenarios (and algorithms) with their config fields")
     ls.set_defaults(func=_cmd_list)

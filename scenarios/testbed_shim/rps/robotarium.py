@@ -1,0 +1,1 @@
+from scenarios.robotarium import Robotarium  # noqa: F401

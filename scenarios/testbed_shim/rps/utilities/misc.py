@@ -1,0 +1,1 @@
+from scenarios.robotarium import at_pose, at_position, generate_initial_conditions  # noqa: F401

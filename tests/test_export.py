@@ -1,0 +1,139 @@
+"""Deploy path: the exported testbed script, its numpy actor and predictor, the local runner."""
+
+import ast
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import scenarios
+from bench.export import SHIM, TEMPLATE, export_policy
+from bench.export import testbed_run as run_testbed
+from bench.policy_io import load_policy
+from bench.trainer import resolve, train
+from scenarios import ConfigError
+
+TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.torch_threads": "1"}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "sea"
+    train(resolve("sea-mappo", "navigation-n4", 0, TINY), 40, out, progress=False, echo=lambda s: None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def template():
+    sys.path.insert(0, str(SHIM))
+    try:
+        spec = importlib.util.spec_from_file_location("fleetbench_export_main", TEMPLATE)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path.remove(str(SHIM))
+    return mod
+
+
+ALLOWED = {"numpy", "json", "os", "math", "sys", "rps.robotarium", "rps.utilities.barrier_certificates",
+           "rps.utilities.controllers", "rps.utilities.transformations", "rps.utilities.misc"}
+
+
+def test_main_py_imports_only_numpy_stdlib_and_rps():
+    tree = ast.parse(TEMPLATE.read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            names.add(node.module)
+    assert names <= ALLOWED, names - ALLOWED
+    assert not any(n.startswith(("torch", "scenarios", "algorithms", "bench")) for n in names)
+
+
+def test_numpy_actor_matches_torch_over_whole_episodes(tiny_run, tmp_path, template):
+    spec, algo, _ = load_policy(tiny_run)
+    export_policy(str(tiny_run), tmp_path / "exp")
+    _, w = template.load_policy(tmp_path / "exp" / "policy.npz")
+    actor = template.Actor(w)
+    env = scenarios.make(spec.scenario, num_envs=1, seed=3, **spec.env_overrides)
+    n = env.num_agents
+    rng = np.random.default_rng(0)
+    for episode in range(2):
+        r = env.reset()
+        algo.reset_hidden(n)
+        h = np.zeros((n, actor.hidden))
+        starts = torch.ones(n)
+        for t in range(60):
+            obs, state = algo.view(r.obs, r.state)
+            with torch.no_grad():
+                logits_t, algo.h_actor = algo.actor.step(obs, algo.h_actor * (1 - starts)[:, None])
+            mask = r.action_mask[0]
+            p_torch = torch.softmax(logits_t.masked_fill(~torch.from_numpy(mask), -1e9), -1).double().numpy()
+            logits_n, h = actor.step(obs.double().numpy(), h)
+            p_np = template.masked_probs(logits_n, mask)
+            np.testing.assert_allclose(p_np, p_torch, atol=1e-5)
+            starts = torch.zeros(n)
+            r = env.step(rng.integers(0, 5, size=(1, n)))
+            if r.info["done"][0]:
+                break
+
+
+def test_numpy_predictor_in_the_script_matches_torch(tmp_path, tiny_run, template):
+    from scenarios.energy import features_from_telemetry, generate_telemetry, load_predictor
+
+    export_policy(str(tiny_run), tmp_path / "exp")
+    cfg, w = template.load_policy(tmp_path / "exp" / "policy.npz")
+    pred = template.Predictor(w, cfg["p_max"])
+    x, _ = features_from_telemetry(generate_telemetry(robots=2, samples_per_trial=200, seed=9))
+    with torch.no_grad():
+        ref = load_predictor()(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(pred(x), np.clip(ref, 0, cfg["p_max"]), rtol=1e-6, atol=1e-6)
+
+
+def test_script_mask_matches_the_simulator(tmp_path, tiny_run, template):
+    export_policy(str(tiny_run), tmp_path / "exp")
+    cfg, w = template.load_policy(tmp_path / "exp" / "policy.npz")
+    pred = template.Predictor(w, cfg["p_max"])
+    env = scenarios.make("navigation-n4", num_envs=1, seed=0, mask="paper")
+    env.reset()
+    env.battery[0] = [0.1505, 0.1530, 0.1600, 0.9]  # near b_crit: the predictive part decides
+    sim_mask = env.action_mask()[0]
+    bat = template.Battery(cfg, pred, 4)
+    bat.level[:] = env.battery[0]
+    clf = __import__("scenarios.robotarium", fromlist=["x"]).create_clf_unicycle_position_controller()
+    script_mask = bat.mask(env.poses[0].T, 0, np.zeros(4, bool), clf)
+    assert (script_mask == sim_mask).all()
+    assert not sim_mask[:2, 1:].any() and sim_mask[3].all()
+
+
+def test_testbed_run_completes_an_episode_safely(tiny_run, tmp_path):
+    export_policy(str(tiny_run), tmp_path / "exp")
+    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["main.py", "policy.npz"]
+    res = run_testbed(tmp_path / "exp", seed=1, episodes=1)
+    assert res["episodes"] == 1 and res["robots"] == 4
+    assert res["collisions"] == 0 and res["boundary_violations"] == 0
+    assert 0.0 <= res["goal_completion"] <= 1.0 and len(res["final_batteries"][0]) == 4
+
+
+def test_bad_input(tiny_run, tmp_path):
+    with pytest.raises(ConfigError, match="navigation-n4"):
+        export_policy(str(tiny_run), tmp_path / "e7", scenario="navigation-n7")
+    export_policy(str(tiny_run), tmp_path / "e")
+    (tmp_path / "e" / "policy.npz").write_bytes(b"broken")
+    with pytest.raises(ConfigError, match="corrupted"):
+        run_testbed(tmp_path / "e")
+    (tmp_path / "e" / "policy.npz").unlink()
+    with pytest.raises(ConfigError, match="policy.npz"):
+        run_testbed(tmp_path / "e")
+    empty = tmp_path / "unfinished"
+    (empty / "checkpoints").mkdir(parents=True)
+    (empty / "config.json").write_text(json.dumps({"algo": "sea-mappo"}))
+    with pytest.raises(ConfigError, match="no finished checkpoint"):
+        export_policy(str(empty), tmp_path / "x")
+    with pytest.raises(ConfigError, match="not a fleetbench run"):
+        export_policy(str(tmp_path / "nothing"), tmp_path / "x")
