@@ -86,6 +86,21 @@ def _cmd_testbed(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from .reproduce import dumps, reproduce
+
+    print(dumps(reproduce(args.profile, args.runs, args.out, backend=args.backend, workers=args.workers,
+                          echo=lambda s: print(s, file=sys.stderr))))
+    return 0
+
+
+def _cmd_figures(args) -> int:
+    from analysis import regenerate
+
+    print(json.dumps(regenerate(args.runs, args.out), indent=2))
+    return 0
+
+
 def _cmd_list(args) -> int:
     import scenarios
     from algorithms import algorithm_config, algorithm_names
@@ -200,6 +215,19 @@ def build_parser() -> argparse.ArgumentParser:
     tbr.add_argument("--seed", type=int, default=0)
     tbr.add_argument("--episodes", type=int, default=1)
     tbr.set_defaults(func=_cmd_testbed)
+
+    rp = sub.add_parser("reproduce", help="run a profile's matrix and regenerate every table, figure and REPORT.md")
+    rp.add_argument("--profile", default="quick", help="smoke | quick | paper")
+    rp.add_argument("--runs", default=None, help="run directories (default runs/PROFILE)")
+    rp.add_argument("--out", default="paper_figures")
+    rp.add_argument("--backend", default="process", choices=["process", "ray"])
+    rp.add_argument("--workers", type=int, default=None)
+    rp.set_defaults(func=_cmd_reproduce)
+
+    fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
+    fg.add_argument("--runs", required=True)
+    fg.add_argument("--out", default="paper_figures")
+    fg.set_defaults(func=_cmd_figures)
 
     ls = sub.add_parser("list", help="registered scenarios (and algorithms) with their config fields")
     ls.set_defaults(func=_cmd_list)

@@ -127,9 +127,13 @@ def evaluate_policy(algo, env, seeds: list[int], weights_fn) -> dict:
     finished = np.zeros(e, dtype=bool)
     ret = np.zeros(e)
     metrics: dict[str, np.ndarray] = {}
+    t_act, n_act = 0.0, 0
     while not finished.all():
+        t0 = time.perf_counter()
         obs, state = algo.view(result.obs, result.state)
         out = algo.act(obs, state, algo.policy_mask(result.action_mask), starts, deterministic=True)
+        t_act += time.perf_counter() - t0
+        n_act += 1
         result = env.step(out["actions"].cpu().numpy().reshape(e, n))
         ret += np.where(finished, 0.0, weights_fn(result.reward_terms).mean(axis=1))
         ep = result.info.get("episode")
@@ -140,10 +144,21 @@ def evaluate_policy(algo, env, seeds: list[int], weights_fn) -> dict:
                     metrics.setdefault(k, np.zeros(e))[new] = v[new]
             finished |= new
         starts = torch.from_numpy(np.repeat(result.info["done"], n).astype(np.float32)).to(algo.device)
+    # decentralised execution latency: one fleet (N robots) per call, as on the testbed
+    obs1, state1 = algo.view(result.obs[:1], result.state[:1])
+    mask1 = algo.policy_mask(result.action_mask[:1])
+    algo.reset_hidden(n)
+    zeros = torch.zeros(n, device=algo.device)
+    t0 = time.perf_counter()
+    for _ in range(30):
+        algo.act(obs1, state1, mask1, zeros, deterministic=True)
+    fleet_ms = 1e3 * (time.perf_counter() - t0) / 30
     algo.h_actor, algo.h_critic, algo.h_cost = saved
     out = {k: float(np.mean(v)) for k, v in metrics.items()}
+    out["fleet_inference_ms_per_step"] = fleet_ms
     out["return"] = float(ret.mean())
     out["cost"] = out["depletion_rate"] * n  # depletion events per episode
+    out["inference_ms_per_step"] = 1e3 * t_act / max(n_act, 1)  # whole batch of test envs, one RL step
     return out
 
 

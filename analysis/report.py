@@ -1,0 +1,125 @@
+"""REPORT.md: the paper's numbers and ours side by side, table by table, and the headline claims."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .runs import Run
+from .tables import (Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
+                     table_masking_vs_lagrangian, write_table)
+
+PAPER = {
+    "table4_sample_efficiency": ("Threshold | MAPPO | EA-MAPPO | SEA-MAPPO",
+                                 ["95% Goal Completion | 9.36 M | 10.21 M | 0.49 M", "90% Goal Completion | 5.65 M | 6.08 M | 0.49 M"]),
+    "table5_fixed_budget": ("Metric (at 10 M steps) | MAPPO | EA-MAPPO | SEA-MAPPO", ["Goal Completion (%) | 81.5 | 91.6 | 100.0"]),
+    "table6_stability": ("Metric | MAPPO | EA-MAPPO | SEA-MAPPO",
+                         ["Peak Depletion Rate | 0.491 | 0.455 | 0.375", "Eval Points with >10% Depletion | 1511 | 359 | 50",
+                          "Goal Completion Std (Training) | 0.339 | 0.286 | 0.159",
+                          "Depletion Rate Std (Training) | 0.076 | 0.043 | 0.017"]),
+    "table7_cumulative": ("Metric | MAPPO | EA-MAPPO | SEA-MAPPO",
+                          ["Mean Depletion Rate (All Training) | 0.052 | 0.018 | 0.004",
+                           "Mean Goal Completion (All Training) | 61.2% | 70.6% | 95.5%",
+                           "Cumulative Depletion Reduction | - | 65.8% | 93.2%"]),
+    "table8_converged": ("Metric (5 seeds, at convergence) | MAPPO | EA-MAPPO | SEA-MAPPO",
+                         ["Goal Completion (%) | 99.3 ± 0.7 | 98.7 ± 0.7 | 100.0 ± 0.0",
+                          "Mean Final Battery | 0.727 ± 0.038 | 0.760 ± 0.032 | 0.809 ± 0.026",
+                          "Battery Variance | 0.047 ± 0.008 | 0.052 ± 0.006 | 0.032 ± 0.002",
+                          "Fleet Readiness (%) | 94.6 ± 3.0 | 96.7 ± 1.4 | 99.8 ± 0.1"]),
+    "table10_scaling": ("Metric | N = 4 | N = 7 | N = 14",
+                        ["Goal Completion (%) | 100.0 ± 0.0 | 100.0 ± 0.0 | 100.0 ± 0.0",
+                         "Mean Final Battery | 0.801 ± 0.034 | 0.809 ± 0.026 | 0.730 ± 0.035",
+                         "Battery Variance | 0.037 ± 0.005 | 0.032 ± 0.002 | 0.044 ± 0.002",
+                         "Fleet Readiness (%) | 100.0 ± 0.0 | 99.8 ± 0.1 | 98.6 ± 0.4",
+                         "Inference Time (ms/step) | 2.8 | 4.6 | 9.1"]),
+}
+
+
+def _paper_md(name: str) -> str:
+    if name not in PAPER:
+        return "_Not in the paper._\n"
+    head, rows = PAPER[name]
+    cols = head.count("|") + 1
+    return f"| {head} |\n|" + "|".join("---" for _ in range(cols)) + "|\n" + "".join(f"| {r} |\n" for r in rows)
+
+
+def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]]:
+    """(claim, verdict, evidence) for the paper's headline claims, at our budget."""
+    out = []
+    t4, t5, t7, t8 = (tabs[k].data for k in ("table4_sample_efficiency", "table5_fixed_budget", "table7_cumulative",
+                                              "table8_converged"))
+    s_sea, s_map = t4.get((0.95, "sea-mappo")), t4.get((0.95, "mappo"))
+    if s_sea and s_map:
+        if s_sea["mean"] is None:
+            out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO", "does not hold",
+                        f"SEA-MAPPO did not reach 95% ({s_sea['reached']}/{s_sea['of']} seeds) within the budget"))
+        elif s_map["mean"] is None:
+            out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO", "holds qualitatively",
+                        f"SEA-MAPPO reached 95% at {s_sea['mean']:,.0f} steps ({s_sea['reached']}/{s_sea['of']} seeds); "
+                        f"MAPPO never did within the budget, so the ratio is at least "
+                        f"{max(r.env_steps for r in group(runs, main_scenario(runs))['mappo']) / s_sea['mean']:.1f}x"))
+        else:
+            ratio = s_map["mean"] / s_sea["mean"]
+            out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO",
+                        "holds" if ratio >= 10 else ("holds qualitatively" if ratio > 1 else "does not hold"),
+                        f"ratio {ratio:.1f}x ({s_map['mean']:,.0f} vs {s_sea['mean']:,.0f} steps)"))
+    red = t7["reduction"].get("sea-mappo")
+    if red is not None:
+        out.append(("SEA-MAPPO has 93% fewer cumulative training depletions than MAPPO",
+                    "holds" if red >= 0.8 else ("holds qualitatively" if red > 0 else "does not hold"),
+                    f"reduction {100 * red:.1f}%"))
+    g = t5["goal"]
+    if "sea-mappo" in g and "mappo" in g:
+        sea, mp = np.nanmean(g["sea-mappo"]), np.nanmean(g["mappo"])
+        out.append((f"At a fixed budget SEA-MAPPO reaches 100% goal completion vs 81.5% for MAPPO",
+                    "inconclusive (both still untrained at this budget)" if max(sea, mp) < 0.5 else
+                    "holds" if sea >= 0.95 and sea > mp else ("holds qualitatively" if sea > mp else "does not hold"),
+                    f"at {t5['budget']:,} steps: SEA-MAPPO {100 * sea:.1f}%, MAPPO {100 * mp:.1f}%"))
+    b = {a: np.nanmean(v) for a, v in t8["mean_battery"].items()}
+    if {"mappo", "ea-mappo", "sea-mappo"} <= set(b):
+        ok = b["sea-mappo"] > b["ea-mappo"] > b["mappo"]
+        gcs = [np.nanmean(v) for v in t8["goal_completion"].values()]
+        out.append(("Final battery ordering SEA-MAPPO > EA-MAPPO > MAPPO (Table 8)",
+                    "inconclusive (not converged: the paper compares converged policies)" if min(gcs) < 0.9 else
+                    "holds" if ok else "does not hold",
+                    ", ".join(f"{a} {b[a]:.3f}" for a in ("sea-mappo", "ea-mappo", "mappo"))))
+    t10 = tabs["table10_scaling"].data.get("goal_completion", {})
+    if len(t10) >= 2:
+        means = {n: np.nanmean(v) for n, v in t10.items()}
+        spread = max(means.values()) - min(means.values())
+        out.append(("Goal completion stays flat across N = 4/7/14",
+                    "inconclusive (untrained at this budget)" if max(means.values()) < 0.5 else
+                    "holds" if spread <= 0.05 else "does not hold",
+                    ", ".join(f"N = {n}: {100 * m:.1f}%" for n, m in sorted(means.items()))))
+    return out
+
+
+def write_report(runs: list[Run], out_dir: Path, profile: str | None = None) -> Path:
+    from bench.io import atomic_write_text
+
+    makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
+    tabs = {}
+    for mk in makers:
+        t = mk(runs)
+        if t is None:
+            continue
+        tabs[t.name] = t
+        write_table(t, out_dir)
+    scen = main_scenario(runs)
+    lines = ["# fleetbench reproduction report", ""]
+    budgets = sorted({r.env_steps for r in runs})
+    lines += [f"Generated from {len(runs)} run directories ({sum(r.done for r in runs)} finished)"
+              + (f", profile `{profile}`" if profile else "") + f". Main comparison on `{scen}`; budgets "
+              f"{budgets[0]:,}-{budgets[-1]:,} env steps. The paper trained 10-15 M steps with 5 seeds; "
+              "at smaller budgets our numbers are early-training numbers and must be read as such.", ""]
+    lines += ["## Headline claims", "", "| claim | verdict | evidence |", "|---|---|---|"]
+    lines += [f"| {c} | **{v}** | {e} |" for c, v, e in claims(runs, tabs)]
+    lines += [""]
+    for name, t in tabs.items():
+        lines += [f"## {t.caption.split('.')[0]}", "", "Paper:", "", _paper_md(name), "Ours:", "", t.markdown(), ""]
+    lines += ["Figures: " + ", ".join(f"`{p.name}`" for p in sorted(out_dir.glob("fig*.png"))), ""]
+    lines += ["Statistics: mean ± std over seeds (sample std); IQM with 95% stratified-bootstrap confidence "
+              "intervals over seeds (2000 resamples, fixed random state). With 2 seeds an interval says little; "
+              "the paper profile runs 5.", ""]
+    return atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")

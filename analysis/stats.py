@@ -1,0 +1,60 @@
+"""Honest statistics over seeds: mean +- std, interquartile mean, stratified bootstrap CIs.
+
+The IQM and the stratified bootstrap follow rliable (Agarwal et al. 2021): resample seeds with
+replacement *within* each task (stratum), recompute the aggregate, take percentiles. A fixed
+random state makes regenerated tables identical.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["mean_std", "iqm", "stratified_bootstrap_ci", "fmt_mean_std", "fmt_ci"]
+
+RANDOM_STATE = 20260508  # fixed: regenerated figures and tables are identical
+
+
+def mean_std(x) -> tuple[float, float]:
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], dtype=float)
+    if x.size == 0:
+        return float("nan"), float("nan")
+    return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0
+
+
+def iqm(x) -> float:
+    """Mean of the middle 50% (25% trimmed from each end; rliable's definition via scipy)."""
+    from scipy.stats import trim_mean
+
+    x = np.asarray(x, dtype=float).ravel()
+    return float(trim_mean(x, 0.25)) if x.size else float("nan")
+
+
+def stratified_bootstrap_ci(scores_by_task: list[np.ndarray], stat=iqm, reps: int = 2000, alpha: float = 0.05,
+                            random_state: int = RANDOM_STATE) -> tuple[float, float, float]:
+    """(point, low, high): ``stat`` over all tasks' seeds, CI by resampling seeds within each task."""
+    rng = np.random.default_rng(random_state)
+    tasks = [np.asarray(s, dtype=float) for s in scores_by_task if len(s)]
+    if not tasks:
+        return float("nan"), float("nan"), float("nan")
+    point = stat(np.concatenate(tasks))
+    boots = np.empty(reps)
+    for k in range(reps):
+        boots[k] = stat(np.concatenate([t[rng.integers(0, len(t), len(t))] for t in tasks]))
+    lo, hi = np.percentile(boots, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return float(point), float(lo), float(hi)
+
+
+def fmt_mean_std(m: float, s: float, digits: int = 3, pct: bool = False) -> str:
+    if not np.isfinite(m):
+        return "n/a"
+    if pct:
+        return f"{100 * m:.1f} ± {100 * s:.1f}"
+    return f"{m:.{digits}f} ± {s:.{digits}f}"
+
+
+def fmt_ci(p: float, lo: float, hi: float, pct: bool = False) -> str:
+    if not np.isfinite(p):
+        return "n/a"
+    if pct:
+        return f"{100 * p:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+    return f"{p:.3f} [{lo:.3f}, {hi:.3f}]"

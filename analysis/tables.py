@@ -1,0 +1,249 @@
+"""The paper's tables (4-8, 10) and the masking-versus-Lagrangian table, from run directories.
+
+Each table is a list of rows (dicts) plus a caption; ``write_table`` renders Markdown and CSV.
+Per-run quantities come from the evaluation rows (greedy, separate test environments) unless a
+name says "training".
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .runs import Run
+from .stats import fmt_ci, fmt_mean_std, mean_std, stratified_bootstrap_ci
+
+__all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
+           "table8", "table10", "table_masking_vs_lagrangian", "write_table", "Table"]
+
+ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
+LAGRANGE_SET = ["sea-mappo", "mappo-lag", "mappo-pidlag"]
+
+
+class Table:
+    def __init__(self, name: str, caption: str, columns: list[str], rows: list[list], data: dict):
+        self.name, self.caption, self.columns, self.rows, self.data = name, caption, columns, rows, data
+
+    def markdown(self) -> str:
+        head = "| " + " | ".join(self.columns) + " |\n|" + "|".join("---" for _ in self.columns) + "|\n"
+        body = "".join("| " + " | ".join(str(c) for c in r) + " |\n" for r in self.rows)
+        return f"**{self.caption}**\n\n{head}{body}"
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow(self.columns)
+        w.writerows(self.rows)
+        return buf.getvalue()
+
+
+def write_table(t: Table, out_dir: Path) -> None:
+    from bench.io import atomic_write_text
+
+    atomic_write_text(out_dir / f"{t.name}.md", t.markdown())
+    atomic_write_text(out_dir / f"{t.name}.csv", t.csv())
+
+
+def _algos(runs: list[Run]) -> list[str]:
+    """Algorithms present, ours in the paper's order, plugins after them alphabetically."""
+    present = {r.algo for r in runs}
+    return [a for a in ALGO_ORDER if a in present] + sorted(present - set(ALGO_ORDER))
+
+
+def main_scenario(runs: list[Run]) -> str:
+    """The scenario with the most algorithms (the comparison matrix), ties broken by N = 7."""
+    by = defaultdict(set)
+    for r in runs:
+        if not r.tag:
+            by[r.scenario].add(r.algo)
+    return max(by, key=lambda s: (len(by[s]), s == "navigation-n7"))
+
+
+def group(runs: list[Run], scenario: str | None = None, tag: str = "") -> dict[str, list[Run]]:
+    g = defaultdict(list)
+    for r in runs:
+        if (scenario is None or r.scenario == scenario) and r.tag == tag and r.evals:
+            g[r.algo].append(r)
+    return g
+
+
+def steps_to(run: Run, thr: float) -> int | None:
+    for e in run.evals:
+        if e["goal_completion"] >= thr:
+            return int(e["env_steps"])
+    return None
+
+
+def converged(run: Run, key: str, last: int = 3) -> float:
+    """Mean of ``key`` over the last ``last`` evaluations (the run's converged level)."""
+    vals = [e[key] for e in run.evals[-last:] if e.get(key) is not None]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def at_budget(run: Run, key: str, budget: int) -> float:
+    pts = [e for e in run.evals if e["env_steps"] <= budget]
+    return float(pts[-1][key]) if pts else float("nan")
+
+
+def _budget_caption(runs: list[Run]) -> str:
+    steps = sorted({r.env_steps for r in runs})
+    b = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}-{steps[-1]:,}"
+    return f"budget {b} env steps"
+
+
+def _seeds(g: dict[str, list[Run]]) -> str:
+    counts = sorted({len(v) for v in g.values()})
+    return f"{counts[0]} seed{'s' if counts[0] != 1 else ''}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]} seeds"
+
+
+def _fmt_steps(x: float | None) -> str:
+    if x is None or not np.isfinite(x):
+        return "not reached"
+    return f"{x / 1e6:.3f} M" if x >= 1e5 else f"{x / 1e3:.1f} k"
+
+
+def table4(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = _algos([r for v in g.values() for r in v])
+    rows, data = [], {}
+    for thr in (0.95, 0.90):
+        row = [f"{thr:.0%} Goal Completion"]
+        for a in algos:
+            vals = [steps_to(r, thr) for r in g[a]]
+            reached = [v for v in vals if v is not None]
+            data[(thr, a)] = {"mean": float(np.mean(reached)) if reached else None, "reached": len(reached), "of": len(vals)}
+            row.append(f"{_fmt_steps(np.mean(reached)) if reached else 'not reached'} ({len(reached)}/{len(vals)} seeds)")
+        rows.append(row)
+    cap = (f"Table 4. Sample efficiency: environment steps to first reach a greedy goal-completion threshold "
+           f"({scen}, {_budget_caption([r for v in g.values() for r in v])}, {_seeds(g)}; mean over the seeds that reached it)")
+    return Table("table4_sample_efficiency", cap, ["Threshold"] + algos, rows, data)
+
+
+def table5(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = _algos([r for v in g.values() for r in v])
+    budget = min(r.env_steps for v in g.values() for r in v)
+    data = {a: [at_budget(r, "goal_completion", budget) for r in g[a]] for a in algos}
+    rows = [["Goal Completion (%), mean ± std"] + [fmt_mean_std(*mean_std(data[a]), pct=True) for a in algos],
+            ["Goal Completion (%), IQM [95% CI]"] + [fmt_ci(*stratified_bootstrap_ci([np.array(data[a])]), pct=True)
+                                                     for a in algos]]
+    cap = f"Table 5. Task performance at a fixed budget of {budget:,} env steps ({scen}, {_seeds(g)})"
+    return Table("table5_fixed_budget", cap, ["Metric"] + algos, rows, {"budget": budget, "goal": data})
+
+
+def table6(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = _algos([r for v in g.values() for r in v])
+    def agg(fn):
+        return {a: mean_std([fn(r) for r in g[a]]) for a in algos}
+    peak = agg(lambda r: max(e["depletion_rate"] for e in r.evals))
+    high = agg(lambda r: sum(e["depletion_rate"] > 0.10 for e in r.evals))
+    gstd = agg(lambda r: float(np.std([e["goal_completion"] for e in r.evals])))
+    dstd = agg(lambda r: float(np.std([e["depletion_rate"] for e in r.evals])))
+    nev = {a: int(np.mean([len(r.evals) for r in g[a]])) for a in algos}
+    rows = [["Peak Depletion Rate"] + [fmt_mean_std(*peak[a]) for a in algos],
+            ["Eval Points with >10% Depletion"] + [f"{high[a][0]:.1f} of {nev[a]}" for a in algos],
+            ["Goal Completion Std (Training)"] + [f"{gstd[a][0]:.3f}" for a in algos],
+            ["Depletion Rate Std (Training)"] + [f"{dstd[a][0]:.3f}" for a in algos]]
+    cap = f"Table 6. Training stability over the greedy evaluation points ({scen}, {_seeds(g)}; mean over seeds)"
+    return Table("table6_stability", cap, ["Metric"] + algos, rows,
+                 {"peak": peak, "high": high, "goal_std": gstd, "depl_std": dstd})
+
+
+def table7(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = _algos([r for v in g.values() for r in v])
+    mdep = {a: mean_std([np.mean([e["depletion_rate"] for e in r.evals]) for r in g[a]]) for a in algos}
+    mgc = {a: mean_std([np.mean([e["goal_completion"] for e in r.evals]) for r in g[a]]) for a in algos}
+    cum = {a: mean_std([r.updates[-1]["cum_depletions"] for r in g[a] if r.updates]) for a in algos}
+    base = cum.get("mappo", (float("nan"),))[0]
+    red = {a: (1 - cum[a][0] / base) if base and np.isfinite(base) and a != "mappo" else None for a in algos}
+    rows = [["Mean Depletion Rate (All Training)"] + [f"{mdep[a][0]:.3f}" for a in algos],
+            ["Mean Goal Completion (All Training)"] + [f"{100 * mgc[a][0]:.1f}%" for a in algos],
+            ["Cumulative Training Depletions"] + [f"{cum[a][0]:.0f} ± {cum[a][1]:.0f}" for a in algos],
+            ["Cumulative Depletion Reduction vs MAPPO"] + ["-" if red[a] is None else f"{100 * red[a]:.1f}%" for a in algos]]
+    cap = f"Table 7. Cumulative training metrics ({scen}, {_seeds(g)}; depletions counted in the training rollouts)"
+    return Table("table7_cumulative", cap, ["Metric"] + algos, rows, {"mean_depl": mdep, "mean_goal": mgc, "cum": cum, "reduction": red})
+
+
+CONVERGED = [("goal_completion", "Goal Completion (%)", True), ("mean_battery", "Mean Final Battery", False),
+             ("battery_variance", "Battery Variance", False), ("readiness", "Fleet Readiness (%)", True)]
+
+
+def table8(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = _algos([r for v in g.values() for r in v])
+    rows, data = [], {}
+    for key, label, pct in CONVERGED:
+        vals = {a: [converged(r, key) for r in g[a]] for a in algos}
+        data[key] = vals
+        rows.append([label] + [fmt_mean_std(*mean_std(vals[a]), pct=pct) for a in algos])
+        rows.append([f"{label}, IQM [95% CI]"] + [fmt_ci(*stratified_bootstrap_ci([np.array(vals[a])]), pct=pct) for a in algos])
+    cap = f"Table 8. Results at the end of training (mean of the last 3 evaluations; mean ± std over seeds; {scen}, {_seeds(g)})"
+    return Table("table8_converged", cap, ["Metric"] + algos, rows, data)
+
+
+def table10(runs: list[Run]) -> Table:
+    sea = [r for r in runs if r.algo == "sea-mappo" and not r.tag and r.evals]
+    by_n = defaultdict(list)
+    for r in sea:
+        by_n[r.num_agents].append(r)
+    ns = sorted(by_n)
+    rows, data = [], {}
+    for key, label, pct in CONVERGED:
+        vals = {n: [converged(r, key) for r in by_n[n]] for n in ns}
+        data[key] = vals
+        rows.append([label] + [fmt_mean_std(*mean_std(vals[n]), pct=pct) for n in ns])
+    inf = {n: mean_std([converged(r, "fleet_inference_ms_per_step") for r in by_n[n]]) for n in ns}
+    data["inference"] = inf
+    rows.append(["Inference Time (ms/step)"] + [f"{inf[n][0]:.2f}" for n in ns])
+    seeds = sorted({len(v) for v in by_n.values()}) or [0]
+    cap = (f"Table 10. SEA-MAPPO across fleet sizes (end of training; {seeds[0]}-{seeds[-1]} seeds; inference: one "
+           f"fleet's actor step on this machine's CPU)")
+    return Table("table10_scaling", cap, ["Metric"] + [f"N = {n}" for n in ns], rows, data)
+
+
+def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    algos = [a for a in LAGRANGE_SET if a in g]
+    cum = {a: mean_std([r.updates[-1]["cum_depletions"] for r in g[a] if r.updates]) for a in algos}
+    sat = {a: mean_std([np.mean([e["depletion_rate"] == 0 for e in r.evals]) for r in g[a]]) for a in algos}
+    ret = {a: mean_std([converged(r, "return") for r in g[a]]) for a in algos}
+    s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in algos}
+    lam = {a: mean_std([r.updates[-1].get("lambda") for r in g[a] if r.updates]) for a in algos}
+    rows = [["Cumulative Training Depletions"] + [f"{cum[a][0]:.0f} ± {cum[a][1]:.0f}" for a in algos],
+            ["Constraint Satisfaction (eval points with zero depletion)"] + [f"{100 * sat[a][0]:.1f}%" for a in algos],
+            ["Final Return (greedy)"] + [fmt_mean_std(*ret[a], digits=2) for a in algos],
+            ["Steps to 90% Goal Completion"] + [
+                f"{_fmt_steps(np.mean([v for v in s90[a] if v is not None])) if any(v is not None for v in s90[a]) else 'not reached'}"
+                f" ({sum(v is not None for v in s90[a])}/{len(s90[a])})" for a in algos],
+            ["Final Lambda"] + ["-" if not np.isfinite(lam[a][0]) else f"{lam[a][0]:.3f}" for a in algos]]
+    cap = (f"Masking versus Lagrangian constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
+           f"terms except SEA-MAPPO's safety shaping)")
+    return Table("table_masking_vs_lagrangian", cap, ["Metric"] + algos, rows,
+                 {"cum": cum, "satisfaction": sat, "return": ret, "steps90": s90, "lambda": lam})
+
+
+def table_a1_grid(runs: list[Run]) -> Table | None:
+    """Appendix A.1: EA-MAPPO over beta x gamma_b (runs tagged ``beta<B>-gammab<G>``)."""
+    grid = [r for r in runs if r.algo == "ea-mappo" and r.tag.startswith("beta") and r.evals]
+    if not grid:
+        return None
+    rows, data = [], {}
+    for r in sorted(grid, key=lambda r: r.tag):
+        b, gb = r.tag[4:].split("-gammab")
+        gc, var = converged(r, "goal_completion"), converged(r, "battery_variance")
+        data[(float(b), float(gb))] = {"goal_completion": gc, "battery_variance": var}
+        rows.append([b, gb, f"{100 * gc:.1f}%", f"{var:.4f}", f"{r.env_steps:,}"])
+    cap = "Appendix A.1. EA-MAPPO reward-weight grid (end of training; the paper selected beta = 0.4, gamma_b = 0.2)"
+    return Table("tableA1_grid", cap, ["beta", "gamma_b", "Goal Completion", "Battery Variance", "Steps"], rows, data)

@@ -1,0 +1,140 @@
+"""Run matrices: algorithms x scenarios x seeds x overrides -> run directories, on a process pool
+(default) or a Ray cluster. Both are resumable, because each run is: a finished run (DONE marker
+and the same config hash) is skipped, an interrupted one resumes from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+from scenarios.registry import ConfigError
+
+__all__ = ["Job", "expand", "run_matrix", "job_status"]
+
+
+@dataclass(frozen=True)
+class Job:
+    algo: str
+    scenario: str
+    seed: int
+    steps: int
+    overrides: tuple[tuple[str, str], ...] = ()
+    tag: str = ""  # distinguishes override variants in the directory name
+
+    def run_dir(self, root: str | Path) -> Path:
+        name = f"seed{self.seed}" + (f"-{self.tag}" if self.tag else "")
+        return Path(root) / self.algo / self.scenario / name
+
+    def spec(self):
+        from .trainer import resolve
+
+        return resolve(self.algo, self.scenario, self.seed, dict(self.overrides))
+
+
+def expand(algos, scenarios_, seeds, steps: int, overrides: dict | None = None,
+           variants: dict[str, dict] | None = None) -> list[Job]:
+    """The cross product; ``variants`` maps a tag to extra overrides (one job per variant)."""
+    base = dict(overrides or {})
+    variants = variants or {"": {}}
+    jobs = []
+    for algo, scen, seed, (tag, extra) in itertools.product(algos, scenarios_, seeds, variants.items()):
+        ov = {**base, **extra}
+        jobs.append(Job(algo, scen, int(seed), int(steps), tuple(sorted((k, str(v)) for k, v in ov.items())), tag))
+    return jobs
+
+
+def job_status(job: Job, root: str | Path) -> str:
+    """"done" (DONE and the same config), "partial" (checkpoint to resume from) or "new"."""
+    d = job.run_dir(root)
+    cfg = d / "config.json"
+    if not cfg.exists():
+        return "new"
+    try:
+        meta = json.loads(cfg.read_text())
+    except json.JSONDecodeError:
+        return "new"
+    if meta.get("config_hash") != job.spec().config_hash():
+        raise ConfigError(f"matrix: {d} holds a run with another config; use another --runs directory")
+    done = d / "DONE"
+    if done.exists() and json.loads(done.read_text()).get("env_steps", 0) >= job.steps:
+        return "done"
+    return "partial"
+
+
+def _run_one(job: Job, root: str, device: str = "cpu") -> dict:
+    """Worker entry point (process pool or Ray task): one torch thread, one BLAS thread."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    import torch
+
+    from .trainer import train
+
+    torch.set_num_threads(1)
+    spec = job.spec()
+    spec = type(spec)(spec.algo, spec.scenario, spec.seed, spec.algo_cfg, spec.env_overrides,
+                      type(spec.trainer_cfg)(**{**spec.trainer_cfg.__dict__, "torch_threads": 1}))
+    t0 = time.perf_counter()
+    summary = train(spec, job.steps, job.run_dir(root), device=device, progress=False, echo=lambda s: None)
+    return {"run": str(job.run_dir(root)), "wall_s": time.perf_counter() - t0, "env_steps": summary["env_steps"],
+            "last_eval": summary.get("last_eval")}
+
+
+def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", workers: int | None = None,
+               echo=print) -> list[dict]:
+    """Run every job not yet done. Returns one record per job (skipped ones included)."""
+    root = str(root)
+    todo, records = [], []
+    for job in jobs:
+        st = job_status(job, root)
+        if st == "done":
+            records.append({"run": str(job.run_dir(root)), "status": "skipped (done)"})
+        else:
+            todo.append((job, st))
+    echo(f"matrix: {len(jobs)} runs, {len(jobs) - len(todo)} already done, {len(todo)} to run "
+         f"({sum(s == 'partial' for _, s in todo)} resuming) on backend {backend!r}")
+    if not todo:
+        return records
+    t0 = time.perf_counter()
+    if backend == "process":
+        workers = workers or max(1, min(len(todo), os.cpu_count() or 1))
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futs = {pool.submit(_run_one, job, root): job for job, _ in todo}
+            for k, fut in enumerate(as_completed(futs), 1):
+                rec = fut.result()
+                records.append({**rec, "status": "ran"})
+                _progress(echo, k, len(todo), rec, t0)
+    elif backend == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            address = os.environ.get("RAY_ADDRESS")
+            ray.init(address=address or None, num_cpus=None if address else (workers or os.cpu_count()),
+                     include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(_run_one)
+        refs = {remote.remote(job, root): job for job, _ in todo}
+        pending = list(refs)
+        k = 0
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            rec = ray.get(ready[0])
+            k += 1
+            records.append({**rec, "status": "ran"})
+            _progress(echo, k, len(todo), rec, t0)
+    else:
+        raise ConfigError(f"backend: must be 'process' or 'ray', got {backend!r}")
+    return records
+
+
+def _progress(echo, k: int, total: int, rec: dict, t0: float) -> None:
+    ev = rec.get("last_eval") or {}
+    gc = f"goal {ev['goal_completion']:.0%}" if "goal_completion" in ev else ""
+    echo(f"[{k}/{total}] {rec['run']}: {rec['env_steps']:,} steps in {rec['wall_s']:.0f} s {gc}  "
+         f"(matrix elapsed {time.perf_counter() - t0:.0f} s)")
+    sys.stdout.flush()

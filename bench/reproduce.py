@@ -1,0 +1,90 @@
+"""``fleetbench reproduce --profile smoke|quick|paper``: run matrix, studies, tables, figures, REPORT.md.
+
+Every profile writes the same kinds of outputs; they differ in budgets, seeds and network size:
+
+- ``smoke``: a few minutes on the 2-core machine. Tiny networks and budgets, every code path
+  (all five algorithms, three fleet sizes, the A.1 grid, the A.2 Optuna study).
+- ``quick``: about an hour on the 2-core machine. The paper's network and PPO settings, 2 seeds,
+  50k env steps per run on navigation-n7, SEA-MAPPO at N = 4 and 14 for scaling, a 2 x 2 A.1 grid and a
+  4-trial A.2 study at 20k steps.
+- ``paper``: the paper's budgets (10 M steps, 5 seeds, all sizes, 4 x 3 grid at 5 M, 60-trial
+  study), meant for a cluster (``--backend ray`` with ``RAY_ADDRESS``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from scenarios.registry import ConfigError
+
+from .matrix import expand, run_matrix
+
+ALGOS = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
+
+TINY_NET = {"num_envs": "4", "rollout_steps": "20", "chunk_length": "10", "hidden": "32", "ppo_epochs": "2",
+            "num_minibatches": "2", "train.eval_envs": "8", "train.eval_every": "0.34"}
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    main_scenario: str
+    seeds: tuple[int, ...]
+    steps: int
+    overrides: dict = field(default_factory=dict)
+    scaling_scenarios: tuple[str, ...] = ()
+    grid_beta: tuple[float, ...] = ()
+    grid_gamma_b: tuple[float, ...] = ()
+    grid_steps: int = 0
+    study_trials: int = 0
+    study_steps: int = 0
+
+
+PROFILES = {
+    "smoke": Profile("smoke", "navigation-n4", (0, 1), 240, TINY_NET, ("navigation-n7", "navigation-n14"),
+                     (0.1, 0.4), (0.2,), 160, 2, 160),
+    "quick": Profile("quick", "navigation-n7", (0, 1), 51_200, {"train.eval_every": "0.0625"},
+                     ("navigation-n4", "navigation-n14"), (0.2, 0.4), (0.1, 0.2), 19_200, 4, 19_200),
+    "paper": Profile("paper", "navigation-n7", (0, 1, 2, 3, 4), 10_000_000, {"train.early_stop_patience": "500"},
+                     ("navigation-n4", "navigation-n14"), (0.1, 0.2, 0.4, 0.6), (0.1, 0.2, 0.3), 5_000_000, 60, 5_000_000),
+}
+
+
+def profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ConfigError(f"profile: unknown name {name!r}; valid choices: {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
+def jobs_for(p: Profile) -> list:
+    jobs = expand(ALGOS, [p.main_scenario], p.seeds, p.steps, p.overrides)
+    jobs += expand(["sea-mappo"], list(p.scaling_scenarios), p.seeds[:1], p.steps, p.overrides)
+    if p.grid_beta:
+        variants = {f"beta{b}-gammab{g}": {"w_energy": b, "w_balance": g} for b in p.grid_beta for g in p.grid_gamma_b}
+        jobs += expand(["ea-mappo"], [p.main_scenario], p.seeds[:1], p.grid_steps, p.overrides, variants)
+    return jobs
+
+
+def reproduce(name: str, runs: str | None, out: str, backend: str = "process", workers: int | None = None,
+              echo=print) -> dict:
+    from analysis import regenerate
+
+    from .studies import run_safety_study
+
+    p = profile(name)
+    runs_dir = Path(runs or f"runs/{name}")
+    records = run_matrix(jobs_for(p), runs_dir, backend=backend, workers=workers, echo=echo)
+    study = None
+    if p.study_trials:
+        study = run_safety_study(runs_dir / "studies", p.main_scenario, p.study_trials, p.study_steps, p.overrides,
+                                 seed=0, out_dir=Path(out), echo=echo)
+    result = regenerate(runs_dir, out, profile=name)
+    result.update(ran=sum(r["status"] == "ran" for r in records), skipped=sum(r["status"] != "ran" for r in records),
+                  study=study)
+    return result
+
+
+def dumps(d: dict) -> str:
+    return json.dumps(d, indent=2, default=str)

@@ -1,0 +1,97 @@
+"""Appendix A.2: Bayesian optimisation of SEA-MAPPO's safety parameters with Optuna's TPE sampler,
+in-process, seeded, with resumable journal storage; and the A.3 sensitivity plots.
+
+Objective (paper A.2): f = 0.4 * goal completion + 0.4 * mean battery - 0.2 * depletion rate,
+from the run's last greedy evaluation. Search space (Table A1): alpha_s [0.05, 1.0], readiness
+[0.01, 0.5], lambda_d [0.5, 5.0], b_mask [0.15, 0.50] (the paper's lower bound 0.10 is below
+b_crit = 0.15, which the simulator rejects, so we start at b_crit).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+from scenarios.registry import ConfigError
+
+SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
+OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
+
+
+def objective_signature(scenario: str, steps: int, overrides: dict) -> str:
+    payload = json.dumps({"objective": OBJECTIVE, "space": SPACE, "scenario": scenario, "steps": steps,
+                          "overrides": overrides}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 0,
+                     out_dir: Path | None = None, echo=print) -> dict:
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    from .trainer import resolve, train
+
+    study_dir = Path(study_dir)
+    study_dir.mkdir(parents=True, exist_ok=True)
+    sig = objective_signature(scenario, steps, overrides)
+    storage = JournalStorage(JournalFileBackend(str(study_dir / "sea_safety.journal")))
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name="sea-mappo-safety", storage=storage, direction="maximize",
+                                sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
+    have = study.user_attrs.get("objective_signature")
+    if have is None:
+        study.set_user_attr("objective_signature", sig)
+        study.set_user_attr("objective", OBJECTIVE)
+    elif have != sig:
+        raise ConfigError(f"study: {study_dir / 'sea_safety.journal'} was made for another objective or budget "
+                          f"(signature {have} != {sig}); use another --runs directory")
+
+    def objective(trial):
+        params = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in SPACE.items()}
+        ov = {**overrides, **{k: str(v) for k, v in params.items()}}
+        spec = resolve("sea-mappo", scenario, seed, ov)
+        summary = train(spec, steps, study_dir / f"trial_{trial.number:03d}", progress=False, echo=lambda s: None)
+        ev = summary["last_eval"]
+        return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
+
+    # A trial killed mid-run stays RUNNING in the journal: mark it failed; its run directory resumes
+    # when TPE proposes those parameters again (the directory is per trial number, so a new trial).
+    for t in study.get_trials(deepcopy=False):
+        if t.state == optuna.trial.TrialState.RUNNING:
+            study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+    done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.get_trials(deepcopy=False))
+    if done < n_trials:
+        echo(f"study: {done} of {n_trials} trials done, running {n_trials - done}")
+        study.optimize(objective, n_trials=n_trials - done)
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    best = study.best_trial
+    if out_dir is not None:
+        sensitivity_plots(complete, Path(out_dir))
+    return {"trials": len(complete), "best_value": best.value, "best_params": best.params}
+
+
+def sensitivity_plots(trials, out_dir: Path) -> str:
+    """A.3: objective against each parameter over the completed trials."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_write
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(1, len(SPACE), figsize=(4 * len(SPACE), 3.4), sharey=True)
+    vals = [t.value for t in trials]
+    for ax, name in zip(axes, SPACE):
+        ax.scatter([t.params[name] for t in trials], vals, s=22, c=range(len(trials)), cmap="viridis")
+        ax.set_xlabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("objective")
+    fig.suptitle(f"A.3 sensitivity: {len(trials)} TPE trials (colour = trial order); objective {OBJECTIVE}",
+                 fontsize=9)
+    path = out_dir / "figA3_sensitivity.png"
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png", bbox_inches="tight"))
+    plt.close(fig)
+    return str(path)
