@@ -180,7 +180,8 @@ class RolloutBuffer:
 
 
 def compute_gae(rewards, values, terminated, truncated, boot, last_value, gamma: float, lam: float):
-    """GAE over [T, B] tensors. Truncation bootstraps from V(final state); termination from 0.
+    """GAE over [T, B] tensors. A finished episode bootstraps from ``boot``: V(final state) on
+    truncation, the terminal value on termination (0 unless the method says otherwise).
 
     ``last_value [B]`` is the value of the state after the rollout (for the unfinished episodes).
     Returns ``(advantages, returns)``.
@@ -191,7 +192,7 @@ def compute_gae(rewards, values, terminated, truncated, boot, last_value, gamma:
     for t in reversed(range(t_len)):
         done = torch.clamp(terminated[t] + truncated[t], max=1.0)
         nxt = last_value if t == t_len - 1 else values[t + 1]
-        nxt = torch.where(done > 0, truncated[t] * boot[t], nxt)  # 0 on termination, V(s_T) on truncation
+        nxt = torch.where(done > 0, boot[t], nxt)
         delta = rewards[t] + gamma * nxt - values[t]
         gae = delta + gamma * lam * (1.0 - done) * gae
         adv[t] = gae
@@ -311,6 +312,22 @@ class MAPPO:
         return self.value_norm.denormalize(v[:, 0]), c
 
     # --- hooks for variants --------------------------------------------------------------------
+    def terminal_value(self, terms: dict[str, np.ndarray], steps_left: np.ndarray) -> np.ndarray:
+        """Value of a success-terminated episode's final state [E, N] (``steps_left [E]`` to the horizon).
+
+        0 for plain termination. With positive per-step survival bonuses (SEA-MAPPO's safety and
+        readiness terms) and ``survival_bonus_to_horizon``, the terminal state is valued as an
+        absorbing state that keeps paying them: bonus * (1 - gamma^k) / (1 - gamma).
+        """
+        cfg = self.cfg
+        bonus = cfg.w_safety * terms["safety"] + cfg.w_ready * terms["ready"]
+        if not cfg.survival_bonus_to_horizon or not np.any(bonus):
+            return np.zeros_like(bonus, dtype=np.float32)
+        g = cfg.gamma
+        k = np.asarray(steps_left, dtype=np.float64)[:, None]
+        factor = k if g == 1.0 else (1.0 - g**k) / (1.0 - g)
+        return (bonus * factor).astype(np.float32)
+
     def policy_advantage(self, adv_r: torch.Tensor, adv_c: torch.Tensor | None) -> torch.Tensor:
         return adv_r
 

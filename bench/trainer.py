@@ -278,6 +278,7 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
     eval_every = max(1, int(round(num_updates * tc.eval_every)))
     eval_env = scenarios.make(spec.scenario, num_envs=tc.eval_envs, seed=spec.seed + tc.eval_seed, **spec.env_overrides)
     eval_seeds = list(eval_env.env_seeds)
+    spec_horizon = env.config.horizon
 
     # fresh start or resume
     counters = {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0, "wall": 0.0,
@@ -355,6 +356,10 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
                 boot = torch.where(tr, v, boot)
                 if c is not None:
                     cboot = torch.where(tr, c, cboot)
+            if result.terminated.any():
+                tv = algo.terminal_value(result.reward_terms, spec_horizon - info["episode"]["length"])
+                term = torch.from_numpy(np.repeat(result.terminated, n)).to(algo.device)
+                boot = torch.where(term, torch.from_numpy(tv.reshape(b)).to(algo.device), boot)
             ep_ret += rew.mean(axis=1)
             if done.any():
                 ep = info["episode"]

@@ -21,7 +21,8 @@ from scenarios import ConfigError
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
         "train.torch_threads": "1"}
-TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update"}
+TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update", "inference_ms_per_step",
+          "fleet_inference_ms_per_step"}
 
 
 def _rows(run: Path) -> list[dict]:

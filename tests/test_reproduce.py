@@ -1,0 +1,183 @@
+"""Reproduction: analysis golden values, tolerance of partial runs, matrices (pool, Ray, restart),
+the Optuna study's resumable storage, bad input."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis import regenerate
+from analysis.runs import read_runs
+from analysis.stats import iqm, stratified_bootstrap_ci
+from analysis.tables import table4, table5, table6, table7, table8, table10
+from bench.matrix import expand, job_status, run_matrix
+from bench.reproduce import profile
+from scenarios import ConfigError
+
+TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1"}
+TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update", "inference_ms_per_step",
+          "fleet_inference_ms_per_step"}
+
+
+def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: list[dict], cum: int, done=True):
+    d = root / algo / scenario / f"seed{seed}"
+    d.mkdir(parents=True)
+    (d / "config.json").write_text(json.dumps({"algo": algo, "scenario": scenario, "seed": seed,
+                                               "scenario_config": {"num_agents": n}}))
+    rows = []
+    for k, e in enumerate(evals, 1):
+        steps = 1000 * k
+        rows.append({"kind": "update", "update": k, "env_steps": steps, "cum_depletions": cum * k // len(evals),
+                     "lambda": 0.5 if "lag" in algo else None})
+        rows.append({"kind": "eval", "update": k, "env_steps": steps, "goal_completion": e[0], "depletion_rate": e[1],
+                     "mean_battery": e[2], "battery_variance": 0.01, "readiness": 1.0 - e[1], "return": -10 + 10 * e[0],
+                     "fleet_inference_ms_per_step": 0.5 * n})
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if done:
+        (d / "DONE").write_text("{}")
+    return d
+
+
+@pytest.fixture
+def fixture_runs(tmp_path):
+    """A small, hand-made set of run logs with known answers."""
+    root = tmp_path / "runs"
+    # mappo: slow, depletes; sea: fast, safe; two seeds each; 4 evaluations of (goal, depletion, battery)
+    _write_run(root, "mappo", "navigation-n7", 0, 7, [(0.2, 0.4, 0.3), (0.5, 0.2, 0.4), (0.8, 0.1, 0.5), (0.96, 0.0, 0.6)], 100)
+    _write_run(root, "mappo", "navigation-n7", 1, 7, [(0.1, 0.5, 0.3), (0.4, 0.3, 0.4), (0.7, 0.1, 0.5), (0.85, 0.0, 0.6)], 140)
+    _write_run(root, "sea-mappo", "navigation-n7", 0, 7, [(0.6, 0.0, 0.6), (0.96, 0.0, 0.7), (0.97, 0.0, 0.8), (1.0, 0.0, 0.8)], 6)
+    _write_run(root, "sea-mappo", "navigation-n7", 1, 7, [(0.5, 0.05, 0.6), (0.91, 0.0, 0.7), (0.99, 0.0, 0.8), (1.0, 0.0, 0.8)], 6)
+    _write_run(root, "sea-mappo", "navigation-n4", 0, 4, [(0.7, 0.0, 0.6), (1.0, 0.0, 0.8), (1.0, 0.0, 0.8), (1.0, 0.0, 0.8)], 2)
+    return root
+
+
+def test_analysis_matches_golden_values(fixture_runs):
+    runs = read_runs(fixture_runs)
+    t4 = table4(runs).data
+    assert t4[(0.95, "sea-mappo")] == {"mean": 2500.0, "reached": 2, "of": 2}  # seed 0 at 2000, seed 1 at 3000
+    assert t4[(0.95, "mappo")] == {"mean": 4000.0, "reached": 1, "of": 2}
+    assert t4[(0.90, "sea-mappo")]["mean"] == 2000.0
+    t5 = table5(runs).data
+    assert t5["budget"] == 4000 and t5["goal"]["mappo"] == [0.96, 0.85]
+    t6 = table6(runs).data
+    assert t6["peak"]["mappo"][0] == pytest.approx(0.45) and t6["high"]["mappo"][0] == pytest.approx(2.0)
+    t7 = table7(runs).data
+    assert t7["cum"]["mappo"][0] == 120 and t7["reduction"]["sea-mappo"] == pytest.approx(0.95)
+    t8 = table8(runs).data
+    assert t8["mean_battery"]["sea-mappo"] == [pytest.approx(2.3 / 3), pytest.approx(2.3 / 3)]
+    assert t8["goal_completion"]["mappo"] == [pytest.approx((0.5 + 0.8 + 0.96) / 3), pytest.approx((0.4 + 0.7 + 0.85) / 3)]
+    t10 = table10(runs).data
+    assert sorted(t10["goal_completion"]) == [4, 7] and t10["inference"][4][0] == pytest.approx(2.0)
+
+
+def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path):
+    out = tmp_path / "figs"
+    res = regenerate(fixture_runs, out)
+    names = {p.name for p in out.iterdir()}
+    for t in ("table4_sample_efficiency", "table5_fixed_budget", "table6_stability", "table7_cumulative",
+              "table8_converged", "table10_scaling", "table_masking_vs_lagrangian"):
+        assert f"{t}.md" in names and f"{t}.csv" in names
+    for f in ("fig2_goal_completion", "fig3_depletion_rate", "fig4_mean_battery", "fig5_battery_variance",
+              "fig6_readiness", "fig7_returns", "fig9_returns_by_fleet_size", "fig10_mean_battery_by_fleet_size",
+              "fig_masking_vs_lagrangian"):
+        assert f"{f}.png" in names and f"{f}.pdf" in names
+    report = (out / "REPORT.md").read_text()
+    assert "Headline claims" in report and "9.36 M" in report and "holds" in report
+    again = tmp_path / "figs2"
+    regenerate(fixture_runs, again)
+    assert (out / "table8_converged.md").read_text() == (again / "table8_converged.md").read_text()  # fixed random state
+
+
+def test_partial_and_killed_runs_are_tolerated(fixture_runs):
+    d = _write_run(fixture_runs, "ea-mappo", "navigation-n7", 0, 7, [(0.1, 0.3, 0.3), (0.3, 0.2, 0.4)], 50, done=False)
+    with open(d / "metrics.jsonl", "a") as f:
+        f.write('{"kind": "eval", "update": 3, "env_st')  # torn by a kill
+    runs = read_runs(fixture_runs)
+    ea = [r for r in runs if r.algo == "ea-mappo"][0]
+    assert len(ea.evals) == 2 and not ea.done
+    table8(runs)  # still computes with the unfinished run
+
+
+def test_iqm_and_bootstrap():
+    assert iqm([1, 2, 3, 4, 100, 5, 6, 7]) == pytest.approx(4.5)
+    p, lo, hi = stratified_bootstrap_ci([np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.5, 0.6])])
+    assert lo <= p <= hi
+    assert stratified_bootstrap_ci([np.array([0.1, 0.2, 0.3, 0.4])]) == stratified_bootstrap_ci([np.array([0.1, 0.2, 0.3, 0.4])])
+
+
+def _metric_rows(run_dir: Path) -> list[dict]:
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING} for line in open(run_dir / "metrics.jsonl")]
+
+
+def test_ray_backend_matches_the_process_pool(tmp_path):
+    pytest.importorskip("ray")
+    jobs = expand(["mappo", "sea-mappo"], ["navigation-n4"], [0], 20, TINY)
+    run_matrix(jobs, tmp_path / "pool", backend="process", workers=2, echo=lambda s: None)
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        run_matrix(jobs, tmp_path / "ray", backend="ray", echo=lambda s: None)
+    finally:
+        ray.shutdown()
+    for j in jobs:
+        assert _metric_rows(j.run_dir(tmp_path / "pool")) == _metric_rows(j.run_dir(tmp_path / "ray"))
+
+
+def test_matrix_killed_half_way_restarts_without_redoing_finished_runs(tmp_path):
+    root = tmp_path / "m"
+    jobs = expand(["mappo", "ea-mappo", "sea-mappo"], ["navigation-n4"], [0], 60, TINY)
+    code = ("import sys; from bench.matrix import expand, run_matrix; "
+            f"jobs = expand(['mappo', 'ea-mappo', 'sea-mappo'], ['navigation-n4'], [0], 60, {TINY!r}); "
+            f"run_matrix(jobs, {str(root)!r}, workers=1, echo=print)")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
+    first = jobs[0].run_dir(root) / "DONE"
+    deadline = time.time() + 120
+    while not any(j.run_dir(root).joinpath("DONE").exists() for j in jobs) and time.time() < deadline:
+        time.sleep(0.2)
+    os.killpg(p.pid, 9)  # the driver and its pool workers: a hard kill mid-matrix
+    p.wait()
+    time.sleep(0.5)
+    finished = [j for j in jobs if j.run_dir(root).joinpath("DONE").exists()]
+    assert finished and len(finished) < 3
+    before = {str(j.run_dir(root)): (j.run_dir(root) / "metrics.jsonl").read_bytes() for j in finished}
+    records = run_matrix(jobs, root, workers=1, echo=lambda s: None)
+    skipped = [r for r in records if r["status"] == "skipped (done)"]
+    assert len(skipped) == len(finished)
+    for path, data in before.items():
+        assert (Path(path) / "metrics.jsonl").read_bytes() == data  # not redone
+    assert all(job_status(j, root) == "done" for j in jobs)
+
+
+def test_optuna_study_resumes_from_its_storage(tmp_path):
+    from bench.studies import run_safety_study
+
+    d = tmp_path / "study"
+    r1 = run_safety_study(d, "navigation-n4", 1, 20, TINY, seed=0, echo=lambda s: None)
+    assert r1["trials"] == 1
+    r2 = run_safety_study(d, "navigation-n4", 2, 20, TINY, seed=0, echo=lambda s: None)
+    assert r2["trials"] == 2 and len(list(d.glob("trial_*"))) == 2  # one new trial, the first kept
+    with pytest.raises(ConfigError, match="another objective"):
+        run_safety_study(d, "navigation-n4", 2, 40, TINY, seed=0, echo=lambda s: None)
+
+
+def test_bad_input(tmp_path):
+    with pytest.raises(ConfigError, match="profile: unknown name"):
+        profile("huge")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ConfigError, match="no fleetbench run directories"):
+        read_runs(empty)
+    (empty / "foreign").mkdir()
+    (empty / "foreign" / "config.json").write_text('{"something": "else"}')
+    with pytest.raises(ConfigError, match="no fleetbench run directories"):
+        read_runs(empty)
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(empty)], capture_output=True,
+                       text=True, cwd=Path(__file__).parents[1])
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
