@@ -16,15 +16,56 @@ from .io import atomic_write, atomic_write_text
 from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_policy, load_run
 
 
-def load_policy(run_dir: str | Path, device: str = "cpu", num_envs: int | None = None):
-    """(spec, algo) restored from the newest checkpoint of ``run_dir``."""
-    meta, ckpt = load_run(run_dir)
+PRETRAINED = Path(__file__).with_name("pretrained")
+
+
+def resolve_run(run: str | Path) -> Path:
+    """A run directory, or ``pretrained:SCENARIO`` for a policy shipped with the package."""
+    run = str(run)
+    if run.startswith("pretrained:"):
+        d = PRETRAINED / run.split(":", 1)[1]
+        if not (d / "policy.pt").is_file():
+            have = sorted(p.name for p in PRETRAINED.glob("*") if (p / "policy.pt").is_file())
+            raise ConfigError(f"run: no shipped policy {run!r}; shipped: {', '.join('pretrained:' + h for h in have)}")
+        return d
+    return Path(run)
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu"):
+    """(spec, algo, checkpoint) restored from a run's newest checkpoint or a shipped policy."""
+    d = resolve_run(run_dir)
+    slim = (d / "policy.pt").is_file() and not (d / "checkpoints").is_dir()
+    if slim:
+        meta = json.loads((d / "config.json").read_text())
+        ckpt = d / "policy.pt"
+    else:
+        meta, ckpt = load_run(d)
     spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **meta["algo_config"]),
                    meta["env_overrides"], TrainerConfig(**meta["trainer_config"]))
     env, algo = build(spec, device)
     ck = _load_checkpoint(ckpt, spec, env.num_agents)
-    algo.load_state_dict(ck["algo"])
+    if slim:
+        algo.actor.load_state_dict(ck["actor"])
+    else:
+        algo.load_state_dict(ck["algo"])
     return spec, algo, ck
+
+
+def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
+    """A run's actor, config and counters only (what eval, render and export need): a shippable policy."""
+    from .trainer import CHECKPOINT_FORMAT
+
+    spec, algo, ck = load_policy(run_dir)
+    dest = Path(dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    payload = {"format": CHECKPOINT_FORMAT, "scenario": ck["scenario"], "num_agents": ck["num_agents"],
+               "algo_name": ck["algo_name"], "actor": algo.actor.state_dict(), "counters": ck["counters"],
+               "last_eval": ck.get("last_eval")}
+    atomic_write(dest / "policy.pt", lambda tmp: torch.save(payload, tmp))
+    meta = json.loads((Path(run_dir) / "config.json").read_text())
+    meta["source_run"] = str(run_dir)
+    atomic_write_text(dest / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
+    return dest
 
 
 def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu") -> dict:
@@ -35,7 +76,9 @@ def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device:
                           lambda t: sum(w * t[k] for k, w in weights.items() if w))
     out = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario, "checkpoint_update": ck["counters"]["update"],
            "env_steps": ck["counters"]["env_steps"], "episodes": episodes, "seed": seed, **res}
-    atomic_write_text(Path(run_dir) / "eval.json", json.dumps(out, indent=2, default=float) + "\n")
+    d = resolve_run(run_dir)
+    if not str(run_dir).startswith("pretrained:"):
+        atomic_write_text(d / "eval.json", json.dumps(out, indent=2, default=float) + "\n")
     return out
 
 
@@ -91,7 +134,16 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     bx.set_title("battery per robot")
     bx.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    path = Path(out) if out else Path(run_dir) / f"render_seed{seed}.png"
+    path = Path(out) if out else (Path(f"render_{str(run_dir).split(':')[-1]}_seed{seed}.png")
+                                  if str(run_dir).startswith("pretrained:") else Path(run_dir) / f"render_seed{seed}.png")
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return str(path)
+
+
+if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST
+    import sys
+
+    if len(sys.argv) != 4 or sys.argv[1] != "slim":
+        sys.exit("usage: python -m bench.policy_io slim RUN_DIR DEST")
+    print(save_slim(sys.argv[2], sys.argv[3]))
