@@ -101,20 +101,30 @@ def _cmd_figures(args) -> int:
     return 0
 
 
+def _cmd_bench_train(args) -> int:
+    from .perf import bench_train
+
+    bench_train(args.algo, args.scenario, args.updates, threads=args.threads)
+    return 0
+
+
 def _cmd_list(args) -> int:
     import scenarios
     from algorithms import algorithm_config, algorithm_names
 
-    print("algorithms:")
+    from .trainer import TrainerConfig
+
+    def line(name, cfg):
+        print(f"  {name}: " + ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg)))
+
+    print("algorithms (override with --set KEY=VALUE):")
     for name in algorithm_names():
-        cfg = algorithm_config(name)
-        fields = ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg))
-        print(f"  {name}: {fields}")
+        line(name, algorithm_config(name))
     print("scenarios (override with --set env.KEY=VALUE):")
     for name in scenarios.scenario_names():
-        cfg = scenarios.scenario_config(name)
-        fields = ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg))
-        print(f"  {name}: {fields}")
+        line(name, scenarios.scenario_config(name))
+    print("trainer (override with --set train.KEY=VALUE):")
+    line("train", TrainerConfig())
     return 0
 
 
@@ -150,6 +160,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--seed", type=int, default=0)
     be.add_argument("--out", default=None, help="also write the rows as JSON here")
     be.set_defaults(func=_cmd_bench_env)
+    bt = bsub.add_parser("train", help="end-to-end training throughput at the paper's configuration")
+    bt.add_argument("--algo", default="sea-mappo")
+    bt.add_argument("--scenario", default="navigation-n7")
+    bt.add_argument("--updates", type=int, default=3)
+    bt.add_argument("--threads", type=int, default=2)
+    bt.set_defaults(func=_cmd_bench_train)
 
     en = sub.add_parser("energy", help="GTernal telemetry, the energy predictor, the sim-to-real protocol")
     esub = en.add_subparsers(dest="what", required=True)

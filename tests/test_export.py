@@ -137,3 +137,12 @@ def test_bad_input(tiny_run, tmp_path):
         export_policy(str(empty), tmp_path / "x")
     with pytest.raises(ConfigError, match="not a fleetbench run"):
         export_policy(str(tmp_path / "nothing"), tmp_path / "x")
+
+
+def test_script_draws_the_same_layouts_as_the_simulator(template):
+    env = scenarios.make("navigation-n7", num_envs=1, seed=0)
+    cfg = {"num_agents": 7, "spawn_half_extent": env.config.spawn_half_extent, "min_spacing": env.config.min_spacing}
+    a = env._sample_layout(np.random.default_rng(5))
+    b = template.sample_layout(np.random.default_rng(5), cfg)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)

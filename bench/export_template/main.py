@@ -174,7 +174,10 @@ def clip_wheels(dxu, r=0.016, l=0.105, lim=12.5):
 
 
 def sample_layout(rng, cfg):
-    """Starts and goals as in training: 2N points, pairwise >= min_spacing, in the spawn box."""
+    """Starts and goals as in training: 2N points, pairwise >= min_spacing, in the spawn box.
+
+    A copy of ``NavigationEnv._sample_layout`` (this file must stand alone on the testbed);
+    tests/test_export.py holds the two to the same output."""
     n = cfg["num_agents"]
     hx, hy = cfg["spawn_half_extent"]
     s2 = cfg["min_spacing"] ** 2
