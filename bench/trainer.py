@@ -77,8 +77,13 @@ class RunSpec:
                 "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario, **self.env_overrides)),
                 "trainer_config": dataclasses.asdict(self.trainer_cfg)}
 
+    #: Trainer fields that do not change what is learned or logged; a resume may change them.
+    NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
+
     def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True, default=str).encode()).hexdigest()[:16]
+        d = self.to_json()
+        d["trainer_config"] = {k: v for k, v in d["trainer_config"].items() if k not in self.NON_SEMANTIC}
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str]) -> RunSpec:
