@@ -146,3 +146,15 @@ def test_script_draws_the_same_layouts_as_the_simulator(template):
     b = template.sample_layout(np.random.default_rng(5), cfg)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
+
+
+def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
+    from bench.policy_io import eval_run
+
+    res = eval_run("pretrained:navigation-n4", episodes=8, seed=1)
+    assert res["algo"] == "sea-mappo" and res["goal_completion"] >= 0.7 and res["collisions"] == 0
+    export_policy("pretrained:navigation-n4", tmp_path / "exp", scenario="navigation-n4")
+    out = run_testbed(tmp_path / "exp", seed=2, episodes=1)
+    assert out["collisions"] == 0 and out["boundary_violations"] == 0
+    with pytest.raises(ConfigError, match="no shipped policy"):
+        export_policy("pretrained:navigation-n99", tmp_path / "x")
