@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
-
 import numpy as np
 
 from scenarios.energy import TRIALS, evaluate, features_from_telemetry, generate_telemetry, load_telemetry
@@ -84,10 +82,6 @@ def cmd_eval(weights: str | None, telemetry: str | None, protocol: bool, seed: i
 
 def dumps(d: dict) -> str:
     return json.dumps(d, indent=2, default=float)
-
-
-def ensure_parent(path: str) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
 
 
 def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict:

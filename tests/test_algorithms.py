@@ -12,11 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-import scenarios
-from algorithms import (Lagrange, PIDLagrange, algorithm_config, algorithm_entry, algorithm_names, compute_gae,
+from algorithms import (Lagrange, PIDLagrange, algorithm_names, compute_gae,
                         masked_categorical)
 from bench.trainer import resolve, train
-from scenarios import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",

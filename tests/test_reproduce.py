@@ -78,7 +78,7 @@ def test_analysis_matches_golden_values(fixture_runs):
 
 def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path):
     out = tmp_path / "figs"
-    res = regenerate(fixture_runs, out)
+    regenerate(fixture_runs, out)
     names = {p.name for p in out.iterdir()}
     for t in ("table4_sample_efficiency", "table5_fixed_budget", "table6_stability", "table7_cumulative",
               "table8_converged", "table10_scaling", "table_masking_vs_lagrangian"):
@@ -137,7 +137,7 @@ def test_matrix_killed_half_way_restarts_without_redoing_finished_runs(tmp_path)
             f"jobs = expand(['mappo', 'ea-mappo', 'sea-mappo'], ['navigation-n4'], [0], 60, {TINY!r}); "
             f"run_matrix(jobs, {str(root)!r}, workers=1, echo=print)")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
-    first = jobs[0].run_dir(root) / "DONE"
+
     deadline = time.time() + 120
     while not any(j.run_dir(root).joinpath("DONE").exists() for j in jobs) and time.time() < deadline:
         time.sleep(0.2)

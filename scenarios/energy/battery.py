@@ -13,9 +13,9 @@ its R^2 against the measurements can be reported). The mask logic (paper section
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import fields
+
+import numpy as np
 
 from .physics import PowerModel, RobotParams, sample_robot_params
 from .predictor import LAGS, NumpyPredictor
