@@ -72,8 +72,10 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
     g = t5["goal"]
     if "sea-mappo" in g and "mappo" in g:
         sea, mp = np.nanmean(g["sea-mappo"]), np.nanmean(g["mappo"])
+        spread = max(np.nanstd(g["sea-mappo"]), np.nanstd(g["mappo"]))
         out.append(("At a fixed budget SEA-MAPPO reaches 100% goal completion vs 81.5% for MAPPO",
                     "inconclusive (both still untrained at this budget)" if max(sea, mp) < 0.5 else
+                    "inconclusive (the difference is within the spread over seeds)" if abs(sea - mp) <= spread else
                     "holds" if sea >= 0.95 and sea > mp else ("holds qualitatively" if sea > mp else "does not hold"),
                     f"at {t5['budget']:,} steps: SEA-MAPPO {100 * sea:.1f}%, MAPPO {100 * mp:.1f}%"))
     b = {a: np.nanmean(v) for a, v in t8["mean_battery"].items()}

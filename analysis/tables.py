@@ -128,7 +128,8 @@ def table5(runs: list[Run]) -> Table:
     scen = main_scenario(runs)
     g = group(runs, scen)
     algos = _algos([r for v in g.values() for r in v])
-    budget = min(r.env_steps for v in g.values() for r in v)
+    finished = [r.env_steps for v in g.values() for r in v if r.done]
+    budget = min(finished) if finished else min(r.env_steps for v in g.values() for r in v)
     data = {a: [at_budget(r, "goal_completion", budget) for r in g[a]] for a in algos}
     rows = [["Goal Completion (%), mean ± std"] + [fmt_mean_std(*mean_std(data[a]), pct=True) for a in algos],
             ["Goal Completion (%), IQM [95% CI]"] + [fmt_ci(*stratified_bootstrap_ci([np.array(data[a])]), pct=True)
