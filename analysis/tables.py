@@ -224,7 +224,7 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
     lam = {a: mean_std([r.updates[-1].get("lambda") for r in g[a] if r.updates]) for a in algos}
     rows = [["Cumulative Training Depletions"] + [f"{cum[a][0]:.0f} ± {cum[a][1]:.0f}" for a in algos],
             ["Constraint Satisfaction (eval points with zero depletion)"] + [f"{100 * sat[a][0]:.1f}%" for a in algos],
-            ["Final Return (greedy)"] + [fmt_mean_std(*ret[a], digits=2) for a in algos],
+            ["Final Return (greedy; each method's own reward, not comparable across methods)"] + [fmt_mean_std(*ret[a], digits=2) for a in algos],
             ["Steps to 90% Goal Completion"] + [
                 f"{_fmt_steps(np.mean([v for v in s90[a] if v is not None])) if any(v is not None for v in s90[a]) else 'not reached'}"
                 f" ({sum(v is not None for v in s90[a])}/{len(s90[a])})" for a in algos],
