@@ -24,29 +24,24 @@ folder scan, never ``exec``), so ``fleetbench list`` and ``fleetbench train --al
 
 from __future__ import annotations
 
-import dataclasses
 from importlib import metadata
 from typing import Any, Callable
 
-from scenarios.registry import ConfigError, apply_overrides
+from scenarios.registry import Registry, apply_overrides
 
 __all__ = ["register_algorithm", "algorithm_names", "algorithm_entry", "algorithm_config", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "fleetbench.algorithms"
-_ALGORITHMS: dict[str, tuple[type, type]] = {}
+_ALGORITHMS = Registry("algo")
 _plugins_loaded = False
 
 
 def register_algorithm(name: str, config_cls: type) -> Callable[[type], type]:
-    if not dataclasses.is_dataclass(config_cls):
-        raise TypeError(f"config class for algorithm {name!r} must be a dataclass")
+    register = _ALGORITHMS.register(name, config_cls)
 
     def deco(cls: type) -> type:
-        if name in _ALGORITHMS and _ALGORITHMS[name][0] is not cls:
-            raise ValueError(f"algorithm {name!r} is already registered")
-        _ALGORITHMS[name] = (cls, config_cls)
         cls.name = name
-        return cls
+        return register(cls)
 
     return deco
 
@@ -67,14 +62,12 @@ def _load_plugins() -> None:
 
 def algorithm_names() -> list[str]:
     _load_plugins()
-    return sorted(_ALGORITHMS)
+    return _ALGORITHMS.names()
 
 
 def algorithm_entry(name: str) -> tuple[type, type]:
     _load_plugins()
-    if name not in _ALGORITHMS:
-        raise ConfigError(f"algo: unknown name {name!r}; valid choices: {', '.join(algorithm_names())}")
-    return _ALGORITHMS[name]
+    return _ALGORITHMS.lookup(name)
 
 
 def algorithm_config(name: str, **overrides: Any):

@@ -11,38 +11,55 @@ import dataclasses
 import typing
 from typing import Any, Callable
 
-__all__ = ["ConfigError", "register_scenario", "make", "scenario_names", "scenario_config", "apply_overrides"]
+__all__ = ["ConfigError", "Registry", "register_scenario", "make", "scenario_names", "scenario_config", "apply_overrides"]
 
 
 class ConfigError(ValueError):
     """Bad user input: the message is one line naming the field and the rule (CLI exit code 2)."""
 
 
-_SCENARIOS: dict[str, tuple[type, type]] = {}
+class Registry:
+    """Name -> (class, config dataclass), filled by a class decorator; one per kind of plugin."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.entries: dict[str, tuple[type, type]] = {}
+
+    def register(self, name: str, config_cls: type) -> Callable[[type], type]:
+        if not dataclasses.is_dataclass(config_cls):
+            raise TypeError(f"config class for {self.kind} {name!r} must be a dataclass")
+
+        def deco(cls: type) -> type:
+            if name in self.entries and self.entries[name][0] is not cls:
+                raise ValueError(f"{self.kind} {name!r} is already registered")
+            self.entries[name] = (cls, config_cls)
+            return cls
+
+        return deco
+
+    def names(self) -> list[str]:
+        return sorted(self.entries)
+
+    def lookup(self, name: str) -> tuple[type, type]:
+        if name not in self.entries:
+            raise ConfigError(f"{self.kind}: unknown name {name!r}; valid choices: {', '.join(self.names())}")
+        return self.entries[name]
+
+
+_SCENARIOS = Registry("scenario")
 
 
 def register_scenario(name: str, config_cls: type) -> Callable[[type], type]:
-    """Class decorator registering ``env_cls`` under ``name`` with its config dataclass."""
-    if not dataclasses.is_dataclass(config_cls):
-        raise TypeError(f"config class for scenario {name!r} must be a dataclass")
-
-    def deco(env_cls: type) -> type:
-        if name in _SCENARIOS and _SCENARIOS[name][0] is not env_cls:
-            raise ValueError(f"scenario {name!r} is already registered")
-        _SCENARIOS[name] = (env_cls, config_cls)
-        return env_cls
-
-    return deco
+    """Class decorator registering an environment class under ``name`` with its config dataclass."""
+    return _SCENARIOS.register(name, config_cls)
 
 
 def scenario_names() -> list[str]:
-    return sorted(_SCENARIOS)
+    return _SCENARIOS.names()
 
 
 def _lookup(name: str) -> tuple[type, type]:
-    if name not in _SCENARIOS:
-        raise ConfigError(f"scenario: unknown name {name!r}; valid choices: {', '.join(scenario_names())}")
-    return _SCENARIOS[name]
+    return _SCENARIOS.lookup(name)
 
 
 def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
