@@ -18,7 +18,8 @@ FIGURES = [  # (file, eval key, y label, title)
     ("fig4_mean_battery", "mean_battery", "mean final battery", "Mean fleet battery at episode end"),
     ("fig5_battery_variance", "battery_variance", "battery variance", "Fleet battery variance at episode end"),
     ("fig6_readiness", "readiness", "fleet readiness", "Fleet readiness (battery above b_mask)"),
-    ("fig7_returns", "return", "episode return (mean over agents)", "Episode returns (each method's own reward)"),
+    ("fig7_returns", "return", "episode return (mean over agents)",
+     "Episode returns (each method's own reward; SEA-MAPPO's per-step survival bonus makes shorter, successful episodes earn less)"),
 ]
 
 
@@ -108,7 +109,8 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
                 ax.fill_between(x, lo, hi, color=c, alpha=0.2, lw=0)
         ax.set_xlabel("environment steps")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"{title}\n(return is the mean over agents of each agent's episode return)", fontsize=9)
+        ax.set_title(f"{title}\n(mean over agents of each agent's episode return; the per-step survival bonus "
+                     f"makes shorter, successful episodes earn less)", fontsize=8)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         written += _save(fig, out_dir, name)
