@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 import numpy as np
 
 from scenarios.energy import TRIALS, evaluate, features_from_telemetry, generate_telemetry, load_telemetry
-from scenarios.energy.predictor import (SHIPPED_WEIGHTS, NumpyPredictor, TrainConfig, asdict_cfg, latency_us,
+from scenarios.energy.predictor import (SHIPPED_WEIGHTS, NumpyPredictor, TrainConfig, latency_us,
                                         load_numpy_predictor, save_predictor, train_predictor)
 
 #: Evaluation sets are generated with seeds the training set never uses.
@@ -25,7 +26,7 @@ def cmd_train(telemetry: str | None, out: str, seed: int, epochs: int, echo=prin
     data = load_telemetry(telemetry) if telemetry else generate_telemetry(seed=seed)
     x, y = features_from_telemetry(data)
     model = train_predictor(x, y, TrainConfig(seed=seed, epochs=epochs), log=echo)
-    meta = {"train": asdict_cfg(TrainConfig(seed=seed, epochs=epochs)), "samples": int(len(y)),
+    meta = {"train": asdict(TrainConfig(seed=seed, epochs=epochs)), "samples": int(len(y)),
             "telemetry": telemetry or f"generated: 8 robots x {len(TRIALS)} trials x 1000 samples, seed {seed}",
             "metrics": heldout_metrics(NumpyPredictor.from_torch(model))}
     save_predictor(model, out, meta)

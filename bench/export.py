@@ -27,7 +27,7 @@ def _actor_arrays(actor) -> dict[str, np.ndarray]:
 
 
 def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dict:
-    from scenarios.energy.battery import Battery
+    from scenarios.energy.battery import idle_tail_bound
     from scenarios.energy.predictor import SHIPPED_WEIGHTS, _read_npz, load_numpy_predictor
     import scenarios
 
@@ -47,8 +47,7 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
     weights_path = c.predictor_weights or SHIPPED_WEIGHTS
     pw = _read_npz(weights_path)
     pred = load_numpy_predictor(weights_path)
-    idle_tail = Battery(type(c)(**{**c.__dict__, "mask": "invariant"}), 1, c.num_agents, pred, env.fleet,
-                        env._rngs).idle_tail_mW
+    idle_tail = idle_tail_bound(pred, c.substeps)
     cfg = {"scenario": spec.scenario, "algo": spec.algo, "env_steps": ck["counters"]["env_steps"],
            "num_agents": c.num_agents, "horizon": c.horizon, "substeps": c.substeps, "goal_radius": c.goal_radius,
            "step_size": c.step_size, "waypoint_inset": c.waypoint_inset, "spawn_half_extent": list(c.spawn_half_extent),

@@ -20,7 +20,7 @@ import numpy as np
 from .physics import PowerModel, RobotParams, sample_robot_params
 from .predictor import LAGS, NumpyPredictor
 
-__all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES"]
+__all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "idle_tail_bound"]
 
 MASK_MODES = ("off", "threshold", "paper", "invariant")
 BATTERY_SOURCES = ("predictor", "measured", "off")
@@ -49,8 +49,8 @@ class Battery:
             self.physics = PowerModel(RobotParams(**{f.name: np.concatenate([getattr(p, f.name) for p in params])
                                                      for f in fields(RobotParams)}))
             self._r2 = np.zeros(4)  # n, sum y, sum y^2, sum residual^2
-        # the idle tail bound used by the invariant mask (see _idle_tail_bound)
-        self.idle_tail_mW = self._idle_tail_bound() if cfg.mask == "invariant" else self.idle_mW
+        # the idle tail bound used by the invariant mask
+        self.idle_tail_mW = idle_tail_bound(predictor, cfg.substeps) if cfg.mask == "invariant" else self.idle_mW
 
     # --- episode bookkeeping -------------------------------------------------------------------
     def reset(self, idx: np.ndarray, rngs) -> None:
@@ -184,20 +184,21 @@ class Battery:
         kk = np.repeat(self._k.reshape(-1)[rows], 5)
         return (kk * total).reshape(k, 5)
 
-    def _idle_tail_bound(self) -> float:
-        """Largest idle power the predictor produces after one idle RL step, from any start lag state.
 
-        Rolled out from lag states spanning the telemetry's range (1 to 8 W); it bounds the idle
-        reserve's power per iteration in "invariant" mode. A margin of 1% absorbs the grid.
-        """
-        starts = np.linspace(1000.0, self.pred.p_max, 64)
-        f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
-        f[:, 6:] = starts[:, None]
-        worst = 0.0
-        for it in range(30 * 20):
-            p = self.pred.fast(f)
-            if it >= self.cfg.substeps:
-                worst = max(worst, float(p.max()))
-            f[:, 7:] = f[:, 6:-1].copy()
-            f[:, 6] = p
-        return 1.01 * max(worst, self.idle_mW)
+def idle_tail_bound(pred: NumpyPredictor, substeps: int) -> float:
+    """Largest idle power the predictor produces after one idle RL step, from any start lag state.
+
+    Rolled out from lag states spanning the telemetry's range (1 to 8 W); it bounds the idle
+    reserve's power per iteration in "invariant" mode. A margin of 1% absorbs the grid.
+    """
+    starts = np.linspace(1000.0, pred.p_max, 64)
+    f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
+    f[:, 6:] = starts[:, None]
+    worst = 0.0
+    for it in range(30 * 20):
+        p = pred.fast(f)
+        if it >= substeps:
+            worst = max(worst, float(p.max()))
+        f[:, 7:] = f[:, 6:-1].copy()
+        f[:, 6] = p
+    return 1.01 * max(worst, pred.idle_power())

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -283,7 +283,3 @@ def latency_us(predictor, batch: int, repeats: int = 2000) -> float:
         predictor(x)
         times.append(time.perf_counter() - t0)
     return float(np.median(times) * 1e6)
-
-
-def asdict_cfg(cfg: TrainConfig) -> dict:
-    return asdict(cfg)
