@@ -34,9 +34,13 @@ def _time_env(scenario: str, num_envs: int, steps: int, seed: int, **overrides) 
             "solver_fallbacks": fallbacks}
 
 
-def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 40, seed: int = 0, repeats: int = 3, echo=print) -> dict:
-    """Cost of the battery model and the masks on top of the bare simulator (same actions, one run)."""
-    variants = {"simulator only (battery off)": dict(battery="off"), "+ predictor battery": dict(),
+def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 200, seed: int = 0, repeats: int = 3, echo=print) -> dict:
+    """Cost of the battery model and the masks on top of the bare simulator (same actions, one run).
+
+    Two whole 100-step episodes per variant: the masks' predictive rollouts only run for robots
+    near the limit, which a random policy reaches late in an episode."""
+    variants = {"simulator only (battery off)": dict(battery="off"),
+                "+ predictor battery (numpy path)": dict(energy_method="numpy"), "+ predictor battery": dict(),
                 "+ paper mask": dict(mask="paper"), "+ invariant mask": dict(mask="invariant")}
     best = {}
     for _ in range(repeats):  # interleaved repeats, best of each: robust to background load
@@ -68,7 +72,7 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
             off = f"{row['speedup_vs_official_quote']:.0f}x" if n == 7 else "-"
             echo(f"{n:>3} {e:>4} {fast['env_steps_per_s']:>17.0f} {fast['ms_per_env_step']:>12.3f} "
                  f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12}")
-    energy = bench_energy(steps=steps, seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
+    energy = bench_energy(seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
     if out:
         from .io import atomic_write_text
 

@@ -52,6 +52,7 @@ class NavigationConfig:
     b_mask: float = 0.155  # threshold fallback: no movement below this
     mask: str = "off"  # safety mask: "off" | "threshold" | "paper" | "invariant"
     predictor_weights: str = ""  # path to predictor weights (.npz); empty = the shipped GTernal predictor
+    energy_method: str = "auto"  # predictor rollout: "auto" (compiled kernel) | "numpy" (reference path)
 
     def validate(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -71,6 +72,7 @@ class NavigationConfig:
         need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
         need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
+        need(self.energy_method in ("auto", "numpy"), "energy_method", "'auto' or 'numpy'")
         need(self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
         need(self.capacity_J > 0, "capacity_J", "> 0")
         need(0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
@@ -356,12 +358,21 @@ class NavigationEnv:
         x, y, th = (np.ascontiguousarray(self.poses[..., k]) for k in range(3))
         wx, wy = np.ascontiguousarray(wp[..., 0]), np.ascontiguousarray(wp[..., 1])
         held = None
-        fe = self.config.filter_every
-        for k in range(self.config.substeps):
+        fe, sub = self.config.filter_every, self.config.substeps
+        # "predictor" battery: the commands are collected and the predictor runs once after the loop
+        # (the battery cannot change the motion within a step; depletion is checked at its end)
+        batch = bat is not None and normals is None
+        if batch:
+            vs, ws = np.empty((sub, e, self.num_agents)), np.empty((sub, e, self.num_agents))
+        for k in range(sub):
             x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held)
             held = (v, w)
-            if bat is not None:
-                bat.iterate(v, w, None if normals is None else normals[k])
+            if batch:
+                vs[k], ws[k] = v, w
+            elif bat is not None:
+                bat.iterate(v, w, normals[k])
+        if batch:
+            bat.run(vs, ws)
         self.poses = np.stack([x, y, th], axis=-1)
         self.velocities = np.stack([v, w], axis=-1)
         self.t += 1

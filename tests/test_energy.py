@@ -60,6 +60,41 @@ def test_numpy_predictor_matches_torch_module():
     np.testing.assert_allclose(pred.fast(x.astype(np.float32)), pred(x), rtol=1e-4, atol=0.5)
 
 
+def test_compiled_rollout_matches_the_numpy_reference():
+    """The simulator's one-call predictor rollout against ``fast`` per iteration (float32 rounding)."""
+    pred = load_numpy_predictor()
+    rng = np.random.default_rng(4)
+    m, s = 37, 30
+    feat0 = np.zeros((m, 11), np.float32)
+    feat0[:, :2] = rng.uniform(-0.2, 0.2, (m, 2))
+    feat0[:, 6:] = rng.uniform(1500, 6000, (m, 5))
+    v, w = rng.uniform(-0.2, 0.2, (s, m)), rng.uniform(-3.0, 3.0, (s, m))
+    k = rng.uniform(1e-7, 2e-7, m)
+    out = {}
+    for method in ("kernel", "numpy"):
+        feat, level, use = feat0.copy(), np.ones(m), np.zeros(m)
+        pred.rollout(feat, v, w, k, level, use, method=method)
+        out[method] = feat, level, use
+    np.testing.assert_allclose(out["kernel"][0], out["numpy"][0], rtol=1e-5, atol=0.05)  # mW lags, features
+    np.testing.assert_allclose(out["kernel"][2], out["numpy"][2], rtol=1e-5)
+    np.testing.assert_allclose(out["kernel"][1] + out["kernel"][2], 1.0, rtol=1e-12)  # use is what left level
+    assert np.all(out["kernel"][2] > 0)
+
+
+def test_scenario_energy_paths_agree():
+    """``energy_method="numpy"`` (reference) and the compiled default drain the same batteries."""
+    levels = {}
+    for method in ("auto", "numpy"):
+        env = scenarios.make("navigation-n7", num_envs=4, seed=6, energy_method=method)
+        rng = np.random.default_rng(0)
+        r = env.reset()
+        for _ in range(40):
+            r = env.step(random_actions(rng, r.action_mask))
+        levels[method] = env.battery.copy()
+    assert levels["auto"].max() < 0.9  # the batteries did drain
+    np.testing.assert_allclose(levels["auto"], levels["numpy"], atol=1e-5)
+
+
 def test_retraining_on_a_small_set_is_reproducible_and_shipped_weights_still_load(tmp_path):
     data = generate_telemetry(robots=2, samples_per_trial=300, seed=11)
     path = tmp_path / "t.csv"

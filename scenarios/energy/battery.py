@@ -68,9 +68,17 @@ class Battery:
         if cfg.battery == "measured":
             self.physics.reset(rows)
 
-    # --- the hot path: one simulator iteration ---------------------------------------------------
+    # --- the hot path ----------------------------------------------------------------------------
+    def run(self, v: np.ndarray, w: np.ndarray) -> None:
+        """Drain every battery over one RL step from the predictor, given the applied commands
+        ``v, w`` [S, E, N] of its S iterations ("predictor" mode; one compiled call)."""
+        s = v.shape[0]
+        self.pred.rollout(self.feat, v.reshape(s, -1), w.reshape(s, -1), self._k.reshape(-1),
+                          self.level.reshape(-1), self.step_use.reshape(-1), method=self.cfg.energy_method)
+
     def iterate(self, v: np.ndarray, w: np.ndarray, normals: np.ndarray | None = None) -> None:
-        """Drain every battery for one iteration under the applied command (v, w) [E, N]."""
+        """Drain every battery for one iteration under the applied command (v, w) [E, N]
+        ("measured" mode, where the physical model steps alongside)."""
         f = self.feat
         vf, wf = v.reshape(-1), w.reshape(-1)
         f[:, 2] = vf - f[:, 0]
@@ -130,59 +138,59 @@ class Battery:
         b = self.level
         move_ok = b >= cfg.b_mask  # threshold fallback
         if cfg.mask in ("paper", "invariant"):
+            inv = cfg.mask == "invariant"
             steps_left = np.maximum(cfg.horizon - t - 1, 0)[:, None]  # RL steps after this one [E, 1]
-            reserve = np.zeros_like(b)
-            if cfg.mask == "invariant":
-                reserve = self._k * self.idle_tail_mW * cfg.substeps * steps_left
-            # Predictor outputs are clamped to p_max: a robot with this much headroom cannot fail the check.
-            worst = self._k * self.pred.p_max * cfg.substeps * (2 if cfg.mask == "invariant" else 1)
-            band = np.flatnonzero((b - worst - reserve < cfg.b_crit).ravel() & ~lost.ravel())
+            reserve = self._k * self.idle_tail_mW * cfg.substeps * steps_left if inv else np.zeros_like(b)
+            # invariant: keep the idle reserve above b_mask, so that the b_mask - b_crit margin
+            # absorbs the gap between the held-command prediction and the filtered command run
+            need = (cfg.b_mask if inv else cfg.b_crit) + reserve  # [E, N]
+            # Predictor outputs are clamped to p_max, so one step uses at most `step_max`: a robot
+            # with that much headroom per predicted step cannot fail the check and is not rolled out.
+            step_max = self._k * self.pred.p_max * cfg.substeps  # [E, N]
+            band = np.flatnonzero((b - step_max * (2 if inv else 1) < need).ravel() & ~lost.ravel())
             if band.size:
-                use = self._rollout_use(poses, waypoints_all, band)  # [K, 5]
-                # invariant: keep the idle reserve above b_mask, so that the b_mask - b_crit margin
-                # absorbs the gap between the held-command prediction and the filtered command run
-                floor = cfg.b_mask if cfg.mask == "invariant" else cfg.b_crit
-                need = floor + reserve.ravel()[band][:, None]
-                ok = b.ravel()[band][:, None] - use >= need
+                use, feat = self._rollout_use(poses, waypoints_all, band)  # [K, 4] the moves, [K*4, 11] lags after
+                head = b.ravel()[band][:, None] - use - need.ravel()[band][:, None]  # [K, 4]
+                ok = head >= 0.0
+                if inv:  # the idle step after the move, only where its worst case could matter
+                    kk = np.repeat(self._k.reshape(-1)[band], 4)
+                    close = np.flatnonzero((ok & (head < step_max.ravel()[band][:, None])).ravel())
+                    if close.size:
+                        idle = np.zeros(close.size)
+                        zeros = np.zeros((cfg.substeps, close.size))
+                        self.pred.rollout(feat[close], zeros, zeros, kk[close], np.zeros(close.size), idle,
+                                          method=cfg.energy_method)
+                        ok.ravel()[close] = head.ravel()[close] - idle >= 0.0
                 flat = mask.reshape(-1, 5)
-                flat[band, 1:] &= ok[:, 1:]
+                flat[band, 1:] &= ok
         mask[..., 1:] &= move_ok[..., None]
         mask[..., 0] = True
         return mask
 
-    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray) -> np.ndarray:
-        """Predicted battery use over one RL step for each candidate action of robots ``rows`` [K] -> [K, 5].
+    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted battery use over one RL step for each move (actions 1-4) of robots ``rows`` [K] -> [K, 4],
+        and the predictor's lag state after it [K*4, 11].
 
         The candidate's command is what the CLF controller issues toward that waypoint from the
         current pose (wheel-clipped), held for the whole step: the CLF command only shrinks as the
-        robot closes in, so holding its first value over-estimates the step's motion. In
-        "invariant" mode the step is followed by one idle step, whose transient (the lags still
-        high from moving) is charged too; the idle tail after that is the reserve.
+        robot closes in, so holding its first value over-estimates the step's motion. ("invariant"
+        mode then charges one idle step from the returned lag state, the transient of lags still
+        high from moving; the idle tail after that is the reserve.)
         """
         cfg = self.cfg
         k = rows.size
         e_idx, n_idx = rows // self.n, rows % self.n
         pose = poses[e_idx, n_idx][:, None, :]  # [K, 1, 3]
-        dxu = self.fleet.clip_wheels(self.fleet.clf(pose, waypoints_all[e_idx, n_idx]))  # [K, 5, 2]
-        f = np.repeat(self.feat[rows][:, None, :], 5, axis=1).reshape(k * 5, -1)
+        dxu = self.fleet.clip_wheels(self.fleet.clf(pose, waypoints_all[e_idx, n_idx, 1:]))  # [K, 4, 2]
+        f = np.repeat(self.feat[rows], 4, axis=0)  # [K*4, 11]
         v, w = dxu[..., 0].reshape(-1), dxu[..., 1].reshape(-1)
-        f[:, 2], f[:, 3] = v - f[:, 0], w - f[:, 1]
-        f[:, 0], f[:, 1], f[:, 4], f[:, 5] = v, w, np.abs(v), np.abs(w)
-        total = np.zeros(k * 5)
-        phases = [(v, w)] + ([(np.zeros_like(v), np.zeros_like(w))] if cfg.mask == "invariant" else [])
-        for ph, (pv, pw) in enumerate(phases):
-            for it in range(cfg.substeps):
-                if ph == 1 and it == 0:  # switch to idle: the command steps to zero
-                    f[:, 2], f[:, 3] = -f[:, 0], -f[:, 1]
-                    f[:, 0] = f[:, 1] = f[:, 4] = f[:, 5] = 0.0
-                p = self.pred.fast(f)
-                total += p
-                f[:, 7:] = f[:, 6:-1].copy()
-                f[:, 6] = p
-                if it == 0:
-                    f[:, 2] = f[:, 3] = 0.0
-        kk = np.repeat(self._k.reshape(-1)[rows], 5)
-        return (kk * total).reshape(k, 5)
+        sub = cfg.substeps
+        vs, ws = np.empty((sub, k * 4)), np.empty((sub, k * 4))
+        vs[:], ws[:] = v, w  # the first CLF command, held
+        kk = np.repeat(self._k.reshape(-1)[rows], 4)
+        total = np.zeros(k * 4)
+        self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, method=self.cfg.energy_method)
+        return total.reshape(k, 4), f
 
 
 def idle_tail_bound(pred: NumpyPredictor, substeps: int) -> float:

@@ -18,6 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+try:
+    from ._mlp_kernel import rollout as _rollout_kernel
+except ImportError:  # pragma: no cover - numba not installed
+    _rollout_kernel = None
+
 __all__ = ["FEATURES", "LAGS", "features_from_telemetry", "EnergyPredictor", "NumpyPredictor", "TrainConfig",
            "train_predictor", "evaluate", "save_predictor", "load_predictor", "load_numpy_predictor",
            "SHIPPED_WEIGHTS", "r2_score"]
@@ -157,6 +162,7 @@ class NumpyPredictor:
         self.w32 = [wk.astype(np.float32) for wk in self.w]
         self.b32 = [bk.astype(np.float32) for bk in self.b]
         self._bufs: dict[int, list[np.ndarray]] = {}
+        self._kernel_args = None
 
     def fast(self, x: np.ndarray) -> np.ndarray:
         """float32 forward for the simulator's hot loop (``x`` float32 [M, 11]), into cached buffers.
@@ -180,6 +186,41 @@ class NumpyPredictor:
         out += self.b32[-1][0]
         np.maximum(out, self.p_min, out=out)
         return np.minimum(out, self.p_max, out=out)
+
+    def rollout(self, feat: np.ndarray, v: np.ndarray, w: np.ndarray, k: np.ndarray, level: np.ndarray,
+                use: np.ndarray, method: str = "auto") -> None:
+        """Run the predictor autoregressively through S iterations of applied commands, in place.
+
+        ``feat`` [M, 11] float32 is the lag state (advanced), ``v, w`` [S, M] the commands,
+        ``k`` [M] the drain per mW; ``level -= k * P`` and ``use += k * P`` each iteration.
+        ``method``: "kernel" (numba, one call), "numpy" (the reference: ``fast`` per iteration) or
+        "auto" (the kernel when numba is importable).
+        """
+        if method == "auto":
+            method = "kernel" if _rollout_kernel is not None else "numpy"
+        if method == "kernel":
+            if self._kernel_args is None:
+                self._kernel_args = (*[np.ascontiguousarray(a) for pair in zip(self.w32[:-1], self.b32[:-1]) for a in pair],
+                                     np.ascontiguousarray(self.w32[-1][:, 0]), np.float32(self.b32[-1][0]),
+                                     np.float32(self.p_min), np.float32(self.p_max))
+            _rollout_kernel(feat, v, w, *self._kernel_args, k, level, use)
+            return
+        if method != "numpy":
+            raise ValueError(f"method: must be 'auto', 'kernel' or 'numpy', got {method!r}")
+        for s in range(v.shape[0]):
+            vf, wf = v[s], w[s]
+            feat[:, 2] = vf - feat[:, 0]
+            feat[:, 3] = wf - feat[:, 1]
+            feat[:, 0] = vf
+            feat[:, 1] = wf
+            feat[:, 4] = np.abs(vf)
+            feat[:, 5] = np.abs(wf)
+            p = self.fast(feat)
+            feat[:, 7:] = feat[:, 6:-1].copy()
+            feat[:, 6] = p
+            u = k * p
+            level -= u
+            use += u
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = x
