@@ -18,7 +18,7 @@ from dataclasses import fields
 import numpy as np
 
 from .physics import PowerModel, RobotParams, sample_robot_params
-from .predictor import LAGS, NumpyPredictor
+from .predictor import LAGS, NumpyPredictor, set_command
 
 __all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "idle_tail_bound"]
 
@@ -81,12 +81,7 @@ class Battery:
         ("measured" mode, where the physical model steps alongside)."""
         f = self.feat
         vf, wf = v.reshape(-1), w.reshape(-1)
-        f[:, 2] = vf - f[:, 0]
-        f[:, 3] = wf - f[:, 1]
-        f[:, 0] = vf
-        f[:, 1] = wf
-        f[:, 4] = np.abs(vf)
-        f[:, 5] = np.abs(wf)
+        set_command(f, vf, wf)
         p = self.pred.fast(f)  # [E*N] mW (a reused buffer)
         if self.cfg.battery == "measured":
             meas = self.physics.step(vf, wf, normals=normals)

@@ -142,6 +142,17 @@ def evaluate(predictor, data: dict) -> dict:
             "autoregressive": {"r2": r2_score(y_ar, yhat_ar), "mae_mW": float(np.mean(np.abs(y_ar - yhat_ar)))}}
 
 
+def set_command(feat: np.ndarray, v: np.ndarray, w: np.ndarray) -> None:
+    """Write the command features (v, w, dv, dw, |v|, |w|) of ``feat`` [M, 11] in place; dv, dw
+    are against the command already there."""
+    feat[:, 2] = v - feat[:, 0]
+    feat[:, 3] = w - feat[:, 1]
+    feat[:, 0] = v
+    feat[:, 1] = w
+    feat[:, 4] = np.abs(v)
+    feat[:, 5] = np.abs(w)
+
+
 class NumpyPredictor:
     """The predictor in numpy, normalisation folded into the first and last layers (float64).
 
@@ -208,13 +219,7 @@ class NumpyPredictor:
         if method != "numpy":
             raise ValueError(f"method: must be 'auto', 'kernel' or 'numpy', got {method!r}")
         for s in range(v.shape[0]):
-            vf, wf = v[s], w[s]
-            feat[:, 2] = vf - feat[:, 0]
-            feat[:, 3] = wf - feat[:, 1]
-            feat[:, 0] = vf
-            feat[:, 1] = wf
-            feat[:, 4] = np.abs(vf)
-            feat[:, 5] = np.abs(wf)
+            set_command(feat, v[s], w[s])
             p = self.fast(feat)
             feat[:, 7:] = feat[:, 6:-1].copy()
             feat[:, 6] = p
