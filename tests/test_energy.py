@@ -158,18 +158,11 @@ def test_calibration_random_policy_depletes_a_substantial_part_of_the_fleet():
 
 
 def test_calibration_go_to_goal_finishes_without_depletion():
-    """Fixed seeds on which the scripted policy finishes (see test_navigation); docs/energy.md."""
-    bs = []
-    for seed in (0, 1, 3, 4, 5, 6):
-        env = scenarios.make("navigation-n7", num_envs=1, seed=seed)
-        pol = GoToGoal(seed)
-        r = env.reset()
-        while not r.info.get("done", [False])[0]:
-            r = env.step(pol(env, r.action_mask))
-        ep = r.info["episode"]
-        assert ep["depletion_rate"][0] == 0.0 and ep["goal_completion"][0] == 1.0
-        bs.append(ep["mean_battery"][0])
-    assert 0.6 <= np.mean(bs) <= 0.85, bs
+    """The scripted go-to-goal policy over 32 episodes: no depletion, mean battery near 0.75 (docs/energy.md)."""
+    eps, events, _ = _run("off", "gtg", 32, seed=3)
+    assert events == 0
+    assert np.mean([e["goal_completion"] for e in eps]) >= 0.98
+    assert 0.72 <= np.mean([e["mean_battery"] for e in eps]) <= 0.85
 
 
 def test_masks_off_threshold_paper_invariant():

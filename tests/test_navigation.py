@@ -99,11 +99,10 @@ def test_int_seed_streams_are_prefix_stable():
         scenarios.make("navigation-n4", num_envs=2, seed=1).env_seeds
 
 
-@pytest.mark.parametrize("n,seeds", [(4, range(8)), (7, [0, 1, 3, 4, 5, 6, 7, 8])])
+@pytest.mark.parametrize("n,seeds", [(4, range(8)), (7, range(8))])
 def test_scripted_go_to_goal_reaches_every_goal(n, seeds):
-    """Fixed seeds. The greedy policy is no planner: over seeds 0-29 it finishes every N = 4 episode
-    and 27 of 30 at N = 7 (seed 2 ends in a standoff at 6/7 goals; on seeds 9 and 27 every robot
-    reaches its goal, but not all at once before the horizon)."""
+    """Fixed seeds. The greedy policy is no planner, but over seeds 0-29 it finishes every N = 4 and
+    N = 7 episode (21 of 30 at N = 14)."""
     for seed in seeds:
         env = scenarios.make(f"navigation-n{n}", num_envs=1, seed=seed)
         policy = GoToGoal(seed=seed)
