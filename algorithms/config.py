@@ -37,6 +37,9 @@ class MAPPOConfig:
     chunk_length: int = 10  # recurrent training chunks (data_chunk_length)
     # network
     hidden: int = 256
+    # "bf16": the networks' matmuls run in bfloat16 (torch autocast; weights, optimiser state and
+    # losses stay float32). About 1.9x faster updates on CPUs with AMX; docs/performance.md.
+    precision: str = "fp32"
     # what the method sees and optimises (paper 3.6, Table 3)
     energy_obs: bool = False  # battery fields in the actor's observation and the critic's state
     use_mask: bool = False  # masked softmax over the simulator's action mask, acting and in the update
@@ -72,6 +75,7 @@ class MAPPOConfig:
         chunks = self.num_envs * self.rollout_steps // self.chunk_length
         need(chunks % self.num_minibatches == 0, "num_minibatches",
              f"a divisor of num_envs * rollout_steps / chunk_length ({chunks}) so the batch splits evenly")
+        need(self.precision in ("fp32", "bf16"), "precision", "'fp32' or 'bf16'")
         need(self.env_mask in ("off", "threshold", "paper", "invariant"), "env_mask", "one of off, threshold, paper, invariant")
         need(not self.use_mask or self.env_mask != "off", "use_mask", "False when env_mask = 'off'")
 

@@ -45,9 +45,10 @@ class RecurrentNet(nn.Module):
     resets the affected rows in between, so a chunk without starts is a single fused call.
     """
 
-    def __init__(self, in_dim: int, hidden: int, out_dim: int, out_gain: float):
+    def __init__(self, in_dim: int, hidden: int, out_dim: int, out_gain: float, bf16: bool = False):
         super().__init__()
         self.hidden = hidden
+        self.bf16 = bf16  # matmuls in bfloat16 under autocast; outputs and hidden states come back float32
         self.inp = _ortho(nn.Linear(in_dim, hidden), math.sqrt(2))
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
         for name, p in self.gru.named_parameters():
@@ -58,13 +59,22 @@ class RecurrentNet(nn.Module):
         self.mid = _ortho(nn.Linear(hidden, hidden), math.sqrt(2))
         self.out = _ortho(nn.Linear(hidden, out_dim), out_gain)
 
+    def _autocast(self, x: torch.Tensor):
+        return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+
     def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: x [B, D], h [B, H] (already reset where an episode starts) -> (out [B, out], h')."""
-        y, h = self.gru(torch.relu(self.inp(x))[:, None], h[None])
-        return self.out(torch.relu(self.mid(y[:, 0]))), h[0]
+        with self._autocast(x):
+            y, h = self.gru(torch.relu(self.inp(x))[:, None], h[None])
+            out = self.out(torch.relu(self.mid(y[:, 0])))
+        return out.float(), h[0].float()
 
     def sequence(self, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         """x [C, L, D], h0 [C, H], starts [C, L] (1 where an episode starts) -> out [C, L, out]."""
+        with self._autocast(x):
+            return self._sequence(x, h0, starts).float()
+
+    def _sequence(self, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         z = torch.relu(self.inp(x))
         l = x.shape[1]
         cuts = [0] + [t for t in range(1, l) if bool(starts[:, t].any())] + [l]
@@ -222,13 +232,14 @@ class MAPPO:
         torch.manual_seed(seed)
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
         h = cfg.hidden
-        self.actor = RecurrentNet(obs_dim, h, num_actions, 0.01).to(self.device)
-        self.critic = RecurrentNet(state_dim, h, 1, 1.0).to(self.device)
+        bf16 = cfg.precision == "bf16"
+        self.actor = RecurrentNet(obs_dim, h, num_actions, 0.01, bf16).to(self.device)
+        self.critic = RecurrentNet(state_dim, h, 1, 1.0, bf16).to(self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
         self.value_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         if self.uses_cost:
-            self.cost_critic = RecurrentNet(state_dim, h, 1, 1.0).to(self.device)
+            self.cost_critic = RecurrentNet(state_dim, h, 1, 1.0, bf16).to(self.device)
             self.cost_opt = torch.optim.Adam(self.cost_critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
             self.cost_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         self.h_actor = self.h_critic = self.h_cost = None

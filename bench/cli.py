@@ -104,7 +104,7 @@ def _cmd_figures(args) -> int:
 def _cmd_bench_train(args) -> int:
     from .perf import bench_train
 
-    bench_train(args.algo, args.scenario, args.updates, threads=args.threads)
+    bench_train(args.algo, args.scenario, args.updates, threads=args.threads, precisions=tuple(args.precision))
     return 0
 
 
@@ -165,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--scenario", default="navigation-n7")
     bt.add_argument("--updates", type=int, default=3)
     bt.add_argument("--threads", type=int, default=2)
+    bt.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
+                    help="network precisions to time, in one run (ratios are against the first)")
     bt.set_defaults(func=_cmd_bench_train)
 
     en = sub.add_parser("energy", help="GTernal telemetry, the energy predictor, the sim-to-real protocol")

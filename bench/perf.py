@@ -81,21 +81,28 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
 
 
 def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", updates: int = 3, seed: int = 0,
-                threads: int = 2, echo=print) -> dict:
-    """End-to-end training throughput at the paper's configuration, with the time shares."""
+                threads: int = 2, precisions: tuple[str, ...] = ("fp32", "bf16"), echo=print) -> list[dict]:
+    """End-to-end training throughput at the paper's configuration, with the time shares, for each
+    network precision in one run (the same seed, so the same rollouts up to the precision)."""
     import tempfile
 
     from .trainer import resolve, train
 
-    spec = resolve(algo, scenario, seed, {"train.eval_every": "1", "train.torch_threads": str(threads)})
-    steps = updates * spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
-    with tempfile.TemporaryDirectory() as d:
-        train(spec, steps, d, progress=False, echo=lambda s: None)
-        rows = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
-    ups = [r for r in rows if r["kind"] == "update"][1:] or [r for r in rows if r["kind"] == "update"]  # skip warm-up
-    sps = float(np.mean([r["steps_per_s"] for r in ups]))
-    shares = {k: float(np.mean([r[k] for r in ups])) for k in ("share_sim", "share_inference", "share_update")}
-    echo(f"{algo} on {scenario}: {sps:.0f} env-steps/s (mean of {len(ups)} updates after the first; "
-         f"sim {shares['share_sim']:.0%}, rollout inference {shares['share_inference']:.0%}, "
-         f"update {shares['share_update']:.0%}; torch threads {threads})")
-    return {"algo": algo, "scenario": scenario, "env_steps_per_s": sps, **shares}
+    rows = []
+    for precision in precisions:
+        spec = resolve(algo, scenario, seed, {"train.eval_every": "1", "train.torch_threads": str(threads),
+                                              "precision": precision})
+        steps = updates * spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
+        with tempfile.TemporaryDirectory() as d:
+            train(spec, steps, d, progress=False, echo=lambda s: None)
+            log = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+        ups = [r for r in log if r["kind"] == "update"]
+        ups = ups[1:] or ups  # skip the warm-up update
+        sps = float(np.mean([r["steps_per_s"] for r in ups]))
+        shares = {k: float(np.mean([r[k] for r in ups])) for k in ("share_sim", "share_inference", "share_update")}
+        ratio = sps / rows[0]["env_steps_per_s"] if rows else 1.0
+        echo(f"{algo} on {scenario}, {precision}: {sps:.0f} env-steps/s ({ratio:.2f}x; mean of {len(ups)} updates "
+             f"after the first; sim {shares['share_sim']:.0%}, rollout inference {shares['share_inference']:.0%}, "
+             f"update {shares['share_update']:.0%}; torch threads {threads})")
+        rows.append({"algo": algo, "scenario": scenario, "precision": precision, "env_steps_per_s": sps, **shares})
+    return rows

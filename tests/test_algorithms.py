@@ -141,6 +141,29 @@ def test_lagrange_multiplier_rises_above_the_limit_and_falls_below():
         assert clone.value == mult.value and clone.update(2.0) == mult.update(2.0)
 
 
+def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
+    """``precision=bf16`` (autocast matmuls): the same weights give nearly fp32's outputs, the update's
+    first minibatch nearly reproduces the rollout's log-probs, and a seed still fixes every metric."""
+    from algorithms.core import RecurrentNet
+
+    torch.manual_seed(0)
+    net = RecurrentNet(13, 64, 5, 1.0)
+    x, h0 = torch.randn(8, 10, 13), torch.zeros(8, 64)
+    starts = torch.zeros(8, 10)
+    starts[:, 0] = 1
+    ref = net.sequence(x, h0, starts)
+    net.bf16 = True
+    low = net.sequence(x, h0, starts)
+    assert low.dtype == torch.float32
+    assert 0 < (low - ref).abs().max() < 0.05  # bf16 really ran, and stayed close
+    _, a = _train(tmp_path, "sea-mappo", "navigation-n7", steps=60, name="a", precision="bf16")
+    _, b = _train(tmp_path, "sea-mappo", "navigation-n7", steps=60, name="b", precision="bf16")
+    rows = _rows(a)
+    assert rows == _rows(b)
+    diffs = [r["first_minibatch_max_logp_diff"] for r in rows if r["kind"] == "update"]
+    assert max(diffs) < 0.01, diffs
+
+
 def test_same_seed_same_metrics_other_seed_differs(tmp_path):
     _, a = _train(tmp_path, seed=3, name="a")
     _, b = _train(tmp_path, seed=3, name="b")
@@ -197,6 +220,8 @@ def test_bad_input_is_one_line_exit_2_and_nothing_overwritten(tmp_path):
         (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "num_minibatches=7"],
          "num_minibatches"),
         (["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "env.mask=off"], "env.mask"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "precision=fp16"],
+         "precision: must be 'fp32' or 'bf16'"),
     ]
     for args, needle in cases:
         p = _cli(args + ["--out", str(tmp_path / "x")])
