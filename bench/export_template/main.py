@@ -128,7 +128,7 @@ class Battery:
             reserve = self.k * cfg["idle_tail_mW"] * cfg["substeps"] * steps_left if mode == "invariant" else 0.0
             floor = cfg["b_mask"] if mode == "invariant" else cfg["b_crit"]
             worst = self.k * self.pred.p_max * cfg["substeps"] * (2 if mode == "invariant" else 1)
-            for i in np.flatnonzero((self.level - worst - reserve < cfg["b_crit"]) & ~lost):
+            for i in np.flatnonzero((self.level - worst - reserve < floor) & ~lost):
                 use = self.rollout_use(i, poses[:, i], clf)
                 mask[i, 1:] &= self.level[i] - use[1:] >= floor + reserve
         mask[:, 1:] &= (self.level >= cfg["b_mask"])[:, None]
