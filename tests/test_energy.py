@@ -172,7 +172,7 @@ def test_masks_off_threshold_paper_invariant():
     inv = _run("invariant", "random", 48, seed=2)
     assert off[1] > 50  # masking off: depletions do happen
     assert paper[1] < off[1]
-    assert inv[1] == 0  # the predictor drives the battery: the invariant mask is exact
+    assert inv[1] == 0  # the predictor drives the battery: exact up to barrier pushes (docs/energy.md 6)
     assert off[2] == paper[2] == inv[2] == 0  # a mask row is never all zeros
 
 
