@@ -20,9 +20,11 @@ class GoToGoal:
     stays put (null), so that arrived robots do not wander out again.
 
     Deadlocks: a robot away from its goal that has not got closer for ``patience`` steps while a
-    teammate is within ``near`` metres (the barrier is holding the two apart) takes a random
-    sideways detour for ``detour_steps`` steps. Without the teammate condition, a robot that
-    spends a step turning toward its next waypoint looks stuck too, and its detour sends it away.
+    teammate is within ``near`` metres (the barrier is holding the two apart) takes a sideways
+    detour for ``detour_steps`` steps: to the right of its greedy move (``keep_right``, so two
+    robots meeting head-on pass each other) or to a random side. Without the teammate condition, a
+    robot that spends a step turning toward its next waypoint looks stuck too, and its detour
+    sends it away.
     """
 
     def __init__(self, seed: int = 0, detour_steps: int = 2, patience: int = 2, near: float = 0.45,

@@ -73,8 +73,8 @@ class Battery:
         """Drain every battery over one RL step from the predictor, given the applied commands
         ``v, w`` [S, E, N] of its S iterations ("predictor" mode; one compiled call)."""
         s = v.shape[0]
-        self.pred.rollout(self.feat, v.reshape(s, -1), w.reshape(s, -1), self._k.reshape(-1),
-                          self.level.reshape(-1), self.step_use.reshape(-1), method=self.cfg.energy_method)
+        self.pred.rollout(self.feat, v.reshape(s, -1), w.reshape(s, -1), _flat(self._k),
+                          _flat(self.level), _flat(self.step_use), method=self.cfg.energy_method)
 
     def iterate(self, v: np.ndarray, w: np.ndarray, normals: np.ndarray | None = None) -> None:
         """Drain every battery for one iteration under the applied command (v, w) [E, N]
@@ -186,6 +186,13 @@ class Battery:
         total = np.zeros(k * 4)
         self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, method=self.cfg.energy_method)
         return total.reshape(k, 4), f
+
+
+def _flat(a: np.ndarray) -> np.ndarray:
+    """A 1-D view of ``a`` (raises rather than copy: the rollout writes through it)."""
+    flat = a.view()
+    flat.shape = (-1,)
+    return flat
 
 
 def idle_tail_bound(pred: NumpyPredictor, substeps: int) -> float:
