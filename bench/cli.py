@@ -41,6 +41,8 @@ def _cmd_energy(args) -> int:
         out = ec.cmd_train(args.telemetry, args.out, args.seed, args.epochs, echo=lambda s: print(s, file=sys.stderr))
     elif args.what == "eval":
         out = ec.cmd_eval(args.weights, args.telemetry, args.protocol, args.seed, echo=lambda s: print(s, file=sys.stderr))
+    elif args.what == "calibrate":
+        out = ec.cmd_calibrate(args.scenario, args.capacity, args.episodes, args.seed)
     else:
         out = ec.cmd_sim2real(args.scenario, args.episodes, args.seed)
     print(ec.dumps(out))
@@ -190,7 +192,12 @@ def build_parser() -> argparse.ArgumentParser:
     s2r.add_argument("--scenario", default="navigation-n7")
     s2r.add_argument("--episodes", type=int, default=10)
     s2r.add_argument("--seed", type=int, default=0)
-    for q in (t, tr, ev, s2r):
+    cal = esub.add_parser("calibrate", help="random and go-to-goal battery use per capacity (docs/energy.md 4)")
+    cal.add_argument("--scenario", default="navigation-n7")
+    cal.add_argument("--capacity", type=float, nargs="+", default=[122.0], help="capacity_J values to try")
+    cal.add_argument("--episodes", type=int, default=96)
+    cal.add_argument("--seed", type=int, default=3)
+    for q in (t, tr, ev, s2r, cal):
         q.set_defaults(func=_cmd_energy)
 
     tr = sub.add_parser("train", help="train an algorithm on a scenario (re-running resumes)")

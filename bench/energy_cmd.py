@@ -85,6 +85,19 @@ def dumps(d: dict) -> str:
     return json.dumps(d, indent=2, default=float)
 
 
+def _episodes(env, policy, episodes: int) -> list[dict]:
+    """Metrics of the first ``episodes`` episodes that end under ``policy(env, action_mask)``."""
+    result = env.reset()
+    done_eps: list[dict] = []
+    while len(done_eps) < episodes:
+        result = env.step(policy(env, result.action_mask))
+        if "episode" in result.info:
+            ep = result.info["episode"]
+            for e in np.flatnonzero(ep["done"]):
+                done_eps.append({k: float(v[e]) for k, v in ep.items() if k != "done"})
+    return done_eps[:episodes]
+
+
 def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict:
     """Paper 4.3 / 6.4 in simulation: the battery follows the physical model's measured power while
     the mask keeps using the predictor; reports the predictor's R^2 against the measurements."""
@@ -92,17 +105,32 @@ def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict
     from scenarios.policies import GoToGoal
 
     env = scenarios.make(scenario, num_envs=envs, seed=seed, battery="measured", mask="paper")
-    policy = GoToGoal(seed=seed)
-    result = env.reset()
-    done_eps = []
-    while len(done_eps) < episodes:
-        result = env.step(policy(env, result.action_mask))
-        if "episode" in result.info:
-            ep = result.info["episode"]
-            for e in np.flatnonzero(ep["done"]):
-                done_eps.append({k: float(v[e]) for k, v in ep.items() if k != "done"})
-    done_eps = done_eps[:episodes]
+    done_eps = _episodes(env, GoToGoal(seed=seed), episodes)
     agg = {k: float(np.mean([d[k] for d in done_eps])) for k in done_eps[0]}
     return {"scenario": scenario, "episodes": episodes, "robot_trials": episodes * env.num_agents,
             "goal_completion": agg["goal_completion"], "depletion_events": int(round(agg["depletion_rate"] * env.num_agents * episodes)),
             "mean_final_battery": agg["mean_battery"], "predictor_r2_vs_measured": env._battery.predictor_r2()}
+
+
+def cmd_calibrate(scenario: str, capacities: list[float], episodes: int, seed: int, envs: int = 16) -> dict:
+    """The battery calibration of docs/energy.md 4: per capacity, a uniformly random policy (how much
+    of the fleet it depletes) and the scripted go-to-goal policy (final battery, depletion), mask off."""
+    import scenarios
+    from scenarios.policies import GoToGoal, random_actions
+
+    rows = []
+    for cap in capacities:
+        rng = np.random.default_rng(seed)
+        env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=cap)
+        rand = _episodes(env, lambda env, m: random_actions(rng, m), episodes)
+        env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=cap)
+        gtg = _episodes(env, GoToGoal(seed=seed), episodes)
+        mean = lambda eps, k: float(np.mean([d[k] for d in eps]))  # noqa: E731
+        rows.append({"capacity_J": cap,
+                     "random_depletion_rate": mean(rand, "depletion_rate"),
+                     "random_max_depletion_rate": float(max(d["depletion_rate"] for d in rand)),
+                     "go_to_goal_mean_battery": mean(gtg, "mean_battery"),
+                     "go_to_goal_depletion_events": int(round(sum(d["depletion_rate"] for d in gtg) * env.num_agents)),
+                     "go_to_goal_goal_completion": mean(gtg, "goal_completion"),
+                     "go_to_goal_mean_length": mean(gtg, "length")})
+    return {"scenario": scenario, "episodes": episodes, "envs": envs, "seed": seed, "rows": rows}
