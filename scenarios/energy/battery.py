@@ -144,11 +144,11 @@ class Battery:
             step_max = self._k * self.pred.p_max * cfg.substeps  # [E, N]
             band = np.flatnonzero((b - step_max * (2 if inv else 1) < need).ravel() & ~lost.ravel())
             if band.size:
-                use, feat = self._rollout_use(poses, waypoints_all, band)  # [K, 4] the moves, [K*4, 11] lags after
+                kk = np.repeat(self._k.reshape(-1)[band], 4)  # drain per mW of each candidate [K*4]
+                use, feat = self._rollout_use(poses, waypoints_all, band, kk)  # [K, 4] the moves, [K*4, 11] lags after
                 head = b.ravel()[band][:, None] - use - need.ravel()[band][:, None]  # [K, 4]
                 ok = head >= 0.0
                 if inv:  # the idle step after the move, only where its worst case could matter
-                    kk = np.repeat(self._k.reshape(-1)[band], 4)
                     close = np.flatnonzero((ok & (head < step_max.ravel()[band][:, None])).ravel())
                     if close.size:
                         idle = np.zeros(close.size)
@@ -162,9 +162,9 @@ class Battery:
         mask[..., 0] = True
         return mask
 
-    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray, kk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted battery use over one RL step for each move (actions 1-4) of robots ``rows`` [K] -> [K, 4],
-        and the predictor's lag state after it [K*4, 11].
+        and the predictor's lag state after it [K*4, 11]; ``kk`` [K*4] is each candidate's drain per mW.
 
         The candidate's command is what the CLF controller issues toward that waypoint from the
         current pose (wheel-clipped), held for the whole step: the CLF command only shrinks as the
@@ -182,7 +182,6 @@ class Battery:
         sub = cfg.substeps
         vs, ws = np.empty((sub, k * 4)), np.empty((sub, k * 4))
         vs[:], ws[:] = v, w  # the first CLF command, held
-        kk = np.repeat(self._k.reshape(-1)[rows], 4)
         total = np.zeros(k * 4)
         self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, method=self.cfg.energy_method)
         return total.reshape(k, 4), f
