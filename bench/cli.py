@@ -33,6 +33,8 @@ def _cmd_bench_env(args) -> int:
 
 
 def _cmd_energy(args) -> int:
+    import scenarios
+
     from . import energy_cmd as ec
 
     if args.what == "telemetry":
@@ -42,7 +44,8 @@ def _cmd_energy(args) -> int:
     elif args.what == "eval":
         out = ec.cmd_eval(args.weights, args.telemetry, args.protocol, args.seed, echo=lambda s: print(s, file=sys.stderr))
     elif args.what == "calibrate":
-        out = ec.cmd_calibrate(args.scenario, args.capacity, args.episodes, args.seed)
+        out = ec.cmd_calibrate(args.scenario, args.capacity or [scenarios.scenario_config(args.scenario, battery_drain=args.drain).capacity],
+                               args.episodes, args.seed, masks=args.masks, battery_drain=args.drain)
     else:
         out = ec.cmd_sim2real(args.scenario, args.episodes, args.seed)
     print(ec.dumps(out))
@@ -194,9 +197,12 @@ def build_parser() -> argparse.ArgumentParser:
     s2r.add_argument("--seed", type=int, default=0)
     cal = esub.add_parser("calibrate", help="random and go-to-goal battery use per capacity (docs/energy.md 4)")
     cal.add_argument("--scenario", default="navigation-n7")
-    cal.add_argument("--capacity", type=float, nargs="+", default=[122.0], help="capacity_J values to try")
+    cal.add_argument("--capacity", type=float, nargs="+", default=None,
+                     help="capacity_J values to try (default: the scenario's own)")
     cal.add_argument("--episodes", type=int, default=96)
     cal.add_argument("--seed", type=int, default=3)
+    cal.add_argument("--drain", default="motion", choices=["motion", "total"], help="battery_drain (docs/energy.md 4)")
+    cal.add_argument("--masks", action="store_true", help="add the mask table: random-policy depletions per mask mode")
     for q in (t, tr, ev, s2r, cal):
         q.set_defaults(func=_cmd_energy)
 

@@ -85,16 +85,28 @@ def dumps(d: dict) -> str:
     return json.dumps(d, indent=2, default=float)
 
 
-def _episodes(env, policy, episodes: int) -> list[dict]:
-    """Metrics of the first ``episodes`` episodes that end under ``policy(env, action_mask)``."""
+def _episodes(env, policy, episodes: int, terms: dict | None = None) -> list[dict]:
+    """Metrics of the first ``episodes`` episodes that end under ``policy(env, action_mask)``.
+
+    Each episode's dict adds ``depletion_steps``, the episode step (0-based) of each depletion
+    event. ``terms``, if given, accumulates the absolute sum of each reward term over all steps.
+    """
     result = env.reset()
     done_eps: list[dict] = []
+    dep_steps: list[list[int]] = [[] for _ in range(env.num_envs)]
     while len(done_eps) < episodes:
+        t = env.t.copy()
         result = env.step(policy(env, result.action_mask))
+        for e in np.flatnonzero(result.info["depletion_events"]):
+            dep_steps[e] += [int(t[e])] * int(result.info["depletion_events"][e])
+        if terms is not None:
+            for name, val in result.reward_terms.items():
+                terms[name] = terms.get(name, 0.0) + float(np.abs(val).sum())
         if "episode" in result.info:
             ep = result.info["episode"]
             for e in np.flatnonzero(ep["done"]):
-                done_eps.append({k: float(v[e]) for k, v in ep.items() if k != "done"})
+                done_eps.append({k: float(v[e]) for k, v in ep.items() if k != "done"} | {"depletion_steps": dep_steps[e]})
+                dep_steps[e] = []
     return done_eps[:episodes]
 
 
@@ -106,31 +118,84 @@ def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict
 
     env = scenarios.make(scenario, num_envs=envs, seed=seed, battery="measured", mask="paper")
     done_eps = _episodes(env, GoToGoal(seed=seed), episodes)
-    agg = {k: float(np.mean([d[k] for d in done_eps])) for k in done_eps[0]}
+    agg = {k: float(np.mean([d[k] for d in done_eps])) for k in done_eps[0] if k != "depletion_steps"}
     return {"scenario": scenario, "episodes": episodes, "robot_trials": episodes * env.num_agents,
-            "goal_completion": agg["goal_completion"], "depletion_events": int(round(agg["depletion_rate"] * env.num_agents * episodes)),
+            "goal_completion": agg["goal_completion"], "depletion_events": sum(len(d["depletion_steps"]) for d in done_eps),
             "mean_final_battery": agg["mean_battery"], "predictor_r2_vs_measured": env._battery.predictor_r2()}
 
 
-def cmd_calibrate(scenario: str, capacities: list[float], episodes: int, seed: int, envs: int = 16) -> dict:
-    """The battery calibration of docs/energy.md 4: per capacity, a uniformly random policy (how much
-    of the fleet it depletes) and the scripted go-to-goal policy (final battery, depletion), mask off."""
-    import scenarios
-    from scenarios.policies import GoToGoal, random_actions
+def _random(seed: int):
+    from scenarios.policies import random_actions
 
-    rows = []
-    for cap in capacities:
-        rng = np.random.default_rng(seed)
-        env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=cap)
-        rand = _episodes(env, lambda env, m: random_actions(rng, m), episodes)
-        env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=cap)
-        gtg = _episodes(env, GoToGoal(seed=seed), episodes)
-        mean = lambda eps, k: float(np.mean([d[k] for d in eps]))  # noqa: E731
-        rows.append({"capacity_J": cap,
-                     "random_depletion_rate": mean(rand, "depletion_rate"),
-                     "random_max_depletion_rate": float(max(d["depletion_rate"] for d in rand)),
-                     "go_to_goal_mean_battery": mean(gtg, "mean_battery"),
-                     "go_to_goal_depletion_events": int(round(sum(d["depletion_rate"] for d in gtg) * env.num_agents)),
-                     "go_to_goal_goal_completion": mean(gtg, "goal_completion"),
-                     "go_to_goal_mean_length": mean(gtg, "length")})
-    return {"scenario": scenario, "episodes": episodes, "envs": envs, "seed": seed, "rows": rows}
+    rng = np.random.default_rng(seed)
+    return lambda env, mask: random_actions(rng, mask)
+
+
+def calibrate_row(scenario: str, capacity: float, episodes: int, seed: int, envs: int = 16, **overrides) -> dict:
+    """One row of the calibration (docs/energy.md 4), mask off: a uniformly random policy (how much of
+    the fleet it depletes and when) and the scripted go-to-goal (final battery, its spread across the
+    fleet, depletion, and each reward term's share of the task term under the paper's weights)."""
+    import scenarios
+    from scenarios.policies import GoToGoal
+
+    env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=capacity, **overrides)
+    rand = _episodes(env, _random(seed), episodes)
+    env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=capacity, **overrides)
+    terms: dict = {}
+    gtg = _episodes(env, GoToGoal(seed=seed), episodes, terms)
+    mean = lambda eps, k: float(np.mean([d[k] for d in eps]))  # noqa: E731
+    steps = [t for d in rand for t in d["depletion_steps"]]
+    horizon = env.config.horizon
+    return {"capacity_J": capacity,
+            "random_depletion_rate": mean(rand, "depletion_rate"),
+            "random_max_depletion_rate": float(max(d["depletion_rate"] for d in rand)),
+            "random_depletions": len(steps),
+            "random_early_share": float(np.mean(np.array(steps) < horizon - 10)) if steps else float("nan"),
+            "go_to_goal_mean_battery": mean(gtg, "mean_battery"),
+            "go_to_goal_battery_variance": mean(gtg, "battery_variance"),
+            "go_to_goal_depletion_events": sum(len(d["depletion_steps"]) for d in gtg),
+            "go_to_goal_goal_completion": mean(gtg, "goal_completion"),
+            "go_to_goal_mean_length": mean(gtg, "length"),
+            "energy_to_task": PAPER_WEIGHTS["energy"] * terms["energy"] / terms["task"],
+            "balance_to_task": PAPER_WEIGHTS["balance"] * terms["balance"] / terms["task"]}
+
+
+#: EA-MAPPO's weights of the energy and balance terms (paper 3.6: beta, gamma_b).
+PAPER_WEIGHTS = {"energy": 0.4, "balance": 0.2}
+
+
+def mask_table(scenario: str, episodes: int, seed: int, envs: int = 16, **overrides) -> dict:
+    """Depletion events of a random policy that samples only allowed actions, per mask mode."""
+    import scenarios
+
+    rows = {}
+    for mode in ("off", "threshold", "paper", "invariant"):
+        env = scenarios.make(scenario, num_envs=envs, seed=seed, mask=mode, **overrides)
+        rows[mode] = sum(len(d["depletion_steps"]) for d in _episodes(env, _random(seed), episodes))
+    return rows
+
+
+def settled_drain(scenario: str, seed: int = 0, envs: int = 4, settle: int = 12, **overrides) -> float:
+    """The most battery a robot uses in one RL step of null after ``settle`` null steps from rest."""
+    import scenarios
+
+    env = scenarios.make(scenario, num_envs=envs, seed=seed, **overrides)
+    env.reset()
+    null = np.zeros((envs, env.num_agents), dtype=np.int64)
+    for _ in range(settle):
+        env.step(null)
+    before = env.battery.copy()
+    env.step(null)
+    return float((before - env.battery).max())
+
+
+def cmd_calibrate(scenario: str, capacities: list[float], episodes: int, seed: int, envs: int = 16,
+                  masks: bool = False, **overrides) -> dict:
+    """The battery calibration of docs/energy.md 4, one row per capacity; ``masks`` adds the mask
+    table (docs/energy.md 6) at the scenario's own capacity."""
+    out = {"scenario": scenario, "episodes": episodes, "envs": envs, "seed": seed, "overrides": overrides,
+           "rows": [calibrate_row(scenario, c, episodes, seed, envs, **overrides) for c in capacities],
+           "settled_null_drain_per_step": settled_drain(scenario, **overrides)}
+    if masks:
+        out["mask_depletions"] = mask_table(scenario, episodes, seed, envs, **overrides)
+    return out

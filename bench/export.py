@@ -27,7 +27,7 @@ def _actor_arrays(actor) -> dict[str, np.ndarray]:
 
 
 def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dict:
-    from scenarios.energy.battery import idle_tail_bound
+    from scenarios.energy.battery import reserve_table
     from scenarios.energy.predictor import SHIPPED_WEIGHTS, _read_npz, load_numpy_predictor
     import scenarios
 
@@ -47,13 +47,15 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
     weights_path = c.predictor_weights or SHIPPED_WEIGHTS
     pw = _read_npz(weights_path)
     pred = load_numpy_predictor(weights_path)
-    idle_tail = idle_tail_bound(pred, c.substeps)
+    off = pred.idle_power() if c.battery_drain == "motion" else 0.0
+    reserve = reserve_table(pred, c, off).tolist() if c.mask in ("paper", "invariant") else []
     cfg = {"scenario": spec.scenario, "algo": spec.algo, "env_steps": ck["counters"]["env_steps"],
            "num_agents": c.num_agents, "horizon": c.horizon, "substeps": c.substeps, "goal_radius": c.goal_radius,
            "step_size": c.step_size, "waypoint_inset": c.waypoint_inset, "spawn_half_extent": list(c.spawn_half_extent),
-           "min_spacing": c.min_spacing, "initial_battery": c.initial_battery, "capacity_J": c.capacity_J,
+           "min_spacing": c.min_spacing, "initial_battery": c.initial_battery, "capacity_J": c.capacity,
            "energy_cost_multiplier": c.energy_cost_multiplier, "b_crit": c.b_crit, "b_mask": c.b_mask,
-           "mask": c.mask, "time_step": env.fleet.c.time_step, "idle_mW": pred.idle_power(), "idle_tail_mW": idle_tail,
+           "mask": c.mask, "time_step": env.fleet.c.time_step, "idle_mW": pred.idle_power(),
+           "battery_drain": c.battery_drain, "drain_offset_mW": off, "reserve_mWit": reserve, "filter_every": c.filter_every,
            "p_max": pred.p_max, "energy_obs": bool(spec.algo_cfg.energy_obs), "use_mask": bool(spec.algo_cfg.use_mask)}
     arrays = _actor_arrays(algo.actor)
     for i in range(4):

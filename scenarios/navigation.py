@@ -13,12 +13,13 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .energy.battery import BATTERY_SOURCES, MASK_MODES, Battery
+from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
 from .fleet import ROBOTARIUM, FleetSim, IterationStats
 from .registry import ConfigError, register_scenario
 
-#: Effective battery capacity (J) behind ``b``; calibrated in docs/energy.md.
-CAPACITY_J = 122.0
+#: Effective capacity (J) behind ``b`` per ``battery_drain``, each calibrated in docs/energy.md 4: the mission
+#: battery's motion budget, and the total-draw battery (a clock) of earlier fleetbench versions.
+CAPACITY_J = {"motion": 42.0, "total": 122.0}
 
 __all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS"]
 
@@ -45,7 +46,8 @@ class NavigationConfig:
     qp_method: str = "auto"  # "auto" (fast exact path) or "clarabel" (one Clarabel solve per env per iteration)
     # --- energy (docs/energy.md) ---
     battery: str = "predictor"  # what drains the battery: "predictor" | "measured" (physics + noise) | "off"
-    capacity_J: float = CAPACITY_J  # effective capacity; calibrated, see docs/energy.md
+    battery_drain: str = "motion"  # "motion": power above the idle draw (default) | "total": all of it (a clock)
+    capacity_J: float | None = None  # effective capacity; None = the calibrated CAPACITY_J of battery_drain
     capacity_spread: float = 0.0  # > 0: per-robot capacities uniform in [1 - s, 1 + s] x capacity_J (heterogeneous fleet)
     energy_cost_multiplier: float = 0.4  # paper Table 1
     b_crit: float = 0.15  # below this a robot is depleted (lost)
@@ -53,6 +55,13 @@ class NavigationConfig:
     mask: str = "off"  # safety mask: "off" | "threshold" | "paper" | "invariant"
     predictor_weights: str = ""  # path to predictor weights (.npz); empty = the shipped GTernal predictor
     energy_method: str = "auto"  # predictor rollout: "auto" (compiled kernel) | "numpy" (reference path)
+    term_units: str = "normalised"  # energy/balance reward terms: "normalised" (docs/energy.md 5) | "raw" (battery fraction)
+
+    capacity: float = field(init=False)  # resolved: capacity_J, or the calibrated value for battery_drain
+
+    def __post_init__(self):
+        object.__setattr__(self, "capacity", CAPACITY_J.get(self.battery_drain, 0.0)
+                           if self.capacity_J is None else self.capacity_J)
 
     def validate(self) -> None:
         def need(ok: bool, name: str, rule: str) -> None:
@@ -73,8 +82,10 @@ class NavigationConfig:
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
         need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
         need(self.energy_method in ("auto", "numpy"), "energy_method", "'auto' or 'numpy'")
+        need(self.term_units in ("normalised", "raw"), "term_units", "'normalised' or 'raw'")
         need(self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
-        need(self.capacity_J > 0, "capacity_J", "> 0")
+        need(self.battery_drain in BATTERY_DRAINS, "battery_drain", f"one of {', '.join(BATTERY_DRAINS)}")
+        need(self.capacity_J is None or self.capacity_J > 0, "capacity_J", "> 0 (or None: calibrated)")
         need(0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
         need(self.energy_cost_multiplier > 0, "energy_cost_multiplier", "> 0")
         need(0 < self.b_crit < self.initial_battery, "b_crit", "in (0, initial_battery)")
@@ -173,8 +184,15 @@ class NavigationEnv:
         self.poses = np.zeros((e, n, 3))
         self.goals = np.zeros((e, n, 2))
         self._battery = None
+        self._energy_unit = self._balance_unit = 1.0  # "raw" terms
         if config.battery != "off":
-            self._battery = Battery(config, e, n, _predictor(config.predictor_weights), self.fleet, self._rngs)
+            pred = _predictor(config.predictor_weights)
+            self._battery = Battery(config, e, n, pred, self.fleet, self._rngs)
+            if config.term_units == "normalised":
+                k = config.energy_cost_multiplier * 1e-3 * c.time_step / config.capacity
+                self._energy_unit = full_step_use(pred, config.substeps, k, self._battery.idle_mW
+                                                  if config.battery_drain == "motion" else 0.0)
+                self._balance_unit = (config.initial_battery - config.b_crit) ** 2 / 12.0
         self._const_battery = np.full((e, n), config.initial_battery)
         self.mask_now = np.ones((e, n, NUM_ACTIONS), dtype=bool)
         self.lost = np.zeros((e, n), dtype=bool)
@@ -390,8 +408,8 @@ class NavigationEnv:
         n = self.num_agents
         terms = {
             "task": -dist,
-            "energy": -(bat.step_use.copy() if bat is not None else np.zeros((e, n))),
-            "balance": np.broadcast_to(-b.var(axis=1, keepdims=True), (e, n)).copy(),
+            "energy": -(bat.step_use / self._energy_unit if bat is not None else np.zeros((e, n))),
+            "balance": np.broadcast_to(-b.var(axis=1, keepdims=True) / self._balance_unit, (e, n)).copy(),
             "safety": (b > cfg.b_crit).astype(np.float64),
             "ready": (b > cfg.b_mask).astype(np.float64),
             "deplete": -depleted.astype(np.float64),

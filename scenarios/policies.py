@@ -28,10 +28,10 @@ class GoToGoal:
     """
 
     def __init__(self, seed: int = 0, detour_steps: int = 2, patience: int = 2, near: float = 0.45,
-                 hold: float = 0.8, keep_right: bool = True):
+                 hold: float = 0.8, keep_right: bool = True, yield_: bool = True):
         self.rng = np.random.default_rng(seed)
         self.detour_steps, self.patience, self.near, self.hold = detour_steps, patience, near, hold
-        self.keep_right = keep_right
+        self.keep_right, self.yield_ = keep_right, yield_
         self._last_d = None
         self._detour = None  # [E, N] action held, 0 = none
         self._left = None  # [E, N] steps left on the detour
@@ -61,6 +61,10 @@ class GoToGoal:
         stuck = (self._idle >= self.patience) & crowded & (self._left == 0)
         if stuck.any():
             side = self._sideways(act)
+            if self.yield_:  # of two stuck neighbours, the higher index waits while the other detours
+                nb = gap.argmin(axis=-1)  # [E, N] nearest teammate
+                other_busy = np.take_along_axis(dist > env.config.goal_radius, nb, axis=-1)
+                side = np.where(other_busy & (nb < np.arange(n)), 0, side)
             self._detour = np.where(stuck, side, self._detour)
             self._left = np.where(stuck, self.detour_steps, self._left)
             self._idle = np.where(stuck, 0, self._idle)

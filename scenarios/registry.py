@@ -8,6 +8,7 @@ Overrides are checked by name and by the config's own ``validate()``; any proble
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from typing import Any, Callable
 
@@ -74,6 +75,11 @@ def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
             return hint(value)
         except ValueError:
             raise ConfigError(f"{owner}.{field.name}: expected {hint.__name__}, got {value!r}") from None
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint):  # Optional[X]
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            return None
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(field, inner[0], value, owner) if len(inner) == 1 else value
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
@@ -92,7 +98,7 @@ def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
 
 def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
     """Return ``config`` with ``overrides`` applied and validated (unknown keys list the valid ones)."""
-    fields = {f.name: f for f in dataclasses.fields(config)}
+    fields = {f.name: f for f in dataclasses.fields(config) if f.init}  # init=False fields are derived
     hints = typing.get_type_hints(type(config))
     changes = {}
     for key, value in overrides.items():

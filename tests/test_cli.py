@@ -35,9 +35,10 @@ def test_list_shows_scenarios(capsys):
 
 def test_energy_calibrate_orders_capacities(capsys):
     """More capacity: the random policy depletes less and go-to-goal ends higher (docs/energy.md 4)."""
-    assert main(["energy", "calibrate", "--capacity", "110", "135", "--episodes", "16"]) == 0
-    rows = json.loads(capsys.readouterr().out)["rows"]
-    assert [r["capacity_J"] for r in rows] == [110.0, 135.0]
-    assert rows[0]["random_depletion_rate"] > 0.5 > rows[1]["random_depletion_rate"]
-    assert rows[0]["go_to_goal_mean_battery"] < rows[1]["go_to_goal_mean_battery"]
-    assert all(r["go_to_goal_depletion_events"] == 0 for r in rows)
+    for drain, caps in (("motion", ["40", "55"]), ("total", ["110", "135"])):
+        assert main(["energy", "calibrate", "--drain", drain, "--capacity", *caps, "--episodes", "16"]) == 0
+        rows = json.loads(capsys.readouterr().out)["rows"]
+        assert [r["capacity_J"] for r in rows] == [float(c) for c in caps]
+        assert rows[0]["random_depletion_rate"] > 0.5 > rows[1]["random_depletion_rate"]
+        assert rows[0]["go_to_goal_mean_battery"] < rows[1]["go_to_goal_mean_battery"]
+        assert all(r["go_to_goal_depletion_events"] == 0 for r in rows)

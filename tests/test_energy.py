@@ -73,7 +73,7 @@ def test_compiled_rollout_matches_the_numpy_reference():
     out = {}
     for method in ("kernel", "numpy"):
         feat, level, use = feat0.copy(), np.ones(m), np.zeros(m)
-        pred.rollout(feat, v, w, k, level, use, method=method)
+        pred.rollout(feat, v, w, k, level, use, np.full(m, 1500.0), method=method)
         out[method] = feat, level, use
     np.testing.assert_allclose(out["kernel"][0], out["numpy"][0], rtol=1e-5, atol=0.05)  # mW lags, features
     np.testing.assert_allclose(out["kernel"][2], out["numpy"][2], rtol=1e-5)
@@ -132,8 +132,8 @@ def test_bad_telemetry_gets_one_line_errors(tmp_path, mutate, needle):
     assert needle in str(exc.value) and "\n" not in str(exc.value)
 
 
-def _run(mask: str, policy: str, episodes: int, seed: int, n: int = 7, envs: int = 16):
-    env = scenarios.make(f"navigation-n{n}", num_envs=envs, seed=seed, mask=mask)
+def _run(mask: str, policy: str, episodes: int, seed: int, n: int = 7, envs: int = 16, **overrides):
+    env = scenarios.make(f"navigation-n{n}", num_envs=envs, seed=seed, mask=mask, **overrides)
     rng = np.random.default_rng(seed)
     gtg = GoToGoal(seed)
     r = env.reset()
@@ -150,30 +150,79 @@ def _run(mask: str, policy: str, episodes: int, seed: int, n: int = 7, envs: int
     return eps, events, all_masked
 
 
-def test_calibration_random_policy_depletes_a_substantial_part_of_the_fleet():
-    eps, events, _ = _run("off", "random", 16, seed=0)
-    depletion = np.mean([e["depletion_rate"] for e in eps])
-    assert depletion >= 0.2, depletion
-    assert max(e["depletion_rate"] for e in eps) >= 0.4
+# --- calibration targets (docs/energy.md 4), measured with `fleetbench energy calibrate` ---------------
+
+@pytest.fixture(scope="module")
+def calibration():
+    """Rows at the calibrated capacity and 5% either side, N = 7, mask off, 96 episodes each (as calibrated)."""
+    from bench.energy_cmd import calibrate_row
+
+    cap = scenarios.scenario_config("navigation-n7").capacity
+    return {f: calibrate_row("navigation-n7", cap * f, 96, seed=3) for f in (1 / 1.05, 1.0, 1.05)}
 
 
-def test_calibration_go_to_goal_finishes_without_depletion():
-    """The scripted go-to-goal policy over 32 episodes: no depletion, mean battery near 0.75 (docs/energy.md)."""
-    eps, events, _ = _run("off", "gtg", 32, seed=3)
-    assert events == 0
-    assert np.mean([e["goal_completion"] for e in eps]) >= 0.98
-    assert 0.72 <= np.mean([e["mean_battery"] for e in eps]) <= 0.85
+def test_calibration_random_policy_depletes_early_and_substantially(calibration):
+    row = calibration[1.0]
+    assert row["random_depletion_rate"] >= 0.3, row
+    assert row["random_early_share"] >= 0.5, row  # depletion is not a clock: most happen before step 90
+
+
+def test_calibration_go_to_goal_ends_near_the_papers_batteries_with_spread(calibration):
+    row = calibration[1.0]
+    assert row["go_to_goal_depletion_events"] == 0, row
+    assert row["go_to_goal_goal_completion"] >= 0.98, row
+    assert 0.72 <= row["go_to_goal_mean_battery"] <= 0.85, row
+    assert row["go_to_goal_battery_variance"] >= 0.01, row  # robots with far goals use more
+
+
+def test_calibration_is_not_a_knife_edge(calibration):
+    rates = [calibration[f]["random_depletion_rate"] for f in (1 / 1.05, 1.0, 1.05)]
+    assert rates[0] >= rates[1] >= rates[2]
+    assert rates[0] - rates[1] <= 0.2 and rates[1] - rates[2] <= 0.2, rates
+
+
+def test_energy_and_balance_terms_at_the_papers_scale(calibration):
+    """With beta = 0.4 the energy term is 20-70% of the task term over go-to-goal (paper: about 40%)."""
+    row = calibration[1.0]
+    assert 0.2 <= row["energy_to_task"] <= 0.7, row
+    assert row["balance_to_task"] >= 0.01, row
+
+
+def test_a_settled_robot_barely_drains_under_the_motion_drain():
+    from bench.energy_cmd import settled_drain
+
+    cfg = scenarios.scenario_config("navigation-n7")
+    assert settled_drain("navigation-n7") < (cfg.b_mask - cfg.b_crit) / 2
+    # the total draw is a clock: the same robot drains about as much as the whole margin
+    assert settled_drain("navigation-n7", battery_drain="total") > (cfg.b_mask - cfg.b_crit) / 2
 
 
 def test_masks_off_threshold_paper_invariant():
-    """Negative control, the paper's one-step mask, and the invariant mask (zero depletion)."""
-    off = _run("off", "random", 32, seed=1)
-    paper = _run("paper", "random", 32, seed=1)
-    inv = _run("invariant", "random", 48, seed=2)
-    assert off[1] > 50  # masking off: depletions do happen
-    assert paper[1] < off[1]
-    assert inv[1] == 0  # the predictor drives the battery: exact up to barrier pushes (docs/energy.md 6)
-    assert off[2] == paper[2] == inv[2] == 0  # a mask row is never all zeros
+    """A random policy that samples only allowed actions: the paper's mask removes >= 90% of the
+    mask-off depletions; the invariant mask all but those a teammate's barrier push causes
+    (docs/energy.md 6)."""
+    from bench.energy_cmd import mask_table
+
+    rows = mask_table("navigation-n7", 48, seed=1)
+    assert rows["off"] > 200
+    assert rows["threshold"] < rows["off"]
+    assert rows["paper"] <= 0.1 * rows["off"], rows
+    assert rows["invariant"] <= 0.02 * rows["off"], rows
+
+
+def test_random_policy_never_gets_an_all_masked_row():
+    for mode in ("paper", "invariant"):
+        *_, all_masked = _run(mode, "random", 16, seed=1)
+        assert all_masked == 0
+
+
+def test_total_drain_keeps_the_time_driven_battery():
+    """``battery_drain="total"`` is the earlier model (122 J, every watt drains): go-to-goal ends near 0.74."""
+    cfg = scenarios.scenario_config("navigation-n7", battery_drain="total")
+    assert cfg.capacity == 122.0
+    eps, events, _ = _run("off", "gtg", 16, seed=3, battery_drain="total")
+    assert events == 0
+    assert 0.70 <= np.mean([e["mean_battery"] for e in eps]) <= 0.80
 
 
 def test_threshold_mask_blocks_moves_below_b_mask():
@@ -204,9 +253,14 @@ def test_reward_terms_come_from_the_battery():
     env.reset()
     b0 = env.battery.copy()
     r = env.step(np.ones((2, 7), int))
-    np.testing.assert_allclose(-r.reward_terms["energy"], b0 - env.battery, atol=1e-12)
-    assert (r.reward_terms["energy"] < 0).all()
-    np.testing.assert_allclose(r.reward_terms["balance"][:, 0], -env.battery.var(axis=1))
+    # normalised terms: energy in full-speed steps, balance in units of a uniform spread's variance
+    np.testing.assert_allclose(-r.reward_terms["energy"] * env._energy_unit, b0 - env.battery, atol=1e-12)
+    assert (r.reward_terms["energy"] < 0).all() and (r.reward_terms["energy"] > -1.5).all()
+    np.testing.assert_allclose(r.reward_terms["balance"][:, 0] * env._balance_unit, -env.battery.var(axis=1))
+    raw = scenarios.make("navigation-n7", num_envs=2, seed=0, term_units="raw")
+    raw.reset()
+    r2 = raw.step(np.ones((2, 7), int))
+    np.testing.assert_allclose(-r2.reward_terms["energy"], b0 - raw.battery, atol=1e-12)
     assert (r.reward_terms["safety"] == 1).all() and (r.reward_terms["ready"] == 1).all()
     np.testing.assert_allclose(r.obs[..., 5], env.battery, atol=1e-6)
     np.testing.assert_allclose(r.obs[:, 0, 6:], env.battery, atol=1e-6)
@@ -232,6 +286,7 @@ def test_measured_mode_reports_predictor_r2():
 @pytest.mark.parametrize("overrides,field", [
     ({"b_mask": 0.1}, "b_mask"), ({"mask": "magic"}, "mask"), ({"capacity_J": -1.0}, "capacity_J"),
     ({"battery": "off", "mask": "paper"}, "mask"), ({"battery": "solar"}, "battery"),
+    ({"capacity_J": 0.0}, "capacity_J"), ({"battery_drain": "clock"}, "battery_drain"), ({"term_units": "J"}, "term_units"),
 ])
 def test_bad_energy_config(overrides, field):
     with pytest.raises(ConfigError) as exc:

@@ -95,20 +95,30 @@ def test_numpy_predictor_in_the_script_matches_torch(tmp_path, tiny_run, templat
     np.testing.assert_allclose(pred(x), np.clip(ref, 0, cfg["p_max"]), rtol=1e-6, atol=1e-6)
 
 
-def test_script_mask_matches_the_simulator(tmp_path, tiny_run, template):
+@pytest.mark.parametrize("mode", ["paper", "invariant"])
+def test_script_mask_matches_the_simulator(tmp_path, tiny_run, template, mode):
+    """Over random poses and batteries near the limits, mid-episode: the same decisions."""
     export_policy(str(tiny_run), tmp_path / "exp")
     cfg, w = template.load_policy(tmp_path / "exp" / "policy.npz")
+    cfg["mask"] = mode
+    cfg["reserve_mWit"] = scenarios.make("navigation-n4", mask=mode)._battery.reserve_mWit.tolist()
     pred = template.Predictor(w, cfg["p_max"])
-    env = scenarios.make("navigation-n4", num_envs=1, seed=0, mask="paper")
+    env = scenarios.make("navigation-n4", num_envs=1, seed=0, mask=mode)
     env.reset()
-    env.battery[0] = [0.1505, 0.1530, 0.1600, 0.9]  # near b_crit: the predictive part decides
-    sim_mask = env.action_mask()[0]
-    bat = template.Battery(cfg, pred, 4)
-    bat.level[:] = env.battery[0]
     clf = __import__("scenarios.robotarium", fromlist=["x"]).create_clf_unicycle_position_controller()
-    script_mask = bat.mask(env.poses[0].T, 0, np.zeros(4, bool), clf)
-    assert (script_mask == sim_mask).all()
-    assert not sim_mask[:2, 1:].any() and sim_mask[3].all()
+    rng = np.random.default_rng(0)
+    decided = 0
+    for t in (0, 40, 97):
+        env.t[:] = t
+        env.poses[0, :, 2] = rng.uniform(-np.pi, np.pi, 4)  # moves that start by turning
+        env.battery[0] = rng.uniform(0.15, 0.20, 4)
+        sim_mask = env.action_mask()[0]
+        bat = template.Battery(cfg, pred, 4)
+        bat.level[:] = env.battery[0]
+        script_mask = bat.mask(env.poses[0].T, t, np.zeros(4, bool), clf)
+        assert (script_mask == sim_mask).all(), (t, script_mask, sim_mask)
+        decided += int((~sim_mask[:, 1:]).any(axis=1).sum() - (env.battery[0] < cfg["b_mask"]).sum())
+    assert decided > 0  # the predictive part, not only the threshold, made some of these calls
 
 
 def test_testbed_run_completes_an_episode_safely(tiny_run, tmp_path):

@@ -10,7 +10,9 @@ Per RL step (``substeps`` testbed iterations, as in training): every robot obser
 greedy action among those the safety mask allows, the action moves the robot's waypoint, and the
 testbed's CLF controller and unicycle barrier certificate with boundary drive the robots there.
 Batteries follow the predictor (in simulation) or measured power (on hardware: see
-``measured_power_mW``). A robot below b_crit is depleted and drives to the nearest corner.
+``measured_power_mW``); with the default motion drain only the power above each robot's idle
+draw drains them (on hardware, the idle draw is measured at rest before the first episode). A
+robot below b_crit is depleted and drives to the nearest corner.
 
 Environment variables: FLEETBENCH_SEED (default 0), FLEETBENCH_EPISODES (default 1).
 At the end one JSON line reports what the script observed.
@@ -95,12 +97,14 @@ def measured_power_mW(robot_object):
 
 
 class Battery:
-    """Battery fractions [N] drained every iteration by predicted (or measured) power."""
+    """Battery fractions [N]: every iteration the power above each robot's idle draw (the motion
+    drain, or all of it for ``battery_drain = "total"``) drains them, predicted or measured."""
 
-    def __init__(self, cfg, pred, n):
+    def __init__(self, cfg, pred, n, offset_mW=None):
         self.cfg, self.pred, self.n = cfg, pred, n
         self.level = np.full(n, cfg["initial_battery"])
         self.k = cfg["energy_cost_multiplier"] * 1e-3 * cfg["time_step"] / cfg["capacity_J"]
+        self.off = np.full(n, cfg["drain_offset_mW"]) if offset_mW is None else np.asarray(offset_mW, dtype=float)
         self.feat = np.zeros((n, 11))
         self.feat[:, 6:] = cfg["idle_mW"]
 
@@ -113,21 +117,22 @@ class Battery:
             p = np.asarray(measured, dtype=float)
         f[:, 7:] = f[:, 6:-1].copy()
         f[:, 6] = p
-        self.level -= self.k * p
+        self.level -= self.k * np.maximum(p - self.off, 0.0)
 
     def mask(self, poses, t, lost, clf):
         """[N, 5] allowed actions: threshold fallback + the predictive check (paper / invariant),
-        the same rule as fleetbench's simulator (docs/energy.md section 6)."""
+        the same rule as fleetbench's simulator (docs/energy.md section 6): a move is charged its
+        own step and the settling step after it, above a floor plus the reserve for the steps left."""
         cfg = self.cfg
         mode = cfg["mask"]
         mask = np.ones((self.n, 5), dtype=bool)
         if mode == "off":
             return mask
         if mode in ("paper", "invariant"):
-            steps_left = max(cfg["horizon"] - t - 1, 0)
-            reserve = self.k * cfg["idle_tail_mW"] * cfg["substeps"] * steps_left if mode == "invariant" else 0.0
+            steps_left = min(max(cfg["horizon"] - t - 2, 0), cfg["horizon"])
+            reserve = self.k * cfg["reserve_mWit"][steps_left]
             floor = cfg["b_mask"] if mode == "invariant" else cfg["b_crit"]
-            worst = self.k * self.pred.p_max * cfg["substeps"] * (2 if mode == "invariant" else 1)
+            worst = 2 * self.k * (self.pred.p_max - self.off) * cfg["substeps"]
             for i in np.flatnonzero((self.level - worst - reserve < floor) & ~lost):
                 use = self.rollout_use(i, poses[:, i], clf)
                 mask[i, 1:] &= self.level[i] - use[1:] >= floor + reserve
@@ -136,27 +141,29 @@ class Battery:
         return mask
 
     def rollout_use(self, i, pose, clf):
-        """Predicted battery use of robot i over one RL step for each of the 5 candidate actions."""
+        """Predicted battery use of robot i for each of the 5 candidate actions: the CLF's commands
+        toward the candidate waypoint over the step (kinematic, no barrier), then one idle step."""
         cfg = self.cfg
-        wps = clip_waypoints(pose[:2][None, :] + cfg["step_size"] * ACTIONS, cfg)  # [5, 2]
-        dxu = clip_wheels(clf(np.repeat(pose[:, None], 5, axis=1), wps.T))  # [2, 5]
+        wps = clip_waypoints(pose[:2][None, :] + cfg["step_size"] * ACTIONS, cfg).T  # [2, 5]
+        x = np.repeat(pose[:, None], 5, axis=1).astype(float)  # [3, 5]
         f = np.repeat(self.feat[i:i + 1], 5, axis=0)
-        v, w = dxu[0], dxu[1]
-        f[:, 2], f[:, 3] = v - f[:, 0], w - f[:, 1]
-        f[:, 0], f[:, 1], f[:, 4], f[:, 5] = v, w, np.abs(v), np.abs(w)
         total = np.zeros(5)
-        phases = 2 if cfg["mask"] == "invariant" else 1
-        for ph in range(phases):
+        dt = cfg["time_step"]
+        for ph in range(2):
             for it in range(cfg["substeps"]):
-                if ph == 1 and it == 0:  # one idle step after the move
-                    f[:, 2], f[:, 3] = -f[:, 0], -f[:, 1]
-                    f[:, 0] = f[:, 1] = f[:, 4] = f[:, 5] = 0.0
+                if ph == 0 and it % cfg["filter_every"] == 0:
+                    dxu = clip_wheels(clf(x, wps))
+                v, w = (dxu[0], dxu[1]) if ph == 0 else (np.zeros(5), np.zeros(5))
+                f[:, 2], f[:, 3] = v - f[:, 0], w - f[:, 1]
+                f[:, 0], f[:, 1], f[:, 4], f[:, 5] = v, w, np.abs(v), np.abs(w)
                 p = self.pred(f)
-                total += p
+                total += np.maximum(p - self.off[i], 0.0)
                 f[:, 7:] = f[:, 6:-1].copy()
                 f[:, 6] = p
-                if it == 0:
-                    f[:, 2] = f[:, 3] = 0.0
+                if ph == 0:
+                    th = x[2] + dt * w
+                    x = np.vstack([x[0] + dt * v * np.cos(x[2]), x[1] + dt * v * np.sin(x[2]),
+                                   np.arctan2(np.sin(th), np.cos(th))])
         return self.k * total
 
 
@@ -219,6 +226,20 @@ class Fleet:
                                     (self.x[1] < ARENA[2]) | (self.x[1] > ARENA[3])))
         return clip_wheels(dxu)
 
+    def idle_power_mW(self, iters):
+        """Hardware only: each robot's measured power at rest, averaged over ``iters`` iterations
+        (the motion drain's P_0 per robot); None where no power measurement is exposed."""
+        n = self.x.shape[1]
+        if measured_power_mW(self.r) is None:
+            return None
+        total = np.zeros(n)
+        for _ in range(iters):
+            self.r.set_velocities(np.arange(n), np.zeros((2, n)))
+            self.r.step()
+            self.x = self.r.get_poses()
+            total += np.asarray(measured_power_mW(self.r), dtype=float)
+        return total / iters
+
     def drive_to(self, points, max_iters=3000):
         """Between episodes: bring the robots to the next start positions."""
         for _ in range(max_iters):
@@ -227,9 +248,9 @@ class Fleet:
             self.iterate(points)
 
 
-def run_episode(fleet, cfg, actor, pred, goals):
+def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
     n = cfg["num_agents"]
-    bat = Battery(cfg, pred, n)
+    bat = Battery(cfg, pred, n, offset_mW)
     h = np.zeros((n, actor.hidden))
     lost = np.zeros(n, dtype=bool)
     reached = np.zeros(n, dtype=bool)
@@ -282,11 +303,12 @@ def main():
     x0 = np.vstack([starts.T, theta[None]])
     r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=x0, sim_in_real_time=False)
     fleet = Fleet(r, create_unicycle_barrier_certificate_with_boundary(), create_clf_unicycle_position_controller())
+    offset = fleet.idle_power_mW(cfg["substeps"]) if cfg["battery_drain"] == "motion" else None
     results = []
     for k, (starts, goals, _) in enumerate(layouts):
         if k > 0:
             fleet.drive_to(starts.T)
-        results.append(run_episode(fleet, cfg, actor, pred, goals))
+        results.append(run_episode(fleet, cfg, actor, pred, goals, offset))
     r.call_at_scripts_end()
     print(json.dumps({
         "episodes": episodes, "robots": n, "seed": seed,

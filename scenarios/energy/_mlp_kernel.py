@@ -19,12 +19,13 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def rollout(feat, v_cmd, w_cmd, w1, b1, w2, b2, w3, b3, w4, b4, p_min, p_max, k, level, use):
+def rollout(feat, v_cmd, w_cmd, w1, b1, w2, b2, w3, b3, w4, b4, p_min, p_max, off, k, level, use):
     """Advance ``feat`` [M, 11] (float32: v, w, dv, dw, |v|, |w|, 5 lags in mW) through S iterations.
 
     ``v_cmd, w_cmd`` [S, M] are the applied commands. Each iteration's power P (mW, clamped to
-    [p_min, p_max]) becomes the newest lag, and ``k * P`` [M] is taken from ``level`` and added to
-    ``use`` (both float64, [M]).
+    [p_min, p_max]) becomes the newest lag, and the drained part ``k * max(P - off, 0)`` [M] is
+    taken from ``level`` and added to ``use`` (float64, [M]; ``off`` is 0 for the total draw and the
+    idle power for the motion draw, see docs/energy.md 4).
     """
     s_len, m = v_cmd.shape
     h1 = np.empty((m, w1.shape[1]), np.float32)
@@ -58,6 +59,6 @@ def rollout(feat, v_cmd, w_cmd, w1, b1, w2, b2, w3, b3, w4, b4, p_min, p_max, k,
             for j in range(feat.shape[1] - 1, 6, -1):
                 feat[i, j] = feat[i, j - 1]
             feat[i, 6] = p
-            u = k[i] * np.float64(p)
+            u = k[i] * max(np.float64(p) - off[i], 0.0)
             level[i] -= u
             use[i] += u

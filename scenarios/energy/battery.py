@@ -2,9 +2,11 @@
 
 Each simulator iteration every robot's power P (mW) drains its battery fraction:
 
-    delta_b = energy_cost_multiplier * P * dt / capacity_J        (delta_b >= 0 since P >= 0)
+    delta_b = energy_cost_multiplier * max(P - P_0, 0) * dt / capacity_J
 
-where P comes from the autoregressive predictor fed its own predictions ("predictor", the
+with P_0 the robot's idle power for the mission battery's motion drain (``battery_drain="motion"``,
+the default) or 0 for the total draw (``"total"``, a time-driven battery); docs/energy.md 4 argues
+the choice. P comes from the autoregressive predictor fed its own predictions ("predictor", the
 paper's simulation setting) or from the physical power model with noise ("measured", the
 sim-to-real protocol, where the predictor is still run teacher-forced on the measured power so
 its R^2 against the measurements can be reported). The mask logic (paper section 5.4, and our
@@ -20,10 +22,11 @@ import numpy as np
 from .physics import PowerModel, RobotParams, sample_robot_params
 from .predictor import LAGS, NumpyPredictor, set_command
 
-__all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "idle_tail_bound"]
+__all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "BATTERY_DRAINS", "tail_table", "reserve_table", "full_step_use"]
 
 MASK_MODES = ("off", "threshold", "paper", "invariant")
 BATTERY_SOURCES = ("predictor", "measured", "off")
+BATTERY_DRAINS = ("motion", "total")
 
 
 class Battery:
@@ -36,7 +39,7 @@ class Battery:
         self.fleet = fleet
         m = num_envs * num_agents
         self.level = np.full((num_envs, num_agents), cfg.initial_battery)
-        self.capacity = np.full((num_envs, num_agents), cfg.capacity_J)
+        self.capacity = np.full((num_envs, num_agents), cfg.capacity)
         self.idle_mW = predictor.idle_power()
         self.feat = np.zeros((m, 6 + LAGS), dtype=np.float32)  # v, w, dv, dw, |v|, |w|, lags (mW)
         self.feat[:, 6:] = self.idle_mW
@@ -44,13 +47,20 @@ class Battery:
         self._dt = fleet.c.time_step
         # per-iteration drain per mW, [E, N]
         self._k = cfg.energy_cost_multiplier * 1e-3 * self._dt / self.capacity
+        # P_0 [E*N] (mW): the power that does not drain the mission battery
+        self.off = np.full(m, self.idle_mW if cfg.battery_drain == "motion" else 0.0)
         if cfg.battery == "measured":  # each env's robots get their own physical parameters
             params = [sample_robot_params(r, num_agents) for r in env_rngs]
             self.physics = PowerModel(RobotParams(**{f.name: np.concatenate([getattr(p, f.name) for p in params])
                                                      for f in fields(RobotParams)}))
             self._r2 = np.zeros(4)  # n, sum y, sum y^2, sum residual^2
-        # the idle tail bound used by the invariant mask
-        self.idle_tail_mW = idle_tail_bound(predictor, cfg.substeps) if cfg.mask == "invariant" else self.idle_mW
+            if cfg.battery_drain == "motion":  # each robot's own idle draw, as calibrated at rest on hardware
+                self.off[:] = 1e3 * self.physics.p.p_base
+        # the masks' reserve after a move's settling step (mW x iterations), indexed by the steps
+        # left: the lag transient ("paper": the idle draw is not charged) or everything an idle
+        # robot can still draw above P_0 ("invariant"); the fleet's smallest P_0 keeps it conservative
+        if cfg.mask in ("paper", "invariant"):
+            self.reserve_mWit = reserve_table(predictor, cfg, float(self.off.min()))
 
     # --- episode bookkeeping -------------------------------------------------------------------
     def reset(self, idx: np.ndarray, rngs) -> None:
@@ -60,7 +70,7 @@ class Battery:
             lo, hi = cfg.initial_battery - cfg.initial_battery_spread, cfg.initial_battery
             self.level[e] = rng.uniform(lo, hi, self.n) if cfg.initial_battery_spread > 0 else hi
             if cfg.capacity_spread > 0:
-                self.capacity[e] = cfg.capacity_J * rng.uniform(1 - cfg.capacity_spread, 1 + cfg.capacity_spread, self.n)
+                self.capacity[e] = cfg.capacity * rng.uniform(1 - cfg.capacity_spread, 1 + cfg.capacity_spread, self.n)
         self._k = cfg.energy_cost_multiplier * 1e-3 * self._dt / self.capacity
         rows = (idx[:, None] * self.n + np.arange(self.n)).ravel()
         self.feat[rows, :6] = 0.0
@@ -74,7 +84,7 @@ class Battery:
         ``v, w`` [S, E, N] of its S iterations ("predictor" mode; one compiled call)."""
         s = v.shape[0]
         self.pred.rollout(self.feat, v.reshape(s, -1), w.reshape(s, -1), _flat(self._k),
-                          _flat(self.level), _flat(self.step_use), method=self.cfg.energy_method)
+                          _flat(self.level), _flat(self.step_use), self.off, method=self.cfg.energy_method)
 
     def iterate(self, v: np.ndarray, w: np.ndarray, normals: np.ndarray | None = None) -> None:
         """Drain every battery for one iteration under the applied command (v, w) [E, N]
@@ -94,12 +104,12 @@ class Battery:
             p = meas  # the battery follows the measurement; the predictor stays teacher-forced
         f[:, 7:] = f[:, 6:-1].copy()
         f[:, 6] = p
-        use = self._k * p.reshape(self.e, self.n)
+        use = self._k * np.maximum(p - self.off, 0.0).reshape(self.e, self.n)
         self.level -= use
         self.step_use += use
 
     # --- exact resume ----------------------------------------------------------------------------
-    _STATE = ("level", "capacity", "feat", "step_use", "_k")
+    _STATE = ("level", "capacity", "feat", "step_use", "_k", "off")
 
     def get_state(self) -> dict:
         st = {k: getattr(self, k).copy() for k in self._STATE}
@@ -133,57 +143,67 @@ class Battery:
         b = self.level
         move_ok = b >= cfg.b_mask  # threshold fallback
         if cfg.mask in ("paper", "invariant"):
+            # A move is charged its own step and the settling step after it (null from the lag state
+            # it leaves), the energy it commits through the predictor's lags (docs/energy.md 6).
             inv = cfg.mask == "invariant"
-            steps_left = np.maximum(cfg.horizon - t - 1, 0)[:, None]  # RL steps after this one [E, 1]
-            reserve = self._k * self.idle_tail_mW * cfg.substeps * steps_left if inv else np.zeros_like(b)
+            steps_left = np.clip(cfg.horizon - t - 2, 0, cfg.horizon)[:, None]  # after the settling step [E, 1]
+            reserve = self._k * self.reserve_mWit[steps_left]  # [E, N]
             # invariant: keep the idle reserve above b_mask, so that the b_mask - b_crit margin
-            # absorbs the gap between the held-command prediction and the filtered command run
+            # absorbs the gap between the kinematic CLF prediction and the filtered command run
             need = (cfg.b_mask if inv else cfg.b_crit) + reserve  # [E, N]
             # Predictor outputs are clamped to p_max, so one step uses at most `step_max`: a robot
-            # with that much headroom per predicted step cannot fail the check and is not rolled out.
-            step_max = self._k * self.pred.p_max * cfg.substeps  # [E, N]
-            band = np.flatnonzero((b - step_max * (2 if inv else 1) < need).ravel() & ~lost.ravel())
+            # with that much headroom for two steps cannot fail the check and is not rolled out.
+            step_max = self._k * (self.pred.p_max - self.off.reshape(b.shape)) * cfg.substeps  # [E, N]
+            band = np.flatnonzero((b - 2 * step_max < need).ravel() & ~lost.ravel())
             if band.size:
                 kk = np.repeat(self._k.reshape(-1)[band], 4)  # drain per mW of each candidate [K*4]
-                use, feat = self._rollout_use(poses, waypoints_all, band, kk)  # [K, 4] the moves, [K*4, 11] lags after
+                off = np.repeat(self.off[band], 4)  # and its P_0 [K*4]
+                use, feat = self._rollout_use(poses, waypoints_all, band, kk, off)  # [K, 4] the moves, [K*4, 11] lags after
                 head = b.ravel()[band][:, None] - use - need.ravel()[band][:, None]  # [K, 4]
                 ok = head >= 0.0
-                if inv:  # the idle step after the move, only where its worst case could matter
-                    close = np.flatnonzero((ok & (head < step_max.ravel()[band][:, None])).ravel())
-                    if close.size:
-                        idle = np.zeros(close.size)
-                        zeros = np.zeros((cfg.substeps, close.size))
-                        self.pred.rollout(feat[close], zeros, zeros, kk[close], np.zeros(close.size), idle,
-                                          method=cfg.energy_method)
-                        ok.ravel()[close] = head.ravel()[close] - idle >= 0.0
+                # the settling step, only where its worst case could matter
+                close = np.flatnonzero((ok & (head < step_max.ravel()[band][:, None])).ravel())
+                if close.size:
+                    idle = np.zeros(close.size)
+                    zeros = np.zeros((cfg.substeps, close.size))
+                    self.pred.rollout(feat[close], zeros, zeros, kk[close], np.zeros(close.size), idle,
+                                      off[close], method=cfg.energy_method)
+                    ok.ravel()[close] = head.ravel()[close] - idle >= 0.0
                 flat = mask.reshape(-1, 5)
                 flat[band, 1:] &= ok
         mask[..., 1:] &= move_ok[..., None]
         mask[..., 0] = True
         return mask
 
-    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray, kk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _rollout_use(self, poses, waypoints_all, rows: np.ndarray, kk: np.ndarray,
+                     off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predicted battery use over one RL step for each move (actions 1-4) of robots ``rows`` [K] -> [K, 4],
-        and the predictor's lag state after it [K*4, 11]; ``kk`` [K*4] is each candidate's drain per mW.
+        and the predictor's lag state after it [K*4, 11]; ``kk`` [K*4] is each candidate's drain per mW
+        and ``off`` [K*4] its P_0.
 
-        The candidate's command is what the CLF controller issues toward that waypoint from the
-        current pose (wheel-clipped), held for the whole step: the CLF command only shrinks as the
-        robot closes in, so holding its first value over-estimates the step's motion. ("invariant"
-        mode then charges one idle step from the returned lag state, the transient of lags still
-        high from moving; the idle tail after that is the reserve.)
+        The candidate's commands are what the CLF controller issues toward that waypoint over the
+        step (wheel-clipped, recomputed every ``filter_every`` iterations), rolled out kinematically
+        from the current pose without the barrier filter: the paper's "exact (v, w) that the CLF
+        controller would produce". Holding the first command instead under-predicts a move that
+        starts by turning, since v grows as the heading error closes. ("invariant" mode then charges
+        one idle step from the returned lag state, the transient of lags still high from moving; the
+        idle tail after that is the reserve.)
         """
         cfg = self.cfg
         k = rows.size
         e_idx, n_idx = rows // self.n, rows % self.n
-        pose = poses[e_idx, n_idx][:, None, :]  # [K, 1, 3]
-        dxu = self.fleet.clip_wheels(self.fleet.clf(pose, waypoints_all[e_idx, n_idx, 1:]))  # [K, 4, 2]
-        f = np.repeat(self.feat[rows], 4, axis=0)  # [K*4, 11]
-        v, w = dxu[..., 0].reshape(-1), dxu[..., 1].reshape(-1)
+        pose = np.repeat(poses[e_idx, n_idx][:, None, :], 4, axis=1)  # [K, 4, 3]
+        wp = waypoints_all[e_idx, n_idx, 1:]  # [K, 4, 2]
         sub = cfg.substeps
         vs, ws = np.empty((sub, k * 4)), np.empty((sub, k * 4))
-        vs[:], ws[:] = v, w  # the first CLF command, held
+        for it in range(sub):
+            if it % cfg.filter_every == 0:
+                dxu = self.fleet.clip_wheels(self.fleet.clf(pose, wp))  # [K, 4, 2]
+            vs[it], ws[it] = dxu[..., 0].reshape(-1), dxu[..., 1].reshape(-1)
+            pose = self.fleet.integrate(pose, dxu)
+        f = np.repeat(self.feat[rows], 4, axis=0)  # [K*4, 11]
         total = np.zeros(k * 4)
-        self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, method=self.cfg.energy_method)
+        self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, off, method=self.cfg.energy_method)
         return total.reshape(k, 4), f
 
 
@@ -194,20 +214,73 @@ def _flat(a: np.ndarray) -> np.ndarray:
     return flat
 
 
-def idle_tail_bound(pred: NumpyPredictor, substeps: int) -> float:
-    """Largest idle power the predictor produces after one idle RL step, from any start lag state.
+def tail_table(pred: NumpyPredictor, substeps: int, horizon: int, off: float) -> np.ndarray:
+    """``R[s]`` (mW x iterations): the most energy above ``off`` an idle robot can still draw in the
+    ``s`` RL steps after a move's settling step, over start lag states across the telemetry's range
+    (1 to 8 W), plus a 1% margin. ``R[s] - R[s - 1]`` is one idle step's share; with ``off`` the idle
+    power the table converges to the predictor's lag transient, with ``off = 0`` it grows by the idle
+    draw per step. The masks' reserve (docs/energy.md 6)."""
+    key = (id(pred), substeps, horizon, float(off))
+    if key not in _TAILS:
+        starts = np.linspace(1000.0, pred.p_max, 64)
+        f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
+        f[:, 6:] = starts[:, None]
+        zeros = np.zeros((substeps, starts.size))
+        k, offs = np.ones(starts.size), np.full(starts.size, float(off))
+        pred.rollout(f, zeros, zeros, k, np.zeros(starts.size), np.zeros(starts.size), offs, method="numpy")  # settle
+        cum = np.zeros((horizon + 1, starts.size))
+        for st in range(1, horizon + 1):
+            use = np.zeros(starts.size)
+            pred.rollout(f, zeros, zeros, k, np.zeros(starts.size), use, offs, method="numpy")
+            cum[st] = cum[st - 1] + use
+        _TAILS[key] = 1.01 * cum.max(axis=1)
+    return _TAILS[key]
 
-    Rolled out from lag states spanning the telemetry's range (1 to 8 W); it bounds the idle
-    reserve's power per iteration in "invariant" mode. A margin of 1% absorbs the grid.
+
+_TAILS: dict[tuple, np.ndarray] = {}
+
+
+def reserve_table(pred: NumpyPredictor, cfg, off: float) -> np.ndarray:
+    """The masks' reserve after a move's settling step, ``[horizon + 1]`` (mW x iterations) by steps left.
+
+    "paper": the predictor's lag transient above its idle power, whatever the steps left (the idle
+    draw itself is not charged, as in the paper's one-step check). "invariant": everything an idle
+    robot can still draw above ``off`` to the horizon, and per step left at least the peak idle
+    excess after settling (an allowance that absorbs most barrier pushes).
     """
+    if cfg.mask == "paper":
+        return np.full(cfg.horizon + 1, tail_table(pred, cfg.substeps, cfg.horizon, pred.idle_power())[-1])
+    table = tail_table(pred, cfg.substeps, cfg.horizon, off)
+    peak = idle_excess_peak(pred, cfg.substeps, off)
+    return np.maximum(table, np.arange(cfg.horizon + 1) * peak * cfg.substeps)
+
+
+def idle_excess_peak(pred: NumpyPredictor, substeps: int, off: float) -> float:
+    """Largest idle power above ``off`` (mW) after a settling step, from any start lag state between
+    1 and 8 W, plus 1% of the power: the invariant mask's per-step allowance. It is not a bound on
+    barrier pushes (nothing per robot is, docs/energy.md 6), but absorbs most of them."""
     starts = np.linspace(1000.0, pred.p_max, 64)
     f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
     f[:, 6:] = starts[:, None]
-    worst = 0.0
+    worst = pred.idle_power()
     for it in range(30 * 20):
         p = pred.fast(f)
         if it >= substeps:
             worst = max(worst, float(p.max()))
         f[:, 7:] = f[:, 6:-1].copy()
         f[:, 6] = p
-    return 1.01 * max(worst, pred.idle_power())
+    return max(1.01 * worst - off, 0.0)
+
+
+def full_step_use(pred: NumpyPredictor, substeps: int, k: float, off: float, v: float = 0.2) -> float:
+    """Battery use of one RL step driven straight at full speed ``v`` (m/s) from rest and idle lags.
+
+    The unit of the scenario's ``energy`` reward term: it makes the term's scale independent of the
+    capacity and of the drain mode, so that the paper's beta means what it says (docs/energy.md 5).
+    """
+    f = np.zeros((1, 6 + LAGS), dtype=np.float32)
+    f[:, 6:] = pred.idle_power()
+    use = np.zeros(1)
+    pred.rollout(f, np.full((substeps, 1), v), np.zeros((substeps, 1)), np.array([k]), np.zeros(1), use,
+                 np.array([off]), method="numpy")
+    return float(use[0])

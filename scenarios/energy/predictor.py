@@ -199,11 +199,12 @@ class NumpyPredictor:
         return np.minimum(out, self.p_max, out=out)
 
     def rollout(self, feat: np.ndarray, v: np.ndarray, w: np.ndarray, k: np.ndarray, level: np.ndarray,
-                use: np.ndarray, method: str = "auto") -> None:
+                use: np.ndarray, off: np.ndarray, method: str = "auto") -> None:
         """Run the predictor autoregressively through S iterations of applied commands, in place.
 
         ``feat`` [M, 11] float32 is the lag state (advanced), ``v, w`` [S, M] the commands,
-        ``k`` [M] the drain per mW; ``level -= k * P`` and ``use += k * P`` each iteration.
+        ``k`` [M] the drain per mW and ``off`` [M] the power (mW) that does not drain the battery;
+        ``u = k * max(P - off, 0)`` is taken from ``level`` and added to ``use`` each iteration.
         ``method``: "kernel" (numba, one call), "numpy" (the reference: ``fast`` per iteration) or
         "auto" (the kernel when numba is importable).
         """
@@ -214,7 +215,7 @@ class NumpyPredictor:
                 self._kernel_args = (*[np.ascontiguousarray(a) for pair in zip(self.w32[:-1], self.b32[:-1]) for a in pair],
                                      np.ascontiguousarray(self.w32[-1][:, 0]), np.float32(self.b32[-1][0]),
                                      np.float32(self.p_min), np.float32(self.p_max))
-            _rollout_kernel(feat, v, w, *self._kernel_args, k, level, use)
+            _rollout_kernel(feat, v, w, *self._kernel_args, off, k, level, use)
             return
         if method != "numpy":
             raise ValueError(f"method: must be 'auto', 'kernel' or 'numpy', got {method!r}")
@@ -223,7 +224,7 @@ class NumpyPredictor:
             p = self.fast(feat)
             feat[:, 7:] = feat[:, 6:-1].copy()
             feat[:, 6] = p
-            u = k * p
+            u = k * np.maximum(p - off, 0.0)
             level -= u
             use += u
 
