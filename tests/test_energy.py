@@ -301,3 +301,20 @@ def test_missing_or_corrupt_predictor_weights(tmp_path):
         scenarios.make("navigation-n7", predictor_weights=str(bad))
     with pytest.raises(ConfigError, match="predictor"):
         scenarios.make("navigation-n7", predictor_weights=str(tmp_path / "none.npz"))
+
+
+def test_compiled_clf_rollout_matches_the_fleets_controller():
+    """The masks' kinematic CLF rollout (one compiled call) against the fleet's clf/clip/integrate."""
+    from scenarios.energy.battery import clf_commands
+    from scenarios.fleet import ROBOTARIUM, FleetSim
+
+    fleet = FleetSim(ROBOTARIUM)
+    rng = np.random.default_rng(2)
+    pose = np.column_stack([rng.uniform(-1.4, 1.4, 50), rng.uniform(-0.8, 0.8, 50), rng.uniform(-np.pi, np.pi, 50)])
+    wp = pose[:, :2] + 0.2 * rng.choice([-1.0, 1.0], (50, 2)) * (rng.random((50, 2)) < 0.5)
+    for every in (1, 15):
+        kv, kw = clf_commands(fleet, pose, wp, 30, every, "kernel")
+        nv, nw = clf_commands(fleet, pose, wp, 30, every, "numpy")
+        np.testing.assert_allclose(kv, nv, atol=1e-12)
+        np.testing.assert_allclose(kw, nw, atol=1e-12)
+    assert np.abs(kw).max() > 0.5 and np.abs(kv).max() > 0.1  # turning and driving both happen

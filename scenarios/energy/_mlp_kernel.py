@@ -62,3 +62,33 @@ def rollout(feat, v_cmd, w_cmd, w1, b1, w2, b2, w3, b3, w4, b4, p_min, p_max, of
             u = k[i] * max(np.float64(p) - off[i], 0.0)
             level[i] -= u
             use[i] += u
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def clf_rollout(pose, wp, kv, kw, r, l, lim, dt, filter_every, v_out, w_out):
+    """The commands the CLF controller issues toward waypoints ``wp`` [M, 2] from ``pose`` [M, 3]
+    over S = ``v_out.shape[0]`` iterations: wheel-clipped, recomputed every ``filter_every``
+    iterations, integrated by forward Euler without the barrier. Writes ``v_out, w_out`` [S, M].
+    The masks' prediction input (``Battery._rollout_use``; its numpy path is the reference)."""
+    s_len, m = v_out.shape
+    for i in range(m):
+        x, y, th = pose[i, 0], pose[i, 1], pose[i, 2]
+        v = 0.0
+        w = 0.0
+        for s in range(s_len):
+            if s % filter_every == 0:
+                ex, ey = wp[i, 0] - x, wp[i, 1] - y
+                c, sn = np.cos(th), np.sin(th)
+                vc, wc = kv * (c * ex + sn * ey), kw * (c * ey - sn * ex)
+                pl = min(max((2 * vc - l * wc) / (2 * r), -lim), lim)
+                pr = min(max((2 * vc + l * wc) / (2 * r), -lim), lim)
+                v, w = r / 2 * (pl + pr), r / l * (pr - pl)
+            v_out[s, i] = v
+            w_out[s, i] = w
+            x += dt * v * np.cos(th)
+            y += dt * v * np.sin(th)
+            th += dt * w
+            if th > np.pi:
+                th -= 2 * np.pi
+            elif th < -np.pi:
+                th += 2 * np.pi

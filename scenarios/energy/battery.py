@@ -22,6 +22,11 @@ import numpy as np
 from .physics import PowerModel, RobotParams, sample_robot_params
 from .predictor import LAGS, NumpyPredictor, set_command
 
+try:
+    from ._mlp_kernel import clf_rollout as _clf_kernel
+except ImportError:  # pragma: no cover - numba not installed
+    _clf_kernel = None
+
 __all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "BATTERY_DRAINS", "tail_table", "reserve_table", "full_step_use"]
 
 MASK_MODES = ("off", "threshold", "paper", "invariant")
@@ -192,19 +197,32 @@ class Battery:
         cfg = self.cfg
         k = rows.size
         e_idx, n_idx = rows // self.n, rows % self.n
-        pose = np.repeat(poses[e_idx, n_idx][:, None, :], 4, axis=1)  # [K, 4, 3]
-        wp = waypoints_all[e_idx, n_idx, 1:]  # [K, 4, 2]
-        sub = cfg.substeps
-        vs, ws = np.empty((sub, k * 4)), np.empty((sub, k * 4))
-        for it in range(sub):
-            if it % cfg.filter_every == 0:
-                dxu = self.fleet.clip_wheels(self.fleet.clf(pose, wp))  # [K, 4, 2]
-            vs[it], ws[it] = dxu[..., 0].reshape(-1), dxu[..., 1].reshape(-1)
-            pose = self.fleet.integrate(pose, dxu)
+        pose = np.repeat(poses[e_idx, n_idx], 4, axis=0)  # [K*4, 3]
+        wp = np.ascontiguousarray(waypoints_all[e_idx, n_idx, 1:].reshape(-1, 2))  # [K*4, 2]
+        vs, ws = clf_commands(self.fleet, pose, wp, cfg.substeps, cfg.filter_every, cfg.energy_method)
         f = np.repeat(self.feat[rows], 4, axis=0)  # [K*4, 11]
         total = np.zeros(k * 4)
         self.pred.rollout(f, vs, ws, kk, np.zeros(k * 4), total, off, method=self.cfg.energy_method)
         return total.reshape(k, 4), f
+
+
+def clf_commands(fleet, pose: np.ndarray, wp: np.ndarray, substeps: int, filter_every: int,
+                 method: str = "auto") -> tuple[np.ndarray, np.ndarray]:
+    """(v, w) [S, M] that the CLF issues toward ``wp`` [M, 2] from ``pose`` [M, 3] over one step,
+    rolled out kinematically (wheel-clipped, no barrier). "kernel"/"auto": one compiled call;
+    "numpy": the fleet's own controller, clipping and integration per iteration (the reference)."""
+    vs, ws = np.empty((substeps, len(pose))), np.empty((substeps, len(pose)))
+    if method in ("auto", "kernel") and _clf_kernel is not None:
+        c = fleet.c
+        _clf_kernel(np.ascontiguousarray(pose, dtype=np.float64), wp, c.clf_linear_gain, c.clf_angular_gain,
+                    c.wheel_radius, c.base_length, c.max_wheel_speed, c.time_step, filter_every, vs, ws)
+        return vs, ws
+    for it in range(substeps):
+        if it % filter_every == 0:
+            dxu = fleet.clip_wheels(fleet.clf(pose, wp))  # [M, 2]
+        vs[it], ws[it] = dxu[:, 0], dxu[:, 1]
+        pose = fleet.integrate(pose, dxu)
+    return vs, ws
 
 
 def _flat(a: np.ndarray) -> np.ndarray:
