@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
-from scenarios.registry import ConfigError
+from common import ConfigError
+from scenarios.base import ENERGY_TERMS, TASK_TERM
 
 __all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "MAPPOLagConfig", "MAPPOPIDLagConfig", "REWARD_TERMS"]
 
-REWARD_TERMS = ("task", "energy", "balance", "safety", "ready", "deplete")
+#: The reward terms these configs weight: the scenario contract's vocabulary (scenarios/base.py).
+REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS
 
 
 @dataclass(frozen=True)
@@ -42,8 +45,9 @@ class MAPPOConfig:
     precision: str = "fp32"
     # what the method sees and optimises (paper 3.6, Table 3)
     energy_obs: bool = False  # battery fields in the actor's observation and the critic's state
-    use_mask: bool = False  # masked softmax over the simulator's action mask, acting and in the update
-    env_mask: str = "off"  # the scenario safety-layer mode this method runs with
+    use_mask: bool = False  # masked softmax over the scenario's action mask (its `mask` may then not be "off")
+    #: The scenario's `mask` when the user sets none (`--set env.mask=...` is the one setting).
+    default_mask: ClassVar[str] = "off"
     w_task: float = 1.0
     w_energy: float = 0.0  # beta
     w_balance: float = 0.0  # gamma_b
@@ -76,8 +80,6 @@ class MAPPOConfig:
         need(chunks % self.num_minibatches == 0, "num_minibatches",
              f"a divisor of num_envs * rollout_steps / chunk_length ({chunks}) so the batch splits evenly")
         need(self.precision in ("fp32", "bf16"), "precision", "'fp32' or 'bf16'")
-        need(self.env_mask in ("off", "threshold", "paper", "invariant"), "env_mask", "one of off, threshold, paper, invariant")
-        need(not self.use_mask or self.env_mask != "off", "use_mask", "False when env_mask = 'off'")
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,7 @@ class SEAMAPPOConfig(EAMAPPOConfig):
     w_ready: float = 0.1
     w_deplete: float = 3.5
     use_mask: bool = True
-    env_mask: str = "paper"  # or "invariant"
+    default_mask: ClassVar[str] = "paper"  # or env.mask=invariant
 
 
 @dataclass(frozen=True)

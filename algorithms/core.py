@@ -23,10 +23,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from .base import Algorithm, Policy
 from .config import MAPPOConfig
 from .registry import register_algorithm
 
-__all__ = ["MAPPO", "RecurrentNet", "ValueNorm", "RolloutBuffer", "compute_gae", "masked_categorical"]
+__all__ = ["MAPPO", "RecurrentPolicy", "RecurrentNet", "ValueNorm", "RolloutBuffer", "compute_gae", "masked_categorical"]
 
 
 # --- networks -----------------------------------------------------------------------------------
@@ -217,68 +218,142 @@ def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
 # --- the algorithm ------------------------------------------------------------------------------
 
 @register_algorithm("mappo", MAPPOConfig)
-class MAPPO:
-    """Recurrent MAPPO with a shared GRU actor and a centralised GRU critic."""
+class MAPPO(Algorithm):
+    """Recurrent MAPPO with a shared GRU actor and a centralised GRU critic.
+
+    The trainer's view is :class:`algorithms.base.Algorithm`; inside, ``act`` samples for all
+    B = E * N agent streams and remembers what the update needs, ``observe`` stores the transition
+    with its bootstrap value (V(final state) on truncation, :meth:`terminal_value` on termination)
+    and tracks episode starts for the hidden-state resets, and ``update`` runs GAE and PPO.
+    """
 
     uses_cost = False
+    #: Per-step bonuses that a success-terminated (absorbing) state keeps paying: see terminal_value.
+    SURVIVAL_TERMS = ("safety", "ready")
 
-    def __init__(self, cfg: MAPPOConfig, obs_dim: int, state_dim: int, num_agents: int, num_actions: int = 5,
-                 device: str = "cpu", seed: int = 0):
-        self.cfg = cfg
+    def __init__(self, cfg: MAPPOConfig, spec, num_envs: int, device: str = "cpu", seed: int = 0):
+        super().__init__(cfg, spec, num_envs, device, seed)
         self.device = torch.device(device)
-        self.num_agents = num_agents
-        self.num_actions = num_actions
-        self.obs_dim, self.state_dim = obs_dim, state_dim
+        drop = () if cfg.energy_obs else spec.energy_fields
+        self._obs_cols, self._state_cols = spec.columns("obs", drop), spec.columns("state", drop)
+        o, c = self.inputs(np.zeros((1, 1, spec.obs_dim), np.float32), np.zeros((1, 1, spec.state_dim), np.float32))
+        self.obs_dim, self.state_dim = o.shape[-1], c.shape[-1]
         torch.manual_seed(seed)
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
         h = cfg.hidden
         bf16 = cfg.precision == "bf16"
-        self.actor = RecurrentNet(obs_dim, h, num_actions, 0.01, bf16).to(self.device)
-        self.critic = RecurrentNet(state_dim, h, 1, 1.0, bf16).to(self.device)
+        self.actor = RecurrentNet(self.obs_dim, h, self.num_actions, 0.01, bf16).to(self.device)
+        self.critic = RecurrentNet(self.state_dim, h, 1, 1.0, bf16).to(self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
         self.value_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         if self.uses_cost:
-            self.cost_critic = RecurrentNet(state_dim, h, 1, 1.0, bf16).to(self.device)
+            self.cost_critic = RecurrentNet(self.state_dim, h, 1, 1.0, bf16).to(self.device)
             self.cost_opt = torch.optim.Adam(self.cost_critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
             self.cost_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         self.h_actor = self.h_critic = self.h_cost = None
+        self._starts = np.ones(num_envs, dtype=bool)  # [E] the next observation starts an episode
+        self._buf: RolloutBuffer | None = None
+        self._step: dict | None = None  # what act() saw and chose, for observe()
 
     # --- what the method sees and optimises ---------------------------------------------------
     def reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
-        """Weighted sum of the simulator's reward terms [E, N] (weights from the config)."""
+        """Weighted sum of the scenario's reward terms [E, N] (weights from the config), float64."""
         total = 0.0
         for name, w in self.cfg.weights().items():
-            if w:
+            if w and name in terms:
                 total = total + w * terms[name]
-        return np.asarray(total, dtype=np.float32)
-
-    @staticmethod
-    def obs_dim_for(env_obs_dim: int, num_agents: int, energy_obs: bool) -> int:
-        return env_obs_dim if energy_obs else env_obs_dim - (1 + num_agents)
-
-    @staticmethod
-    def state_dim_for(env_state_dim: int, num_agents: int, energy_obs: bool) -> int:
-        return env_state_dim if energy_obs else env_state_dim - (1 + num_agents)
+        return np.asarray(total, dtype=np.float64)
 
     def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
 
-        Without ``energy_obs`` the battery fields (own battery and the fleet's N) are dropped:
-        observation columns 5 .. 5 + N, which are also the first ones of the state's own-observation part.
+        Without ``energy_obs`` the spec's energy fields (navigation: own battery, the fleet's
+        batteries) are dropped by name.
         """
-        n = self.num_agents
-        if not self.cfg.energy_obs:
-            obs = np.concatenate([obs[..., :5], obs[..., 6 + n:]], axis=-1)
-            state = np.concatenate([state[..., :5], state[..., 6 + n:]], axis=-1)
+        obs, state = self.inputs(obs, state)
         b = obs.shape[0] * obs.shape[1]
         return (torch.from_numpy(np.ascontiguousarray(obs.reshape(b, -1), dtype=np.float32)).to(self.device),
                 torch.from_numpy(np.ascontiguousarray(state.reshape(b, -1), dtype=np.float32)).to(self.device))
+
+    def inputs(self, obs: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The actor's and the critic's inputs [E, N, D] from the scenario's obs and state (a hook:
+        IPPO, for example, gives its critic the observation instead of the global state)."""
+        if not self.cfg.energy_obs:
+            return obs[..., self._obs_cols], state[..., self._state_cols]
+        return obs, state
 
     def policy_mask(self, action_mask: np.ndarray) -> torch.Tensor | None:
         if not self.cfg.use_mask:
             return None
         return torch.from_numpy(action_mask.reshape(-1, self.num_actions)).to(self.device)
+
+    def _stream_starts(self, starts_env: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.repeat(starts_env, self.num_agents).astype(np.float32)).to(self.device)
+
+    # --- the training interface (algorithms/base.py) --------------------------------------------
+    def begin(self, result) -> None:
+        self.reset_hidden(self.num_envs * self.num_agents)
+        self._starts = np.ones(self.num_envs, dtype=bool)
+
+    def act(self, result) -> np.ndarray:
+        e, n = result.obs.shape[:2]
+        if self._buf is None:
+            self._buf = RolloutBuffer.allocate(self.cfg.rollout_steps, e * n, self.obs_dim, self.state_dim,
+                                               self.num_actions, self.cfg.hidden, self.device)
+        obs, state = self.view(result.obs, result.state)
+        starts = self._stream_starts(self._starts)
+        out = self.act_streams(obs, state, self.policy_mask(result.action_mask), starts)
+        self._step = {"obs": obs, "state": state, "mask": result.action_mask, "starts": starts, "out": out}
+        return out["actions"].cpu().numpy().reshape(e, n)
+
+    def observe(self, result) -> np.ndarray:
+        """Store the transition that ``act`` started; returns its rewards [E, N] (float32)."""
+        st, info = self._step, result.info
+        out = st["out"]
+        b = st["obs"].shape[0]
+        n = self.num_agents
+        rew = self.reward(result.reward_terms).astype(np.float32)
+        boot = torch.zeros(b, device=self.device)
+        cboot = torch.zeros(b, device=self.device)
+        if result.truncated.any():
+            _, fstate = self.view(info["final_obs"], info["final_state"])
+            v, c = self.values_of(fstate)
+            tr = torch.from_numpy(np.repeat(result.truncated, n)).to(self.device)
+            boot = torch.where(tr, v, boot)
+            if c is not None:
+                cboot = torch.where(tr, c, cboot)
+        if result.terminated.any():
+            tv = self.terminal_value(result.reward_terms, self.spec.horizon - info["episode"]["length"])
+            term = torch.from_numpy(np.repeat(result.terminated, n)).to(self.device)
+            boot = torch.where(term, torch.from_numpy(tv.reshape(b)).to(self.device), boot)
+        self._buf.add(obs=st["obs"], state=st["state"], mask=torch.from_numpy(st["mask"].reshape(b, -1)).to(self.device),
+                      starts=st["starts"], h_actor=out["h_actor"], h_critic=out["h_critic"], actions=out["actions"],
+                      logp=out["logp"], values=out["values"], rewards=torch.from_numpy(rew.reshape(b)).to(self.device),
+                      terminated=torch.from_numpy(np.repeat(result.terminated, n).astype(np.float32)).to(self.device),
+                      truncated=torch.from_numpy(np.repeat(result.truncated, n).astype(np.float32)).to(self.device),
+                      boot=boot, costs=torch.from_numpy(result.cost.reshape(b).astype(np.float32)).to(self.device),
+                      cost_values=out.get("cost_values", torch.zeros(b)), cost_boot=cboot,
+                      h_cost=out.get("h_cost", torch.zeros(b, self.cfg.hidden)))
+        self._starts = info["done"].copy()
+        self._step = None
+        return rew
+
+    def update(self, result) -> dict:
+        """PPO on the stored rollout; ``result`` is the state after it (bootstraps the unfinished episodes)."""
+        _, state = self.view(result.obs, result.state)
+        keep = (1.0 - self._stream_starts(self._starts))[:, None]
+        h_c, h_k = self.h_critic, self.h_cost
+        self.h_critic = self.h_critic * keep
+        if self.uses_cost:
+            self.h_cost = self.h_cost * keep
+        last_v, last_c = self.values_of(state)
+        self.h_critic, self.h_cost = h_c, h_k
+        buf, self._buf = self._buf, None
+        return self.ppo_update(buf, last_v, last_c)
+
+    def policy(self, num_envs: int) -> "RecurrentPolicy":
+        return RecurrentPolicy(self, num_envs)
 
     # --- acting ------------------------------------------------------------------------------
     def reset_hidden(self, b: int) -> None:
@@ -287,8 +362,8 @@ class MAPPO:
         self.h_cost = z() if self.uses_cost else None
 
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, state: torch.Tensor, mask: torch.Tensor | None, starts: torch.Tensor,
-            deterministic: bool = False) -> dict:
+    def act_streams(self, obs: torch.Tensor, state: torch.Tensor, mask: torch.Tensor | None, starts: torch.Tensor,
+                    deterministic: bool = False) -> dict:
         """One step for all B streams. ``starts [B]`` resets the hidden states first."""
         keep = (1.0 - starts).unsqueeze(-1)
         self.h_actor = self.h_actor * keep
@@ -331,9 +406,14 @@ class MAPPO:
         absorbing state that keeps paying them: bonus * (1 - gamma^k) / (1 - gamma).
         """
         cfg = self.cfg
-        bonus = cfg.w_safety * terms["safety"] + cfg.w_ready * terms["ready"]
+        weights = cfg.weights()
+        bonus = 0.0
+        for name in self.SURVIVAL_TERMS:
+            if weights.get(name) and name in terms:
+                bonus = bonus + weights[name] * terms[name]
+        bonus = np.asarray(bonus, dtype=np.float64)
         if not cfg.survival_bonus_to_horizon or not np.any(bonus):
-            return np.zeros_like(bonus, dtype=np.float32)
+            return np.zeros(np.shape(terms["task"]), dtype=np.float32)
         g = cfg.gamma
         k = np.asarray(steps_left, dtype=np.float64)[:, None]
         factor = k if g == 1.0 else (1.0 - g**k) / (1.0 - g)
@@ -360,7 +440,7 @@ class MAPPO:
         v_clip = old_n + (v - old_n).clamp(-cfg.value_clip, cfg.value_clip)
         return torch.max(_huber(v - ret_n, cfg.huber_delta), _huber(v_clip - ret_n, cfg.huber_delta)).mean()
 
-    def update(self, buf: RolloutBuffer, last_value: torch.Tensor, last_cost_value: torch.Tensor | None) -> dict:
+    def ppo_update(self, buf: RolloutBuffer, last_value: torch.Tensor, last_cost_value: torch.Tensor | None) -> dict:
         cfg = self.cfg
         adv_r, ret = compute_gae(buf.rewards, buf.values, buf.terminated, buf.truncated, buf.boot, last_value,
                                  cfg.gamma, cfg.gae_lambda)
@@ -437,7 +517,8 @@ class MAPPO:
         sd = {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
               "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
               "value_norm": self.value_norm.state_dict(), "gen": self.gen.get_state(),
-              "torch_rng": torch.get_rng_state(), "h_actor": self.h_actor, "h_critic": self.h_critic}
+              "torch_rng": torch.get_rng_state(), "h_actor": self.h_actor, "h_critic": self.h_critic,
+              "starts": self._starts.copy()}
         if self.uses_cost:
             sd.update(cost_critic=self.cost_critic.state_dict(), cost_opt=self.cost_opt.state_dict(),
                       cost_norm=self.cost_norm.state_dict(), h_cost=self.h_cost)
@@ -452,8 +533,35 @@ class MAPPO:
         self.gen.set_state(sd["gen"])
         torch.set_rng_state(sd["torch_rng"])
         self.h_actor, self.h_critic = sd["h_actor"], sd["h_critic"]
+        self._starts = np.array(sd["starts"], dtype=bool)
         if self.uses_cost:
             self.cost_critic.load_state_dict(sd["cost_critic"])
             self.cost_opt.load_state_dict(sd["cost_opt"])
             self.cost_norm.load_state_dict(sd["cost_norm"])
             self.h_cost = sd["h_cost"]
+
+
+class RecurrentPolicy(Policy):
+    """Greedy (argmax) acting with MAPPO's actor and a hidden state of its own [E * N, H]."""
+
+    def __init__(self, algo: MAPPO, num_envs: int):
+        self.algo, self.b = algo, num_envs * algo.num_agents
+        self.reset()
+
+    def reset(self) -> None:
+        self.h = torch.zeros(self.b, self.algo.cfg.hidden, device=self.algo.device)
+        self._fresh = True
+
+    @torch.no_grad()
+    def __call__(self, result) -> np.ndarray:
+        algo = self.algo
+        e, n = result.obs.shape[:2]
+        if self._fresh:
+            starts = torch.ones(self.b, device=algo.device)
+        else:
+            starts = algo._stream_starts(result.info["done"])
+        self._fresh = False
+        obs, _ = algo.view(result.obs, result.state)
+        logits, self.h = algo.actor.step(obs, self.h * (1.0 - starts).unsqueeze(-1))
+        logp_all, _ = masked_categorical(logits, algo.policy_mask(result.action_mask))
+        return torch.argmax(logp_all, dim=-1).cpu().numpy().reshape(e, n)

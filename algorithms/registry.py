@@ -24,16 +24,14 @@ folder scan, never ``exec``), so ``fleetbench list`` and ``fleetbench train --al
 
 from __future__ import annotations
 
-from importlib import metadata
 from typing import Any, Callable
 
-from scenarios.registry import Registry, apply_overrides
+from common import Registry, apply_overrides
 
 __all__ = ["register_algorithm", "algorithm_names", "algorithm_entry", "algorithm_config", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "fleetbench.algorithms"
 _ALGORITHMS = Registry("algo")
-_plugins_loaded = False
 
 
 def register_algorithm(name: str, config_cls: type) -> Callable[[type], type]:
@@ -46,27 +44,13 @@ def register_algorithm(name: str, config_cls: type) -> Callable[[type], type]:
     return deco
 
 
-def _load_plugins() -> None:
-    global _plugins_loaded
-    if _plugins_loaded:
-        return
-    _plugins_loaded = True
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        try:
-            ep.load()
-        except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the suite
-            import warnings
-
-            warnings.warn(f"fleetbench: algorithm plugin {ep.name!r} ({ep.value}) failed to load: {exc}")
-
-
 def algorithm_names() -> list[str]:
-    _load_plugins()
+    _ALGORITHMS.load_entry_points(ENTRY_POINT_GROUP)
     return _ALGORITHMS.names()
 
 
 def algorithm_entry(name: str) -> tuple[type, type]:
-    _load_plugins()
+    _ALGORITHMS.load_entry_points(ENTRY_POINT_GROUP)
     return _ALGORITHMS.lookup(name)
 
 

@@ -33,7 +33,7 @@ def _plt():
 
 
 def _save(fig, out_dir: Path, name: str) -> list[str]:
-    from bench.io import atomic_write
+    from common import atomic_write
 
     paths = []
     for ext in ("png", "pdf"):

@@ -98,7 +98,7 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
 
 
 def write_report(runs: list[Run], out_dir: Path, profile: str | None = None) -> Path:
-    from bench.io import atomic_write_text
+    from common import atomic_write_text
 
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
     tabs = {}

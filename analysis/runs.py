@@ -7,7 +7,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from scenarios.registry import ConfigError
+from common import ConfigError
 
 __all__ = ["Run", "read_runs", "read_metrics"]
 

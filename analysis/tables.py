@@ -42,7 +42,7 @@ class Table:
 
 
 def write_table(t: Table, out_dir: Path) -> None:
-    from bench.io import atomic_write_text
+    from common import atomic_write_text
 
     atomic_write_text(out_dir / f"{t.name}.md", t.markdown())
     atomic_write_text(out_dir / f"{t.name}.csv", t.csv())

@@ -145,6 +145,26 @@ def _parse_overrides(pairs: list[str]) -> dict:
     return out
 
 
+def _cmd_check(args) -> int:
+    from .conformance import check_algorithm, check_scenario
+
+    if args.what == "algorithm":
+        from algorithms import algorithm_entry
+
+        algorithm_entry(args.name)  # unknown name -> one-line error
+        checks = check_algorithm(args.name, args.scenario)
+    else:
+        import scenarios
+
+        scenarios.scenario_config(args.name)
+        checks = check_scenario(args.name)
+    for c in checks:
+        print(c.line())
+    failed = sum(not c.ok for c in checks)
+    print(f"{len(checks) - failed} passed, {failed} failed")
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleetbench", description="Safe, energy-aware multi-robot RL benchmark")
     sub = p.add_subparsers(dest="command", required=True)
@@ -259,6 +279,16 @@ def build_parser() -> argparse.ArgumentParser:
     fg.add_argument("--runs", required=True)
     fg.add_argument("--out", default="paper_figures")
     fg.set_defaults(func=_cmd_figures)
+
+    ck = sub.add_parser("check", help="the conformance kit: does a registered plugin keep the contracts?")
+    cksub = ck.add_subparsers(dest="what", required=True)
+    cka = cksub.add_parser("algorithm", help="the algorithm interface (algorithms/base.py) on a scenario")
+    cka.add_argument("name", help="registered algorithm (fleetbench list)")
+    cka.add_argument("--scenario", default="navigation-n4", help="scenario to check it on (default: %(default)s)")
+    cks = cksub.add_parser("scenario", help="the scenario contract (scenarios/base.py)")
+    cks.add_argument("name", help="registered scenario (fleetbench list)")
+    for q in (cka, cks):
+        q.set_defaults(func=_cmd_check)
 
     ls = sub.add_parser("list", help="registered scenarios (and algorithms) with their config fields")
     ls.set_defaults(func=_cmd_list)

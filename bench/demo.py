@@ -10,7 +10,7 @@ import numpy as np
 import scenarios
 from scenarios.policies import GoToGoal
 
-from .io import atomic_write, atomic_write_text
+from common import atomic_write, atomic_write_text
 
 
 def run_episode(scenario: str, seed: int, **overrides) -> dict:

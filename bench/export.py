@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.registry import ConfigError
+from common import ConfigError
 
 TEMPLATE = Path(__file__).with_name("export_template") / "main.py"
 SHIM = Path(__file__).resolve().parents[1] / "scenarios" / "testbed_shim"

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from scenarios.registry import ConfigError
+from common import ConfigError
 
 __all__ = ["Job", "expand", "run_matrix", "job_status"]
 

@@ -74,7 +74,7 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
                  f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12}")
     energy = bench_energy(seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
     if out:
-        from .io import atomic_write_text
+        from common import atomic_write_text
 
         atomic_write_text(out, json.dumps({"simulator": rows, "energy": energy}, indent=2) + "\n")
     return rows

@@ -10,13 +10,16 @@ import torch
 
 import scenarios
 from algorithms import algorithm_config
-from scenarios.registry import ConfigError
+from common import ConfigError
 
-from .io import atomic_write, atomic_write_text
+from common import atomic_write, atomic_write_text
 from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_policy, load_run
 
 
 PRETRAINED = Path(__file__).with_name("pretrained")
+#: Algorithm config fields of older runs that now live elsewhere (env_mask: the scenario's mask,
+#: recorded in env_overrides), ignored when a run is loaded.
+_RETIRED_ALGO_FIELDS = ("env_mask",)
 
 
 def resolve_run(run: str | Path) -> Path:
@@ -40,7 +43,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu"):
         ckpt = d / "policy.pt"
     else:
         meta, ckpt = load_run(d)
-    spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **meta["algo_config"]),
+    algo_fields = {k: v for k, v in meta["algo_config"].items() if k not in _RETIRED_ALGO_FIELDS}
+    spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **algo_fields),
                    meta["env_overrides"], TrainerConfig(**meta["trainer_config"]))
     env, algo = build(spec, device)
     ck = _load_checkpoint(ckpt, spec, env.num_agents)
@@ -71,9 +75,7 @@ def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
 def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu") -> dict:
     spec, algo, ck = load_policy(run_dir, device)
     env = scenarios.make(spec.scenario, num_envs=episodes, seed=seed, **spec.env_overrides)
-    weights = spec.algo_cfg.weights()
-    res = evaluate_policy(algo, env, list(env.env_seeds),
-                          lambda t: sum(w * t[k] for k, w in weights.items() if w))
+    res = evaluate_policy(algo, env, list(env.env_seeds))
     out = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario, "checkpoint_update": ck["counters"]["update"],
            "env_steps": ck["counters"]["env_steps"], "episodes": episodes, "seed": seed, **res}
     d = resolve_run(run_dir)
@@ -93,16 +95,12 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     spec, algo, ck = load_policy(run_dir)
     env = scenarios.make(spec.scenario, num_envs=1, seed=seed, **spec.env_overrides)
     n = env.num_agents
-    algo.reset_hidden(n)
+    policy = algo.policy(1)
     r = env.reset()
     goals = env.goals[0].copy()
     traj, bats = [env.poses[0, :, :2].copy()], [env.battery[0].copy()]
-    starts = torch.ones(n)
     while True:
-        obs, state = algo.view(r.obs, r.state)
-        a = algo.act(obs, state, algo.policy_mask(r.action_mask), starts, deterministic=True)["actions"]
-        starts = torch.zeros(n)
-        r = env.step(a.numpy().reshape(1, n))
+        r = env.step(policy(r))
         if r.info["done"][0]:
             traj.append(r.info["final_poses"][0, :, :2])
             bats.append(r.info["final_battery"][0])

@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from scenarios.registry import ConfigError
+from common import ConfigError
 
 from .matrix import expand, run_matrix
 

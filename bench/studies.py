@@ -13,7 +13,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from scenarios.registry import ConfigError
+from common import ConfigError
 
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
 OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
@@ -79,7 +79,7 @@ def sensitivity_plots(trials, out_dir: Path) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io import atomic_write
+    from common import atomic_write
 
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, len(SPACE), figsize=(4 * len(SPACE), 3.4), sharey=True)

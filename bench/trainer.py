@@ -30,9 +30,9 @@ import torch
 
 import scenarios
 from algorithms import algorithm_config, algorithm_entry
-from scenarios.registry import ConfigError, apply_overrides
+from common import ConfigError, apply_overrides
 
-from .io import atomic_write, atomic_write_text
+from common import atomic_write, atomic_write_text
 
 __all__ = ["TrainerConfig", "resolve", "train", "RunSpec", "load_run", "evaluate_policy"]
 
@@ -99,10 +99,12 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str]) -> R
         else:
             a_over[k] = v
     algo_cfg = algorithm_config(algo, **a_over)
-    e_over.setdefault("mask", algo_cfg.env_mask)
+    scen_fields = {f.name for f in dataclasses.fields(scenarios.scenario_config(scenario))}
+    if "mask" in scen_fields:  # one setting: the scenario's mask; the algorithm supplies its default
+        e_over.setdefault("mask", type(algo_cfg).default_mask)
     scen_cfg = scenarios.scenario_config(scenario, **e_over)  # validates, e.g. b_mask >= b_crit
-    if algo_cfg.use_mask and scen_cfg.mask == "off":
-        raise ConfigError(f"env.mask: {algo} applies the simulator's action mask, so env.mask cannot be 'off'")
+    if getattr(algo_cfg, "use_mask", False) and getattr(scen_cfg, "mask", "off") == "off":
+        raise ConfigError(f"env.mask: {algo} applies the scenario's action mask, so env.mask cannot be 'off'")
     e_over = {k: getattr(scen_cfg, k) for k in e_over}  # typed values
     trainer_cfg = apply_overrides(TrainerConfig(), t_over, "train")
     return RunSpec(algo, scenario, seed, algo_cfg, e_over, trainer_cfg)
@@ -122,25 +124,23 @@ def _versions() -> dict:
 
 # --- evaluation -----------------------------------------------------------------------------------
 
-def evaluate_policy(algo, env, seeds: list[int], weights_fn) -> dict:
-    """Greedy (argmax) rollouts: every test environment runs one episode from fixed seeds."""
-    saved = (algo.h_actor, algo.h_critic, algo.h_cost)
+def evaluate_policy(algo, env, seeds: list[int]) -> dict:
+    """Greedy rollouts with ``algo.policy``: every test environment runs one episode from fixed seeds.
+    Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time."""
     e, n = env.num_envs, env.num_agents
-    algo.reset_hidden(e * n)
+    policy = algo.policy(e)
     result = env.reset(seed=seeds)
-    starts = torch.ones(e * n, device=algo.device)
     finished = np.zeros(e, dtype=bool)
     ret = np.zeros(e)
     metrics: dict[str, np.ndarray] = {}
     t_act, n_act = 0.0, 0
     while not finished.all():
         t0 = time.perf_counter()
-        obs, state = algo.view(result.obs, result.state)
-        out = algo.act(obs, state, algo.policy_mask(result.action_mask), starts, deterministic=True)
+        actions = policy(result)
         t_act += time.perf_counter() - t0
         n_act += 1
-        result = env.step(out["actions"].cpu().numpy().reshape(e, n))
-        ret += np.where(finished, 0.0, weights_fn(result.reward_terms).mean(axis=1))
+        result = env.step(actions)
+        ret += np.where(finished, 0.0, algo.reward(result.reward_terms).mean(axis=1))
         ep = result.info.get("episode")
         if ep is not None:
             new = ep["done"] & ~finished
@@ -148,23 +148,24 @@ def evaluate_policy(algo, env, seeds: list[int], weights_fn) -> dict:
                 if k != "done":
                     metrics.setdefault(k, np.zeros(e))[new] = v[new]
             finished |= new
-        starts = torch.from_numpy(np.repeat(result.info["done"], n).astype(np.float32)).to(algo.device)
     # decentralised execution latency: one fleet (N robots) per call, as on the testbed
-    obs1, state1 = algo.view(result.obs[:1], result.state[:1])
-    mask1 = algo.policy_mask(result.action_mask[:1])
-    algo.reset_hidden(n)
-    zeros = torch.zeros(n, device=algo.device)
+    one = _first_env(result)
+    fleet_policy = algo.policy(1)
     t0 = time.perf_counter()
     for _ in range(30):
-        algo.act(obs1, state1, mask1, zeros, deterministic=True)
+        fleet_policy(one)
     fleet_ms = 1e3 * (time.perf_counter() - t0) / 30
-    algo.h_actor, algo.h_critic, algo.h_cost = saved
     out = {k: float(np.mean(v)) for k, v in metrics.items()}
     out["fleet_inference_ms_per_step"] = fleet_ms
     out["return"] = float(ret.mean())
-    out["cost"] = out["depletion_rate"] * n  # depletion events per episode
     out["inference_ms_per_step"] = 1e3 * t_act / max(n_act, 1)  # whole batch of test envs, one RL step
     return out
+
+
+def _first_env(result):
+    """Environment 0 of a step result, as a result of one environment (mid-episode: no "done")."""
+    return dataclasses.replace(result, obs=result.obs[:1], state=result.state[:1], action_mask=result.action_mask[:1],
+                               info={"done": np.zeros(1, dtype=bool)})
 
 
 # --- the run ----------------------------------------------------------------------------------------
@@ -175,8 +176,9 @@ class _Progress:
         self.label = label
         self.plain = enabled and not self.enabled
 
-    def show(self, step: int, total: int, sps: float, last_eval: dict | None, final: bool = False) -> None:
-        ev = f"  eval: goal {last_eval['goal_completion']:.0%} depl {last_eval['depletion_rate']:.1%}" if last_eval else ""
+    def show(self, step: int, total: int, sps: float, last_eval: dict | None, headline: tuple[str, ...],
+             final: bool = False) -> None:
+        ev = ("  eval: " + "  ".join(f"{k} {last_eval[k]:.3g}" for k in headline[:2])) if last_eval else ""
         line = f"[{self.label}] step {step:,}/{total:,}  {sps:,.0f} steps/s{ev}"
         if self.enabled:
             print("\r" + line.ljust(100), end="\n" if final else "", file=sys.stderr, flush=True)
@@ -238,32 +240,16 @@ def load_run(run_dir: str | Path) -> tuple[dict, Path]:
 
 def build(spec: RunSpec, device: str):
     """Environments and the algorithm for a run."""
-    cfg = spec.algo_cfg
-    env = scenarios.make(spec.scenario, num_envs=cfg.num_envs, seed=spec.seed, **spec.env_overrides)
-    n = env.num_agents
+    env = scenarios.make(spec.scenario, num_envs=spec.algo_cfg.num_envs, seed=spec.seed, **spec.env_overrides)
     algo_cls, _ = algorithm_entry(spec.algo)
-    obs_dim = algo_cls.obs_dim_for(env.obs_dim, n, cfg.energy_obs)
-    state_dim = algo_cls.state_dim_for(env.state_dim, n, cfg.energy_obs)
-    algo = algo_cls(cfg, obs_dim, state_dim, n, scenarios.NUM_ACTIONS, device=device, seed=spec.seed)
+    algo = algo_cls(spec.algo_cfg, env.spec, num_envs=env.num_envs, device=device, seed=spec.seed)
     return env, algo
 
 
-def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progress: bool = True,
-          echo=print, stop_after: int | None = None) -> dict:
-    """Train (or resume) a run to ``steps`` environment steps. Returns a summary.
-
-    ``stop_after`` ends this invocation after that many updates (with a checkpoint), as a
-    preemptible cluster job would; running the same command again continues exactly.
-    """
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError("device: cuda requested but torch sees no CUDA device")
-    tc, cfg = spec.trainer_cfg, spec.algo_cfg
-    torch.set_num_threads(tc.torch_threads)
-    run = Path(out)
-    ckpt_dir = run / "checkpoints"
-    metrics_path = run / "metrics.jsonl"
-    cfg_path = run / "config.json"
+def _open_run(spec: RunSpec, run: Path) -> str:
+    """The run directory's config hash; a directory holding something else is the one-line error."""
     h = spec.config_hash()
+    cfg_path = run / "config.json"
     if cfg_path.exists():
         try:
             old = json.loads(cfg_path.read_text())
@@ -274,151 +260,137 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
                               f"use another --out")
     elif run.exists() and any(run.iterdir()):
         raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")
+    return h
+
+
+def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_update: int) -> dict:
+    """A fresh run: config.json, an empty log, the first observation."""
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "checkpoints").mkdir(exist_ok=True)
+    meta = dict(spec.to_json(), config_hash=h, versions=_versions(), device=device, steps_per_update=steps_per_update)
+    atomic_write_text(run / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
+    (run / "metrics.jsonl").touch()
+    result = env.reset()
+    algo.begin(result)
+    return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,
+                         "wall": 0.0, "stopped_early": False},
+            "result": result, "ep_return": np.zeros(env.num_envs), "last_eval": None}
+
+
+def _resume(spec: RunSpec, run: Path, ckpt: Path, env, algo) -> dict:
+    """Everything back from the newest checkpoint; log rows written after it are cut."""
+    ck = _load_checkpoint(ckpt, spec, env.num_agents)
+    algo.load_state_dict(ck["algo"])
+    env.set_state(ck["env"])
+    with open(run / "metrics.jsonl", "r+b") as f:
+        f.truncate(ck["log_offset"])
+    return {"counters": ck["counters"], "result": env.current(), "ep_return": ck["ep_return"],
+            "last_eval": ck["last_eval"]}
+
+
+def _collect(algo, env, st: dict) -> tuple[list[dict], float, float]:
+    """One rollout: act, step, observe. Returns the finished episodes' metric rows (with their
+    return) and the seconds spent in the algorithm and in the simulator."""
+    episodes, t_inf, t_sim = [], 0.0, 0.0
+    result, ep_ret = st["result"], st["ep_return"]
+    for _ in range(algo.rollout_length):
+        t0 = time.perf_counter()
+        actions = algo.act(result)
+        t1 = time.perf_counter()
+        result = env.step(actions)
+        t2 = time.perf_counter()
+        ep_ret += algo.observe(result).mean(axis=1)
+        done = result.info["done"]
+        if done.any():
+            ep = result.info["episode"]
+            for k in np.flatnonzero(done):
+                row = {m: float(v[k]) for m, v in ep.items() if m != "done"}
+                row["return"] = float(ep_ret[k])
+                episodes.append(row)
+            ep_ret[done] = 0.0
+        st["counters"]["cum_depletions"] += int(result.cost.sum())  # cost events (navigation: depletions)
+        t_inf += (t1 - t0) + (time.perf_counter() - t2)
+        t_sim += t2 - t1
+    st["result"] = result
+    return episodes, t_inf, t_sim
+
+
+def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progress: bool = True,
+          echo=print, stop_after: int | None = None) -> dict:
+    """Train (or resume) a run to ``steps`` environment steps. Returns a summary.
+
+    Top to bottom: open or resume the run, then per update collect a rollout, update, log,
+    evaluate and checkpoint when due; finally mark it DONE. ``stop_after`` ends this invocation
+    after that many updates (with a checkpoint), as a preemptible cluster job would; running the
+    same command again continues exactly.
+    """
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("device: cuda requested but torch sees no CUDA device")
+    tc, cfg = spec.trainer_cfg, spec.algo_cfg
+    torch.set_num_threads(tc.torch_threads)
+    run = Path(out)
+    ckpt_dir, metrics_path = run / "checkpoints", run / "metrics.jsonl"
+    h = _open_run(spec, run)
 
     env, algo = build(spec, device)
-    e, n = env.num_envs, env.num_agents
-    b = e * n
-    steps_per_update = cfg.num_envs * cfg.rollout_steps
+    n, headline = env.num_agents, env.spec.headline_metrics
+    steps_per_update = cfg.num_envs * algo.rollout_length
     num_updates = max(1, -(-steps // steps_per_update))
     eval_every = max(1, int(round(num_updates * tc.eval_every)))
     eval_env = scenarios.make(spec.scenario, num_envs=tc.eval_envs, seed=spec.seed + tc.eval_seed, **spec.env_overrides)
     eval_seeds = list(eval_env.env_seeds)
-    spec_horizon = env.config.horizon
 
-    # fresh start or resume
-    counters = {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0, "wall": 0.0,
-                "stopped_early": False}
     for stale in ckpt_dir.glob(".ckpt_*"):  # a write that was killed half-way: never renamed, never read
         stale.unlink()
     ckpt = _latest_checkpoint(ckpt_dir)
-    if ckpt is not None:
-        ck = _load_checkpoint(ckpt, spec, n)
-        algo.load_state_dict(ck["algo"])
-        env.set_state(ck["env"])
-        counters = ck["counters"]
-        starts_np, ep_ret, last_eval = ck["starts"], ck["ep_return"], ck["last_eval"]
-        with open(metrics_path, "r+b") as f:  # cut rows written after the checkpoint
-            f.truncate(ck["log_offset"])
-        result = env.current()
-        if counters["update"] >= num_updates or counters["stopped_early"]:
-            echo(f"{run}: already at {counters['env_steps']:,} steps; nothing to do")
-            return {"run": str(run), "resumed": True, **counters, "last_eval": last_eval}
-        echo(f"{run}: resumed at update {counters['update']} ({counters['env_steps']:,} env steps), "
+    if ckpt is None:
+        st = _start(spec, run, h, env, algo, device, steps_per_update)
+    else:
+        st = _resume(spec, run, ckpt, env, algo)
+        c = st["counters"]
+        if c["update"] >= num_updates or c["stopped_early"]:
+            echo(f"{run}: already at {c['env_steps']:,} steps; nothing to do")
+            return {"run": str(run), "resumed": True, **c, "last_eval": st["last_eval"]}
+        echo(f"{run}: resumed at update {c['update']} ({c['env_steps']:,} env steps), "
              f"continuing to {num_updates * steps_per_update:,}")
         (run / "DONE").unlink(missing_ok=True)
-    else:
-        run.mkdir(parents=True, exist_ok=True)
-        ckpt_dir.mkdir(exist_ok=True)
-        meta = dict(spec.to_json(), config_hash=h, versions=_versions(), device=device,
-                    steps_per_update=steps_per_update)
-        atomic_write_text(cfg_path, json.dumps(meta, indent=2, default=str) + "\n")
-        metrics_path.touch()
-        algo.reset_hidden(b)
-        result = env.reset()
-        starts_np = np.ones(e, dtype=bool)
-        ep_ret = np.zeros(e)
-        last_eval = None
-    tb = None
-    if tc.tensorboard:
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-
-            tb = SummaryWriter(str(run / "tensorboard"))
-        except ImportError:
-            echo("tensorboard not installed; logging to metrics.jsonl only")
-
+    counters = st["counters"]
+    tb = _tensorboard(run, echo) if tc.tensorboard else None
     bar = _Progress(progress, f"{spec.algo} {spec.scenario} seed {spec.seed}")
     log = open(metrics_path, "a")
-    weights = cfg.weights()
-
-    def weighted(terms):
-        return sum(w * terms[k] for k, w in weights.items() if w)
-
     t_start = time.perf_counter() - counters["wall"]
     stop_at = counters["update"] + stop_after if stop_after else None
     while counters["update"] < num_updates and not counters["stopped_early"]:
-        t_sim = t_inf = 0.0
-        buf = algo_buffer(algo, cfg.rollout_steps, b)
-        episodes = []
-        for _ in range(cfg.rollout_steps):
-            t0 = time.perf_counter()
-            obs, state = algo.view(result.obs, result.state)
-            starts = torch.from_numpy(np.repeat(starts_np, n).astype(np.float32)).to(algo.device)
-            mask_np = result.action_mask
-            out = algo.act(obs, state, algo.policy_mask(mask_np), starts)
-            t1 = time.perf_counter()
-            result = env.step(out["actions"].cpu().numpy().reshape(e, n))
-            t2 = time.perf_counter()
-            rew = algo.reward(result.reward_terms)
-            info = result.info
-            done = info["done"]
-            boot = torch.zeros(b, device=algo.device)
-            cboot = torch.zeros(b, device=algo.device)
-            if result.truncated.any():
-                _, fstate = algo.view(info["final_obs"], info["final_state"])
-                v, c = algo.values_of(fstate)
-                tr = torch.from_numpy(np.repeat(result.truncated, n)).to(algo.device)
-                boot = torch.where(tr, v, boot)
-                if c is not None:
-                    cboot = torch.where(tr, c, cboot)
-            if result.terminated.any():
-                tv = algo.terminal_value(result.reward_terms, spec_horizon - info["episode"]["length"])
-                term = torch.from_numpy(np.repeat(result.terminated, n)).to(algo.device)
-                boot = torch.where(term, torch.from_numpy(tv.reshape(b)).to(algo.device), boot)
-            ep_ret += rew.mean(axis=1)
-            if done.any():
-                ep = info["episode"]
-                for k in np.flatnonzero(done):
-                    row = {m: float(v[k]) for m, v in ep.items() if m != "done"}
-                    row["return"] = float(ep_ret[k])
-                    row["cost"] = row["depletion_rate"] * n
-                    episodes.append(row)
-                ep_ret[done] = 0.0
-            counters["cum_depletions"] += int(info["depletion_events"].sum())
-            buf.add(obs=obs, state=state, mask=torch.from_numpy(mask_np.reshape(b, -1)).to(algo.device),
-                    starts=starts, h_actor=out["h_actor"], h_critic=out["h_critic"], actions=out["actions"],
-                    logp=out["logp"], values=out["values"], rewards=torch.from_numpy(rew.reshape(b)).to(algo.device),
-                    terminated=torch.from_numpy(np.repeat(result.terminated, n).astype(np.float32)).to(algo.device),
-                    truncated=torch.from_numpy(np.repeat(result.truncated, n).astype(np.float32)).to(algo.device),
-                    boot=boot, costs=torch.from_numpy(result.cost.reshape(b).astype(np.float32)).to(algo.device),
-                    cost_values=out.get("cost_values", torch.zeros(b)), cost_boot=cboot,
-                    h_cost=out.get("h_cost", torch.zeros(b, cfg.hidden)))
-            starts_np = done.copy()
-            t_inf += t1 - t0
-            t_sim += t2 - t1
-        # value of the state after the rollout (for episodes still running)
-        obs, state = algo.view(result.obs, result.state)
-        keep = torch.from_numpy(1.0 - np.repeat(starts_np, n).astype(np.float32)).to(algo.device)[:, None]
-        h_c, h_k = algo.h_critic, algo.h_cost
-        algo.h_critic = algo.h_critic * keep
-        if algo.uses_cost:
-            algo.h_cost = algo.h_cost * keep
-        last_v, last_c = algo.values_of(state)
-        algo.h_critic, algo.h_cost = h_c, h_k
+        # collect -> update
+        episodes, t_inf, t_sim = _collect(algo, env, st)
         counters["cum_episodes"] += len(episodes)
         extra = algo.after_rollout([ep["cost"] for ep in episodes])
         t3 = time.perf_counter()
-        stats = algo.update(buf, last_v, last_c)
+        stats = algo.update(st["result"])
         t_upd = time.perf_counter() - t3
         counters["update"] += 1
         counters["env_steps"] += steps_per_update
         counters["wall"] = time.perf_counter() - t_start
+        # log
         total_t = t_sim + t_inf + t_upd
         row = {"kind": "update", "update": counters["update"], "env_steps": counters["env_steps"],
                "wall_s": counters["wall"], "steps_per_s": steps_per_update / total_t,
                "share_sim": t_sim / total_t, "share_inference": t_inf / total_t, "share_update": t_upd / total_t,
                "cum_depletions": counters["cum_depletions"], "episodes": len(episodes), **stats, **extra}
-        for k in ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness", "return", "cost"):
+        for k in headline + ("return", "cost"):
             row[f"train_{k}"] = float(np.mean([ep[k] for ep in episodes])) if episodes else None
         _log(log, row, tb)
+        # evaluate
         if counters["update"] % eval_every == 0 or counters["update"] == num_updates:
-            last_eval = evaluate_policy(algo, eval_env, eval_seeds, weighted)
+            st["last_eval"] = evaluate_policy(algo, eval_env, eval_seeds)
             _log(log, {"kind": "eval", "update": counters["update"], "env_steps": counters["env_steps"],
-                       "wall_s": counters["wall"], **last_eval, "lambda": extra.get("lambda")}, tb)
-        if tc.early_stop_patience and last_eval is not None:
-            counters["above"] = counters["above"] + 1 if last_eval["goal_completion"] > tc.early_stop_threshold else 0
+                       "wall_s": counters["wall"], **st["last_eval"], "lambda": extra.get("lambda")}, tb)
+        if tc.early_stop_patience and st["last_eval"] is not None:
+            above = st["last_eval"][headline[0]] > tc.early_stop_threshold
+            counters["above"] = counters["above"] + 1 if above else 0
             counters["stopped_early"] = counters["above"] >= tc.early_stop_patience
-        bar.show(counters["env_steps"], num_updates * steps_per_update, row["steps_per_s"], last_eval)
+        bar.show(counters["env_steps"], num_updates * steps_per_update, row["steps_per_s"], st["last_eval"], headline)
+        # checkpoint
         pause = stop_at is not None and counters["update"] >= stop_at
         if (counters["update"] % tc.checkpoint_every == 0 or counters["update"] == num_updates
                 or counters["stopped_early"] or pause):
@@ -427,26 +399,30 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
             _write_checkpoint(ckpt_dir, counters["update"], {
                 "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "num_agents": n, "algo_name": spec.algo,
                 "config_hash": h, "algo": algo.state_dict(), "env": env.get_state(), "counters": dict(counters),
-                "starts": starts_np, "ep_return": ep_ret.copy(), "last_eval": last_eval,
+                "ep_return": st["ep_return"].copy(), "last_eval": st["last_eval"],
                 "log_offset": os.path.getsize(metrics_path)})
         if pause and counters["update"] < num_updates:
             log.close()
             echo(f"{run}: paused after update {counters['update']} (checkpoint written)")
-            return {"run": str(run), "resumed": ckpt is not None, "paused": True, **counters, "last_eval": last_eval}
+            return {"run": str(run), "resumed": ckpt is not None, "paused": True, **counters,
+                    "last_eval": st["last_eval"]}
     log.close()
     if tb is not None:
         tb.close()
     bar.show(counters["env_steps"], num_updates * steps_per_update, counters["env_steps"] / max(counters["wall"], 1e-9),
-             last_eval, final=True)
+             st["last_eval"], headline, final=True)
     atomic_write_text(run / "DONE", json.dumps({"env_steps": counters["env_steps"], "updates": counters["update"],
                                                 "stopped_early": counters["stopped_early"]}) + "\n")
-    return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": last_eval}
+    return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": st["last_eval"]}
 
 
-def algo_buffer(algo, t: int, b: int):
-    from algorithms.core import RolloutBuffer
-
-    return RolloutBuffer.allocate(t, b, algo.obs_dim, algo.state_dim, algo.num_actions, algo.cfg.hidden, algo.device)
+def _tensorboard(run: Path, echo):
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        echo("tensorboard not installed; logging to metrics.jsonl only")
+        return None
+    return SummaryWriter(str(run / "tensorboard"))
 
 
 def _log(f, row: dict, tb) -> None:

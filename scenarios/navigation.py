@@ -13,9 +13,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
 from .fleet import ROBOTARIUM, FleetSim, IterationStats
-from .registry import ConfigError, register_scenario
+from common import ConfigError
+
+from .registry import register_scenario
 
 #: Effective capacity (J) behind ``b`` per ``battery_drain``, each calibrated in docs/energy.md 4: the mission
 #: battery's motion budget, and the total-draw battery (a clock) of earlier fleetbench versions.
@@ -25,7 +28,25 @@ __all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_AC
 
 #: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
+ACTION_NAMES = ("null", "up", "down", "left", "right")
 NUM_ACTIONS = 5
+REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS
+EPISODE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness", "length",
+                   "collisions", "boundary_violations", "solver_fallbacks", "solver_brakes", "cost")
+HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness")
+
+
+def navigation_spec(config: "NavigationConfig") -> ScenarioSpec:
+    """The navigation layout by name (docs/scenarios.md): per-agent observation, then the
+    agent-specific critic state = that observation + the fleet's poses, goal offsets and velocities
+    + a one-hot agent id."""
+    n = config.num_agents
+    own = (("pose", 3), ("goal_offset", 2), ("battery", 1), ("fleet_battery", n))
+    return ScenarioSpec(num_agents=n, horizon=config.horizon, actions=ACTION_NAMES, obs_fields=own,
+                        state_fields=own + (("fleet_poses", 3 * n), ("fleet_goal_offsets", 2 * n),
+                                            ("fleet_velocities", 2 * n), ("agent_id", n)),
+                        reward_terms=REWARD_TERMS, episode_metrics=EPISODE_METRICS,
+                        headline_metrics=HEADLINE_METRICS, energy_fields=("battery", "fleet_battery"))
 
 
 @dataclass(frozen=True)
@@ -177,8 +198,8 @@ class NavigationEnv:
         self._wp_hi = np.array([c.arena[1] - ins, c.arena[3] - ins])
         self._corners = np.array([[self._wp_lo[0], self._wp_lo[1]], [self._wp_lo[0], self._wp_hi[1]],
                                   [self._wp_hi[0], self._wp_lo[1]], [self._wp_hi[0], self._wp_hi[1]]])
-        self.obs_dim = 6 + self.num_agents
-        self.state_dim = 6 + 9 * self.num_agents
+        self.spec = navigation_spec(config)
+        self.obs_dim, self.state_dim = self.spec.obs_dim, self.spec.state_dim
         self._seed_all(seed)
         e, n = num_envs, self.num_agents
         self.poses = np.zeros((e, n, 3))
@@ -328,7 +349,7 @@ class NavigationEnv:
         return StepResult(obs, state, self.mask_now.copy(), {k: zeros.copy() for k in self.reward_term_names},
                           zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
 
-    reward_term_names = ("task", "energy", "balance", "safety", "ready", "deplete")
+    reward_term_names = REWARD_TERMS
 
     def _check_actions(self, actions: Any) -> np.ndarray:
         a = np.asarray(actions)
@@ -445,5 +466,6 @@ class NavigationEnv:
             "boundary_violations": self._ep.boundary_violations.copy(),
             "solver_fallbacks": self._ep.solver_fallbacks.copy(),
             "solver_brakes": self._ep.solver_brakes.copy(),
+            "cost": self.lost.sum(axis=1).astype(np.float64),  # depletion events (a robot depletes once)
             "done": done.copy(),
         }

@@ -15,7 +15,6 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
-from .navigation import NUM_ACTIONS
 from .registry import make
 
 __all__ = ["FleetParallelEnv"]
@@ -33,16 +32,23 @@ class FleetParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.metadata = {"name": name, "render_modes": []}
         self._result = None
-        # Declared bounds: the barrier keeps every robot inside the arena, batteries in [0, 1].
+        # Declared bounds, field by field of the spec: the barrier keeps every robot inside the
+        # arena, batteries are in [0, 1]; fields this view does not know are unbounded.
         x_min, x_max, y_min, y_max = self._env.fleet.c.arena
         w, hgt = x_max - x_min, y_max - y_min
-        low = np.array([x_min, y_min, -np.pi, -w, -hgt] + [0.0] * (1 + n), dtype=np.float32)
-        high = np.array([x_max, y_max, np.pi, w, hgt] + [1.0] * (1 + n), dtype=np.float32)
+        known = {"pose": ([x_min, y_min, -np.pi], [x_max, y_max, np.pi]), "goal_offset": ([-w, -hgt], [w, hgt])}
+        spec = self._env.spec
+        low, high = [], []
+        for name, width in spec.obs_fields:
+            lo, hi = known.get(name, ([0.0] * width, [1.0] * width) if name in ("battery", "fleet_battery")
+                               else ([-np.inf] * width, [np.inf] * width))
+            low += lo
+            high += hi
         self._obs_space = spaces.Dict({
-            "observation": spaces.Box(low, high, dtype=np.float32),
-            "action_mask": spaces.Box(0, 1, shape=(NUM_ACTIONS,), dtype=np.int8),
+            "observation": spaces.Box(np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32),
+            "action_mask": spaces.Box(0, 1, shape=(spec.num_actions,), dtype=np.int8),
         })
-        self._act_space = spaces.Discrete(NUM_ACTIONS)
+        self._act_space = spaces.Discrete(spec.num_actions)
 
     @property
     def env(self):

@@ -112,11 +112,9 @@ def test_sea_mappo_acts_only_within_the_simulator_mask(tmp_path):
     r = env.reset()
     env.battery[:, :2] = 0.152  # below b_mask: only null allowed for these robots
     r = env.current()
-    algo.reset_hidden(env.num_envs * env.num_agents)
+    algo.begin(r)
     for _ in range(20):
-        obs, state = algo.view(r.obs, r.state)
-        out = algo.act(obs, state, algo.policy_mask(r.action_mask), torch.zeros(8))
-        a = out["actions"].numpy().reshape(2, 4)
+        a = algo.act(r)  # sampling, as in training
         assert r.action_mask[np.arange(2)[:, None], np.arange(4)[None], a].all()
         r = env.step(a)
         assert r.info["mask_overrides"].sum() == 0

@@ -254,7 +254,7 @@ class NumpyPredictor:
 
 
 def save_predictor(model, path: str | Path, meta: dict) -> Path:
-    from bench.io import atomic_write
+    from common import atomic_write
 
     lin = [m for m in model.net if hasattr(m, "weight")]
     arrays = {f"w{i}": m.weight.detach().double().numpy() for i, m in enumerate(lin)}
@@ -283,11 +283,11 @@ def _read_npz(path: str | Path) -> dict:
         if shapes != [(64, 11), (64, 64), (32, 64), (1, 32)]:
             raise ValueError(f"layer shapes {shapes} are not 11-64-64-32-1")
     except FileNotFoundError:
-        from ..registry import ConfigError
+        from common import ConfigError
 
         raise ConfigError(f"predictor: no weights file {str(path)!r}") from None
     except Exception as exc:  # noqa: BLE001 - corrupted or foreign file
-        from ..registry import ConfigError
+        from common import ConfigError
 
         raise ConfigError(f"predictor: {str(path)!r} is not a valid predictor weights file ({exc})") from None
     return d

@@ -1,0 +1,95 @@
+"""The algorithm interface: what the trainer relies on, and nothing else (the whole of it is here).
+
+An algorithm is a class registered with ``@register_algorithm(name, ConfigClass)`` (or through
+the entry-point group ``fleetbench.algorithms``); the config is a frozen dataclass holding every
+default once, with ``validate()``. The trainer builds it as
+``cls(cfg, spec, num_envs=E, device=..., seed=...)`` where ``spec`` is the scenario's
+:class:`scenarios.base.ScenarioSpec`, and then runs, top to bottom::
+
+    algo.begin(result)                        # a fresh run: result = env.reset()
+    loop:
+        for _ in range(algo.rollout_length):
+            result = env.step(algo.act(result))   # actions [E, N] ints, within result.action_mask if it masks
+            rewards = algo.observe(result)        # store the transition; the [E, N] rewards it trains on
+        extra = algo.after_rollout(episode_costs) # optional hook (a Lagrange multiplier update); logged
+        stats = algo.update(result)               # learn from the stored rollout; logged
+    algo.policy(num_envs)(result) -> actions    # a greedy acting session with its own memory (evaluation)
+
+Required: ``act``, ``observe``, ``update``, ``policy``, ``state_dict``/``load_state_dict`` (everything
+with state: weights, optimisers, RNGs, hidden states, multipliers, so that a resumed run continues
+bitwise) and ``reward(terms) -> [E, N]`` float64 (the weighted sum of the scenario's reward terms
+the method optimises; evaluation reports its return). Optional, with defaults here:
+``begin``, ``after_rollout``, ``rollout_length``, ``uses_cost``.
+
+Config conventions read by the trainer: ``num_envs`` (training environments), ``use_mask`` (the
+method applies the scenario's action mask, so the scenario's ``mask`` may not be "off") and the
+class-level ``default_mask`` (the scenario's ``mask`` when the user sets none).
+
+``MAPPO`` (``algorithms/core.py``) implements this for recurrent MAPPO and its variants; a new
+method can subclass it and override a hook, or implement this interface from scratch. The
+conformance kit (``fleetbench check algorithm NAME``, ``bench.conformance``) tests a plugin
+against it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Algorithm", "Policy"]
+
+
+class Policy:
+    """A greedy acting session: ``__call__(result) -> actions [E, N]``. It keeps its own memory
+    (e.g. recurrent hidden states) and starts over for every environment whose ``result.info
+    ["done"]`` is set, and for all of them on the first call after ``reset()``."""
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def __call__(self, result) -> np.ndarray:
+        raise NotImplementedError
+
+
+class Algorithm:
+    """Base class of the interface; see the module docstring."""
+
+    name: str = ""  # set by register_algorithm
+    uses_cost: bool = False  # trains on the scenario's cost signal too
+
+    def __init__(self, cfg, spec, num_envs: int, device: str = "cpu", seed: int = 0):
+        self.cfg, self.spec, self.num_envs = cfg, spec, num_envs
+        self.num_agents, self.num_actions = spec.num_agents, spec.num_actions
+
+    @property
+    def rollout_length(self) -> int:
+        """Environment steps (per environment) collected between updates."""
+        return int(getattr(self.cfg, "rollout_steps", 1))
+
+    def reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
+        raise NotImplementedError
+
+    def begin(self, result) -> None:
+        """A fresh run starts from ``result`` (not called on resume: the state dict holds it)."""
+
+    def act(self, result) -> np.ndarray:
+        raise NotImplementedError
+
+    def observe(self, result) -> np.ndarray:
+        raise NotImplementedError
+
+    def after_rollout(self, episode_costs: list[float]) -> dict[str, Any]:
+        return {}
+
+    def update(self, result) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def policy(self, num_envs: int) -> Policy:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict:
+        raise NotImplementedError
+
+    def load_state_dict(self, sd: dict) -> None:
+        raise NotImplementedError

@@ -1,0 +1,142 @@
+"""The floor under fleetbench: what scenarios, algorithms, bench and analysis all use.
+
+Config errors, the plugin registry base, typed override parsing, the entry-point loader and
+atomic file writes. It imports nothing of fleetbench; everything else imports downward from here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+import types
+import typing
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["ConfigError", "Registry", "apply_overrides", "atomic_write", "atomic_write_text"]
+
+
+class ConfigError(ValueError):
+    """Bad user input: the message is one line naming the field and the rule (CLI exit code 2)."""
+
+
+class Registry:
+    """Name -> (class, config dataclass), filled by a class decorator; one per kind of plugin."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.entries: dict[str, tuple[type, type]] = {}
+        self._loaded: set[str] = set()
+
+    def register(self, name: str, config_cls: type) -> Callable[[type], type]:
+        if not dataclasses.is_dataclass(config_cls):
+            raise TypeError(f"config class for {self.kind} {name!r} must be a dataclass")
+
+        def deco(cls: type) -> type:
+            if name in self.entries and self.entries[name][0] is not cls:
+                raise ValueError(f"{self.kind} {name!r} is already registered")
+            self.entries[name] = (cls, config_cls)
+            return cls
+
+        return deco
+
+    def names(self) -> list[str]:
+        return sorted(self.entries)
+
+    def lookup(self, name: str) -> tuple[type, type]:
+        if name not in self.entries:
+            raise ConfigError(f"{self.kind}: unknown name {name!r}; valid choices: {', '.join(self.names())}")
+        return self.entries[name]
+
+    def load_entry_points(self, group: str) -> None:
+        """Import every module of the entry-point ``group`` once (each registers itself on import).
+
+        Never a folder scan, never ``exec``; a broken plugin warns instead of breaking the suite."""
+        if group in self._loaded:
+            return
+        self._loaded.add(group)
+        for ep in metadata.entry_points(group=group):
+            try:
+                ep.load()
+            except Exception as exc:  # noqa: BLE001
+                import warnings
+
+                warnings.warn(f"fleetbench: {self.kind} plugin {ep.name!r} ({ep.value}) failed to load: {exc}")
+
+
+def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
+    """Convert strings from the command line to the field's type; reject obvious type mismatches."""
+    origin = typing.get_origin(hint)
+    if isinstance(value, str) and hint in (int, float, bool):
+        try:
+            if hint is bool:
+                if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError
+                return value.lower() in ("true", "1", "yes")
+            return hint(value)
+        except ValueError:
+            raise ConfigError(f"{owner}.{field.name}: expected {hint.__name__}, got {value!r}") from None
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint):  # Optional[X]
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            return None
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(field, inner[0], value, owner) if len(inner) == 1 else value
+    if hint is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise ConfigError(f"{owner}.{field.name}: expected int, got {value!r}")
+    if hint is float and not isinstance(value, (int, float)):
+        raise ConfigError(f"{owner}.{field.name}: expected float, got {value!r}")
+    if origin is tuple and isinstance(value, str):
+        try:
+            return tuple(float(v) for v in value.strip("()[] ").split(","))
+        except ValueError:
+            raise ConfigError(f"{owner}.{field.name}: expected comma-separated numbers, got {value!r}") from None
+    return value
+
+
+def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
+    """Return ``config`` with ``overrides`` applied and validated (unknown keys list the valid ones)."""
+    fields = {f.name: f for f in dataclasses.fields(config) if f.init}  # init=False fields are derived
+    hints = typing.get_type_hints(type(config))
+    changes = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise ConfigError(f"{owner}: unknown config key {key!r}; valid keys: {', '.join(sorted(fields))}")
+        changes[key] = _coerce(fields[key], hints.get(key), value, owner)
+    new = dataclasses.replace(config, **changes)
+    if hasattr(new, "validate"):
+        new.validate()
+    return new
+
+
+# --- files ------------------------------------------------------------------------------------
+
+def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
+    """Call ``write(tmp_path)``, fsync, then rename onto ``path``: readers never see a partial file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    def w(tmp: str) -> None:
+        with open(tmp, "w") as f:
+            f.write(text)
+
+    return atomic_write(path, w)

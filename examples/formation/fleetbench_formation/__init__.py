@@ -1,0 +1,91 @@
+"""Formation assembly as a fleetbench scenario plugin: N robots gather on the slots of a ring.
+
+The same batched, barrier-filtered fleet simulator, battery and masks as navigation; only the
+layout differs. Each episode draws a ring centre and rotation; slot spacing is fixed (chord
+``slot_spacing``), so the ring grows with N. Robots are assigned to slots in the angular order of
+their starts around the centre, so paths do not cross by construction of the assignment.
+Registered as formation-n4, formation-n7 and formation-n14 through the entry point in
+pyproject.toml.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from common import ConfigError
+from scenarios import NavigationConfig, NavigationEnv, register_scenario
+
+__all__ = ["FormationConfig", "FormationEnv"]
+
+
+@dataclass(frozen=True)
+class FormationConfig(NavigationConfig):
+    slot_spacing: float = 0.25  # m between neighbouring slots (chord); > the 0.17 m barrier radius
+    min_radius: float = 0.3  # m: the ring's smallest radius (small fleets)
+    clearance: float = 0.25  # m between any start and any slot
+
+    def validate(self) -> None:
+        super().validate()
+        if not self.slot_spacing >= 0.2:
+            raise ConfigError(f"slot_spacing: must be >= 0.2 (barrier-safe slots), got {self.slot_spacing!r}")
+        if not 0 < self.min_radius < 0.9:
+            raise ConfigError(f"min_radius: must be in (0, 0.9), got {self.min_radius!r}")
+        if self.radius() > 0.85:
+            raise ConfigError(f"slot_spacing: a ring of {self.num_agents} slots {self.slot_spacing} m apart "
+                              f"(radius {self.radius():.2f} m) does not fit the arena")
+
+    def radius(self) -> float:
+        n = max(self.num_agents, 2)
+        return max(self.min_radius, self.slot_spacing / 2 / np.sin(np.pi / n))
+
+
+@dataclass(frozen=True)
+class FormationN4(FormationConfig):
+    num_agents: int = 4
+
+
+@dataclass(frozen=True)
+class FormationN7(FormationConfig):
+    num_agents: int = 7
+
+
+@dataclass(frozen=True)
+class FormationN14(FormationConfig):
+    num_agents: int = 14
+
+
+@register_scenario("formation-n4", FormationN4)
+@register_scenario("formation-n7", FormationN7)
+@register_scenario("formation-n14", FormationN14)
+class FormationEnv(NavigationEnv):
+    """Navigation with ring-slot goals: the task term is the distance to the robot's slot."""
+
+    def _sample_layout(self, rng: np.random.Generator):
+        """A ring (random centre and phase), then starts by greedy acceptance of random candidates
+        that keep ``min_spacing`` from each other and ``clearance`` from every slot."""
+        cfg, n = self.config, self.num_agents
+        r = cfg.radius()
+        lo, hi = self._wp_lo + r, self._wp_hi - r  # the whole ring inside the waypoint box
+        hx, hy = cfg.spawn_half_extent
+        while True:
+            centre = rng.uniform(lo, hi)
+            phase = rng.uniform(0, 2 * np.pi)
+            ang = phase + 2 * np.pi * np.arange(n) / n
+            slots = centre + r * np.column_stack([np.cos(ang), np.sin(ang)])  # [N, 2], by angle
+            cand = rng.uniform([-hx, -hy], [hx, hy], size=(64 * n, 2))
+            cand = cand[np.min(np.linalg.norm(cand[:, None] - slots[None], axis=-1), axis=1) >= cfg.clearance]
+            mind = np.full(len(cand), np.inf)
+            picked = []
+            for _ in range(n):
+                ok = np.flatnonzero(mind >= cfg.min_spacing ** 2)
+                if ok.size == 0:
+                    break
+                picked.append(ok[0])
+                mind = np.minimum(mind, np.sum((cand - cand[ok[0]]) ** 2, axis=1))
+            if len(picked) < n:
+                continue
+            starts = cand[picked]
+            order = np.argsort(np.arctan2(*(starts - centre).T[::-1]) - phase) if n > 1 else np.arange(1)
+            goals = np.empty_like(slots)
+            goals[order] = slots  # the k-th robot by angle takes the k-th slot
+            return starts, goals, rng.uniform(-np.pi, np.pi, size=n)

@@ -1,0 +1,108 @@
+"""The scenario contract: what every batched fleetbench scenario provides (the whole of it is here).
+
+A scenario is a class registered with ``@register_scenario(name, ConfigClass)`` (or through the
+entry-point group ``fleetbench.scenarios``) and built by ``scenarios.make(name, num_envs, seed,
+**overrides)`` as ``cls(config, num_envs=..., seed=..., name=...)``. The config is a frozen dataclass
+holding every default once, with a ``validate()`` that raises :class:`common.ConfigError` naming
+the field and the rule. Everything is batched over E environments and N agents, batch dimensions
+first.
+
+Attributes
+    ``spec``: a :class:`ScenarioSpec` (below): what the trainer, the algorithms, the PettingZoo
+    and TorchRL views and the export read instead of any scenario's layout.
+    ``config``, ``name``, ``num_envs`` (E), ``num_agents`` (N), ``env_seeds`` (E ints).
+
+Methods
+    ``reset(seed=None) -> StepResult``: every environment starts a new episode. ``seed`` (an int
+    or E ints) reseeds first; reset and step never consume any other randomness.
+    ``step(actions) -> StepResult``: ``actions`` is an int array [E, N] in [0, spec.num_actions).
+    Finished environments reset inside ``step`` (autoreset): the returned observation is the new
+    episode's, the finished one's is in ``info["final_obs"]`` / ``info["final_state"]``.
+    ``current() -> StepResult``: the current observation without stepping (after ``set_state``).
+    ``get_state() -> dict`` / ``set_state(dict)``: everything that evolves, RNGs included, so a
+    restored environment continues bitwise like the original (exact resume).
+
+``StepResult`` (``scenarios.navigation.StepResult``; fields also readable as ``r["name"]``)
+    ``obs [E, N, spec.obs_dim]`` float32 and ``state [E, N, spec.state_dim]`` float32, laid out
+    as ``spec.obs_fields`` / ``spec.state_fields`` say (state: an agent-specific global state for
+    a centralised critic). ``action_mask [E, N, A]`` bool, True = allowed; action 0 is always
+    allowed (a row is never all False), and the scenario itself turns a masked action sent
+    anyway into action 0. ``reward_terms``: a dict holding every name of ``spec.reward_terms``,
+    each [E, N], unweighted (weights are the algorithm's). ``cost [E, N]``: the constraint
+    signal (a Lagrangian method's cost). ``terminated [E]`` / ``truncated [E]`` bool: success or
+    failure end versus the time limit (bootstrap on truncation only).
+
+``info`` keys, on every ``step``
+    ``"done" [E]``: terminated | truncated. ``"collisions" [E]``: colliding pairs this step.
+    When any is done: ``"final_obs"``, ``"final_state"`` (as obs/state) and ``"episode"``, a
+    dict of [E] arrays holding every name of ``spec.episode_metrics`` plus ``"done"`` [E] (which
+    entries are valid); it includes ``"cost"`` (the episode's summed cost) and ``"length"``.
+
+Reward-term vocabulary: the main objective is ``"task"`` (weight 1 in every algorithm); a scenario
+with batteries names its energy terms as in :data:`ENERGY_TERMS`, so that EA-/SEA-MAPPO's weights
+apply to it unchanged. Terms an algorithm has no weight for count 0.
+
+The conformance kit (``fleetbench check scenario NAME``, ``bench.conformance``) tests all of this.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ScenarioSpec", "TASK_TERM", "ENERGY_TERMS"]
+
+TASK_TERM = "task"
+#: The energy-aware terms' shared names (docs/energy.md 5): efficiency, load balance, safety shaping,
+#: readiness and the depletion penalty.
+ENERGY_TERMS = ("energy", "balance", "safety", "ready", "deplete")
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """What a scenario exposes about its data, by name. Widths are numbers of columns."""
+
+    num_agents: int
+    horizon: int  # RL steps before truncation
+    actions: tuple[str, ...]  # action names by index; 0 is the always-allowed no-op
+    obs_fields: tuple[tuple[str, int], ...]  # (name, width) in column order
+    state_fields: tuple[tuple[str, int], ...]
+    reward_terms: tuple[str, ...]
+    episode_metrics: tuple[str, ...]  # keys of info["episode"] besides "done"
+    headline_metrics: tuple[str, ...]  # summarised in logs; the first is the task's success rate
+    energy_fields: tuple[str, ...] = ()  # obs/state fields a method without energy observation drops
+
+    @property
+    def num_actions(self) -> int:
+        return len(self.actions)
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(w for _, w in self.obs_fields)
+
+    @property
+    def state_dim(self) -> int:
+        return sum(w for _, w in self.state_fields)
+
+    def columns(self, kind: str, drop: tuple[str, ...] = ()) -> np.ndarray:
+        """Indices of the ``kind`` ("obs" or "state") columns that remain without fields ``drop``."""
+        fields = self.obs_fields if kind == "obs" else self.state_fields
+        unknown = set(drop) - {name for name, _ in fields}
+        if unknown:
+            raise ValueError(f"{kind} fields {sorted(unknown)} are not in the spec")
+        keep, at = [], 0
+        for name, width in fields:
+            if name not in drop:
+                keep.extend(range(at, at + width))
+            at += width
+        return np.asarray(keep, dtype=np.int64)
+
+    def field_slice(self, kind: str, name: str) -> slice:
+        """The columns of field ``name`` of ``kind`` ("obs" or "state")."""
+        at = 0
+        for fname, width in (self.obs_fields if kind == "obs" else self.state_fields):
+            if fname == name:
+                return slice(at, at + width)
+            at += width
+        raise KeyError(f"{kind} has no field {name!r}")
