@@ -127,7 +127,7 @@ def _versions() -> dict:
 def evaluate_policy(algo, env, seeds: list[int]) -> dict:
     """Greedy rollouts with ``algo.policy``: every test environment runs one episode from fixed seeds.
     Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time."""
-    e, n = env.num_envs, env.num_agents
+    e = env.num_envs
     policy = algo.policy(e)
     result = env.reset(seed=seeds)
     finished = np.zeros(e, dtype=bool)

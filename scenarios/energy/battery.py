@@ -255,7 +255,7 @@ def tail_table(pred: NumpyPredictor, substeps: int, horizon: int, off: float) ->
     return _TAILS[key]
 
 
-_TAILS: dict[tuple, np.ndarray] = {}
+_TAILS: dict[tuple, object] = {}  # tail tables and peaks, per predictor and settings
 
 
 def reserve_table(pred: NumpyPredictor, cfg, off: float) -> np.ndarray:
@@ -277,6 +277,9 @@ def idle_excess_peak(pred: NumpyPredictor, substeps: int, off: float) -> float:
     """Largest idle power above ``off`` (mW) after a settling step, from any start lag state between
     1 and 8 W, plus 1% of the power: the invariant mask's per-step allowance. It is not a bound on
     barrier pushes (nothing per robot is, docs/energy.md 6), but absorbs most of them."""
+    key = ("peak", id(pred), substeps, float(off))
+    if key in _TAILS:
+        return _TAILS[key]
     starts = np.linspace(1000.0, pred.p_max, 64)
     f = np.zeros((starts.size, 6 + LAGS), dtype=np.float32)
     f[:, 6:] = starts[:, None]
@@ -287,7 +290,8 @@ def idle_excess_peak(pred: NumpyPredictor, substeps: int, off: float) -> float:
             worst = max(worst, float(p.max()))
         f[:, 7:] = f[:, 6:-1].copy()
         f[:, 6] = p
-    return max(1.01 * worst - off, 0.0)
+    _TAILS[key] = max(1.01 * worst - off, 0.0)
+    return _TAILS[key]
 
 
 def full_step_use(pred: NumpyPredictor, substeps: int, k: float, off: float, v: float = 0.2) -> float:
