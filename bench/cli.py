@@ -58,7 +58,7 @@ def _cmd_train(args) -> int:
     spec = resolve(args.algo, args.scenario, args.seed, _parse_overrides(args.set))
     out = args.out or f"runs/{args.algo}/{args.scenario}/seed{args.seed}"
     summary = train(spec, args.steps, out, device=args.device, progress=not args.quiet,
-                    echo=lambda s: print(s, file=sys.stderr), stop_after=args.stop_after)
+                    echo=lambda s: print(s, file=sys.stderr), stop_after=args.stop_after, wait=args.wait)
     print(json.dumps(summary, indent=2, default=float))
     return 0
 
@@ -238,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true")
     tr.add_argument("--stop-after", type=int, default=None, metavar="UPDATES",
                     help="end this invocation after UPDATES updates (checkpointed); rerun to continue")
+    tr.add_argument("--wait", action="store_true",
+                    help="if another process owns the run directory, wait for it instead of failing")
     tr.set_defaults(func=_cmd_train)
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run's checkpoint")

@@ -6,9 +6,12 @@ A run directory holds::
     metrics.jsonl    append-only, one row per update ("kind": "update") and per evaluation ("eval")
     checkpoints/     ckpt_<update>.pt: everything needed to continue exactly (written atomically)
     DONE             written when the requested steps are reached
+    .lock            held (flock) by the one process training in it; the kernel releases it on exit
 
 Re-running the same command resumes from the newest checkpoint. Rows written after that
-checkpoint are cut from metrics.jsonl (they are regenerated identically). A larger ``--steps``
+checkpoint are cut from metrics.jsonl (they are regenerated identically); a log shorter than the
+checkpoint says is never extended (its whole lines are kept, with a warning). A fresh start writes
+a fresh log, and a finished run whose DONE is missing is marked done. A larger ``--steps``
 continues a finished run.
 """
 
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import io
 import json
 import os
 import platform
@@ -90,6 +94,8 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str]) -> R
     """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm."""
     algo_cls, _ = algorithm_entry(algo)
     scenarios.scenario_config(scenario)  # unknown scenario -> one-line error
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"seed: must be an integer >= 0, got {seed!r}")
     a_over, e_over, t_over = {}, {}, {}
     for k, v in overrides.items():
         if k.startswith("env."):
@@ -186,36 +192,62 @@ class _Progress:
             print(line, file=sys.stderr)
 
 
+#: A checkpoint file is this line, the SHA-256 of the torch payload that follows, a newline, the payload.
+CHECKPOINT_MAGIC = b"fleetbench-checkpoint sha256 "
+KEEP_CHECKPOINTS = 2
+
+
 def _write_checkpoint(ckpt_dir: Path, update: int, payload: dict) -> Path:
-    """Atomic: temporary file, fsync, rename; older checkpoints are removed only afterwards."""
+    """Atomic (temporary file, fsync, rename) and checksummed; the newest two are kept, so one bad
+    checkpoint never loses the run."""
     path = ckpt_dir / f"ckpt_{update:07d}.pt"
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    blob = buf.getvalue()
 
     def w(tmp: str) -> None:
-        torch.save(payload, tmp)
+        with open(tmp, "wb") as f:
+            f.write(CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n")
+            f.write(blob)
         if os.environ.get("FLEETBENCH_CRASH_DURING_CHECKPOINT") == str(update):  # test hook: die mid-write
             with open(tmp, "r+b") as f:
                 f.truncate(os.path.getsize(tmp) // 2)
             os._exit(17)
 
     atomic_write(path, w)
-    for old in ckpt_dir.glob("ckpt_*.pt"):
-        if old != path:
-            old.unlink()
+    for old in _checkpoints(ckpt_dir)[KEEP_CHECKPOINTS:]:
+        old.unlink()
     return path
 
 
+def _checkpoints(ckpt_dir: Path) -> list[Path]:
+    """Finished checkpoints, newest first."""
+    return sorted(ckpt_dir.glob("ckpt_*.pt"), reverse=True)
+
+
 def _latest_checkpoint(ckpt_dir: Path) -> Path | None:
-    cks = sorted(ckpt_dir.glob("ckpt_*.pt"))
-    return cks[-1] if cks else None
+    cks = _checkpoints(ckpt_dir)
+    return cks[0] if cks else None
+
+
+def _read_checkpoint(path: Path) -> dict:
+    """The payload of a checkpoint file, its checksum verified (files from before checksums load as they are)."""
+    raw = path.read_bytes()
+    if raw.startswith(CHECKPOINT_MAGIC):
+        head, _, blob = raw.partition(b"\n")
+        if hashlib.sha256(blob).hexdigest().encode() != head[len(CHECKPOINT_MAGIC):]:
+            raise ValueError("its contents do not match its checksum")
+        raw = blob
+    return torch.load(io.BytesIO(raw), map_location="cpu", weights_only=False)
 
 
 def _load_checkpoint(path: Path, spec: RunSpec, num_agents: int) -> dict:
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        ck = _read_checkpoint(path)
         if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
             raise ValueError("not a fleetbench checkpoint")
     except Exception as exc:  # noqa: BLE001
-        raise ConfigError(f"checkpoint: {path} is corrupted or not a fleetbench checkpoint ({type(exc).__name__})") from None
+        raise ConfigError(f"checkpoint: {path} is corrupted or not a fleetbench checkpoint ({exc})") from None
     if ck["num_agents"] != num_agents or ck["scenario"] != spec.scenario:
         raise ConfigError(f"checkpoint: {path} is from {ck['scenario']} (N = {ck['num_agents']}), "
                           f"not {spec.scenario} (N = {num_agents})")
@@ -258,9 +290,34 @@ def _open_run(spec: RunSpec, run: Path) -> str:
         if old.get("config_hash") != h:
             raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h}); "
                               f"use another --out")
-    elif run.exists() and any(run.iterdir()):
+    elif run.exists() and any(p.name != LOCK_NAME for p in run.iterdir()):
         raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")
     return h
+
+
+LOCK_NAME = ".lock"
+
+
+def _lock(run: Path, wait: bool):
+    """An exclusive lock on the run directory for this process's lifetime (released on exit,
+    also when the owner dies: the kernel drops flock locks with the process). Returns the open
+    lock file; a second owner gets the one-line error, or waits with ``wait``."""
+    import fcntl
+
+    run.mkdir(parents=True, exist_ok=True)
+    f = open(run / LOCK_NAME, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+    except BlockingIOError:
+        f.seek(0)
+        owner = f.read().strip() or "another process"
+        f.close()
+        raise ConfigError(f"run: {run} is in use by {owner}; wait for it (--wait) or use another --out") from None
+    f.seek(0)
+    f.truncate()
+    f.write(f"pid {os.getpid()}")
+    f.flush()
+    return f
 
 
 def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_update: int) -> dict:
@@ -269,7 +326,7 @@ def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_u
     (run / "checkpoints").mkdir(exist_ok=True)
     meta = dict(spec.to_json(), config_hash=h, versions=_versions(), device=device, steps_per_update=steps_per_update)
     atomic_write_text(run / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
-    (run / "metrics.jsonl").touch()
+    open(run / "metrics.jsonl", "w").close()  # a fresh start writes a fresh log (a killed first run left rows)
     result = env.reset()
     algo.begin(result)
     return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,
@@ -277,15 +334,41 @@ def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_u
             "result": result, "ep_return": np.zeros(env.num_envs), "last_eval": None}
 
 
-def _resume(spec: RunSpec, run: Path, ckpt: Path, env, algo) -> dict:
-    """Everything back from the newest checkpoint; log rows written after it are cut."""
-    ck = _load_checkpoint(ckpt, spec, env.num_agents)
+def _resume(spec: RunSpec, run: Path, ckpts: list[Path], env, algo, echo) -> dict:
+    """Everything back from the newest valid checkpoint (a corrupt one is skipped with a
+    warning); log rows written after it are cut."""
+    for k, path in enumerate(ckpts):
+        try:
+            ck = _load_checkpoint(path, spec, env.num_agents)
+            break
+        except ConfigError as exc:
+            if k == len(ckpts) - 1:
+                raise ConfigError(f"run: {run} has no valid checkpoint left ({exc})") from None
+            echo(f"warning: {exc}; falling back to {ckpts[k + 1].name}")
     algo.load_state_dict(ck["algo"])
     env.set_state(ck["env"])
-    with open(run / "metrics.jsonl", "r+b") as f:
-        f.truncate(ck["log_offset"])
+    _cut_log(run / "metrics.jsonl", ck["log_offset"], echo)
     return {"counters": ck["counters"], "result": env.current(), "ep_return": ck["ep_return"],
             "last_eval": ck["last_eval"]}
+
+
+def _cut_log(path: Path, offset: int, echo) -> None:
+    """Cut the log back to the checkpoint's byte length. Never extend it: a log that lost bytes the
+    checkpoint had keeps its whole lines (a torn last line is dropped) and a warning says so."""
+    if not path.exists():
+        echo(f"warning: {path} is missing; its rows up to the checkpoint are lost, continuing with a new log")
+        path.touch()
+        return
+    size = path.stat().st_size
+    with open(path, "r+b") as f:
+        if size >= offset:
+            f.truncate(offset)
+            return
+        data = f.read()
+        keep = data.rfind(b"\n") + 1
+        f.truncate(keep)
+    echo(f"warning: {path} holds {size} of the checkpoint's {offset} bytes; kept its {keep} bytes of whole "
+         f"lines, the rows in between are lost")
 
 
 def _collect(algo, env, st: dict) -> tuple[list[dict], float, float]:
@@ -316,22 +399,33 @@ def _collect(algo, env, st: dict) -> tuple[list[dict], float, float]:
 
 
 def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progress: bool = True,
-          echo=print, stop_after: int | None = None) -> dict:
+          echo=print, stop_after: int | None = None, wait: bool = False) -> dict:
     """Train (or resume) a run to ``steps`` environment steps. Returns a summary.
 
     Top to bottom: open or resume the run, then per update collect a rollout, update, log,
     evaluate and checkpoint when due; finally mark it DONE. ``stop_after`` ends this invocation
     after that many updates (with a checkpoint), as a preemptible cluster job would; running the
-    same command again continues exactly.
+    same command again continues exactly. The run directory is locked for the call (``wait``:
+    block until another owner is done instead of failing).
     """
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
-    tc, cfg = spec.trainer_cfg, spec.algo_cfg
-    torch.set_num_threads(tc.torch_threads)
+    torch.set_num_threads(spec.trainer_cfg.torch_threads)
     run = Path(out)
-    ckpt_dir, metrics_path = run / "checkpoints", run / "metrics.jsonl"
-    h = _open_run(spec, run)
+    if run.exists() and not run.is_dir():
+        raise ConfigError(f"out: {run} exists and is not a directory")
+    lock = _lock(run, wait)
+    try:
+        h = _open_run(spec, run)
+        return _train(spec, steps, run, h, device, progress, echo, stop_after)
+    finally:
+        lock.close()
 
+
+def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: bool, echo,
+           stop_after: int | None) -> dict:
+    tc, cfg = spec.trainer_cfg, spec.algo_cfg
+    ckpt_dir, metrics_path = run / "checkpoints", run / "metrics.jsonl"
     env, algo = build(spec, device)
     n, headline = env.num_agents, env.spec.headline_metrics
     steps_per_update = cfg.num_envs * algo.rollout_length
@@ -342,14 +436,19 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
 
     for stale in ckpt_dir.glob(".ckpt_*"):  # a write that was killed half-way: never renamed, never read
         stale.unlink()
-    ckpt = _latest_checkpoint(ckpt_dir)
+    ckpts = _checkpoints(ckpt_dir)
+    ckpt = ckpts[0] if ckpts else None
     if ckpt is None:
         st = _start(spec, run, h, env, algo, device, steps_per_update)
     else:
-        st = _resume(spec, run, ckpt, env, algo)
+        st = _resume(spec, run, ckpts, env, algo, echo)
         c = st["counters"]
         if c["update"] >= num_updates or c["stopped_early"]:
-            echo(f"{run}: already at {c['env_steps']:,} steps; nothing to do")
+            if not (run / "DONE").exists():  # killed between the final checkpoint and DONE
+                _mark_done(run, c)
+                echo(f"{run}: finished at {c['env_steps']:,} steps; marked DONE")
+            else:
+                echo(f"{run}: already at {c['env_steps']:,} steps; nothing to do")
             return {"run": str(run), "resumed": True, **c, "last_eval": st["last_eval"]}
         echo(f"{run}: resumed at update {c['update']} ({c['env_steps']:,} env steps), "
              f"continuing to {num_updates * steps_per_update:,}")
@@ -411,9 +510,13 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
         tb.close()
     bar.show(counters["env_steps"], num_updates * steps_per_update, counters["env_steps"] / max(counters["wall"], 1e-9),
              st["last_eval"], headline, final=True)
+    _mark_done(run, counters)
+    return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": st["last_eval"]}
+
+
+def _mark_done(run: Path, counters: dict) -> None:
     atomic_write_text(run / "DONE", json.dumps({"env_steps": counters["env_steps"], "updates": counters["update"],
                                                 "stopped_early": counters["stopped_early"]}) + "\n")
-    return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": st["last_eval"]}
 
 
 def _tensorboard(run: Path, echo):

@@ -7,6 +7,7 @@ atomic file writes. It imports nothing of fleetbench; everything else imports do
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tempfile
 import types
@@ -99,6 +100,15 @@ def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
     return value
 
 
+def _finite(field: dataclasses.Field, value: Any, owner: str) -> Any:
+    """Numeric settings must be finite: inf and nan pass ``> 0`` style rules and then poison the run."""
+    nums = value if isinstance(value, tuple) else (value,)
+    for v in nums:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"{owner}.{field.name}: must be finite, got {value!r}")
+    return value
+
+
 def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
     """Return ``config`` with ``overrides`` applied and validated (unknown keys list the valid ones)."""
     fields = {f.name: f for f in dataclasses.fields(config) if f.init}  # init=False fields are derived
@@ -107,7 +117,7 @@ def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
     for key, value in overrides.items():
         if key not in fields:
             raise ConfigError(f"{owner}: unknown config key {key!r}; valid keys: {', '.join(sorted(fields))}")
-        changes[key] = _coerce(fields[key], hints.get(key), value, owner)
+        changes[key] = _finite(fields[key], _coerce(fields[key], hints.get(key), value, owner), owner)
     new = dataclasses.replace(config, **changes)
     if hasattr(new, "validate"):
         new.validate()

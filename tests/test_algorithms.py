@@ -15,6 +15,7 @@ import torch
 from algorithms import (Lagrange, PIDLagrange, algorithm_names, compute_gae,
                         masked_categorical)
 from bench.trainer import resolve, train
+from common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
@@ -199,7 +200,7 @@ def test_kill_during_a_checkpoint_write_then_resume_is_exact(tmp_path):
     run = tmp_path / "killed"
     p = _cli_train(run, 100, env={"FLEETBENCH_CRASH_DURING_CHECKPOINT": "3"})
     assert p.returncode == 17  # died half-way through writing checkpoint 3
-    assert [c.name for c in (run / "checkpoints").glob("ckpt_*.pt")] == ["ckpt_0000002.pt"]
+    assert sorted(c.name for c in (run / "checkpoints").glob("ckpt_*.pt")) == ["ckpt_0000001.pt", "ckpt_0000002.pt"]
     p = _cli_train(run, 100)
     assert p.returncode == 0 and "resumed at update 2" in p.stderr
     assert _rows(run) == _rows(ref)
@@ -274,3 +275,88 @@ def test_third_party_plugin_registers_through_an_entry_point(tmp_path):
                        cwd=Path(__file__).parents[1])
     assert p.returncode == 0, p.stderr
     assert "greedy-mappo" in p.stdout and "0.0" in p.stdout.splitlines()[-1]
+
+
+# --- run integrity (the run-directory issue; partial) ---------------------------------------------
+
+def test_a_fresh_start_writes_a_fresh_log(tmp_path):
+    """A run killed before its first checkpoint restarts fresh: the stale rows are not kept."""
+    _, ref = _train(tmp_path, steps=40, name="ref")
+    _, run = _train(tmp_path, steps=40, name="run")
+    for p in (run / "checkpoints").iterdir():
+        p.unlink()
+    (run / "DONE").unlink()
+    _train(tmp_path, steps=40, name="run")
+    assert _rows(run) == _rows(ref)
+
+
+def test_a_finished_run_without_done_is_marked_done(tmp_path):
+    _, run = _train(tmp_path, steps=40)
+    rows = _rows(run)
+    (run / "DONE").unlink()  # killed between the final checkpoint and DONE
+    _train(tmp_path, steps=40)
+    assert (run / "DONE").exists() and _rows(run) == rows
+
+
+def test_resume_never_extends_a_cut_log(tmp_path):
+    """A log cut mid-line below the checkpoint's length: no NUL padding, whole lines kept, a warning."""
+    _, run = _train(tmp_path, steps=40, stop_after=1)
+    log = run / "metrics.jsonl"
+    data = log.read_bytes()
+    log.write_bytes(data[: len(data) - 7])  # a torn last line
+    said = []
+    spec = resolve("sea-mappo", "navigation-n4", 0, TINY)
+    train(spec, 40, run, progress=False, echo=said.append)
+    raw = log.read_bytes()
+    assert b"\x00" not in raw
+    assert all(json.loads(line) for line in raw.decode().splitlines())
+    assert any("warning" in s and "lost" in s for s in said)
+
+
+def test_a_second_process_cannot_share_a_run_directory(tmp_path):
+    """Two real processes: while this one holds the run's lock, `fleetbench train` on it exits 2
+    with a one-line error and writes nothing."""
+    import fcntl
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with open(run / ".lock", "a+") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)
+        held.write("pid 1234")
+        held.flush()
+        p = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+                            "--steps", "20", "--out", str(run), "--quiet",
+                            *[a for k, v in TINY.items() for a in ("--set", f"{k}={v}")]],
+                           capture_output=True, text=True, cwd=Path(__file__).parents[1])
+    assert p.returncode == 2, p.stderr
+    assert "in use by pid 1234" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert sorted(x.name for x in run.iterdir()) == [".lock"]
+
+
+@pytest.mark.parametrize("key,value", [("env.step_size", "inf"), ("env.energy_cost_multiplier", "nan"), ("lr", "inf")])
+def test_non_finite_settings_are_rejected(key, value):
+    with pytest.raises(ConfigError, match="must be finite"):
+        resolve("sea-mappo", "navigation-n4", 0, {key: value})
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, True])
+def test_seeds_are_validated(seed):
+    with pytest.raises(ConfigError, match="seed"):
+        resolve("sea-mappo", "navigation-n4", seed, {})
+
+
+def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path):
+    """Checkpoints carry a checksum and the newest two are kept: one changed byte in the newest is
+    caught, the run resumes from the previous one with a warning, and ends as an uninterrupted run."""
+    _, ref = _train(tmp_path, steps=60, name="ref")
+    _, run = _train(tmp_path, steps=60, name="run", stop_after=2)
+    cks = sorted((run / "checkpoints").glob("ckpt_*.pt"))
+    assert [c.name for c in cks] == ["ckpt_0000001.pt", "ckpt_0000002.pt"]
+    raw = bytearray(cks[-1].read_bytes())
+    raw[-100] ^= 0xFF  # a silent change inside the payload (a weight, say)
+    cks[-1].write_bytes(bytes(raw))
+    said = []
+    spec = resolve("sea-mappo", "navigation-n4", 0, TINY)
+    summary = train(spec, 60, run, progress=False, echo=said.append)
+    assert any("checksum" in s and "falling back to ckpt_0000001.pt" in s for s in said), said
+    assert summary["update"] == 3 and _rows(run) == _rows(ref)
