@@ -558,8 +558,8 @@ class RecurrentPolicy(Policy):
         e, n = result.obs.shape[:2]
         if self._fresh:
             starts = torch.ones(self.b, device=algo.device)
-        else:
-            starts = algo._stream_starts(result.info["done"])
+        else:  # a result without "done" (a reset's, or current()) continues every episode
+            starts = algo._stream_starts(result.info.get("done", np.zeros(e, dtype=bool)))
         self._fresh = False
         obs, _ = algo.view(result.obs, result.state)
         logits, self.h = algo.actor.step(obs, self.h * (1.0 - starts).unsqueeze(-1))
