@@ -15,9 +15,20 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
+from common import ConfigError
+
 from .registry import make
 
 __all__ = ["FleetParallelEnv"]
+
+
+def _action(agent: str, value: Any) -> int:
+    """An action as an int: integral numbers only (1.7 and "2" are errors, not 1 and 2)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float, np.floating)):
+        raise ConfigError(f"actions: {agent}'s action must be an integer, got {value!r}")
+    if not float(value).is_integer():
+        raise ConfigError(f"actions: {agent}'s action must be an integer, got {value!r}")
+    return int(value)
 
 
 class FleetParallelEnv(ParallelEnv):
@@ -81,7 +92,10 @@ class FleetParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions: missing an action for {missing[0]} (all {len(self.agents)} agents act every step)")
-        act = np.array([[int(actions[a]) for a in self.possible_agents]])
+        unknown = [a for a in actions if a not in self.possible_agents]
+        if unknown:
+            raise ConfigError(f"actions: unknown agent {unknown[0]!r}; agents are robot_0 .. robot_{len(self.possible_agents) - 1}")
+        act = np.array([[_action(a, actions[a]) for a in self.possible_agents]])
         result = self._env.step(act)
         done = bool(result.terminated[0] or result.truncated[0])
         # On the last step report the finished episode's observation, not the autoreset one.

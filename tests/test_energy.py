@@ -117,6 +117,9 @@ def test_retraining_on_a_small_set_is_reproducible_and_shipped_weights_still_loa
     (lambda rows: [rows[0], rows[1][:1] + ["nan"] + rows[1][2:]] + rows[2:], "NaN"),
     (lambda rows: [rows[0], rows[2], rows[1]] + rows[3:], "not strictly increasing"),
     (lambda rows: [rows[0]] + [r[:1] + [str(float(r[1]) * 1000)] + r[2:] for r in rows[1:]], "m/s"),
+    (lambda rows: rows[:5], "needs at least 6"),  # a run shorter than the predictor's lag window + 1
+    (lambda rows: [rows[0], rows[1][:4] + ["1e300"] + rows[1][5:]] + rows[2:], "robot_id: row 2 is not an integer"),
+    (lambda rows: [rows[0], rows[1][:4] + ["1.5"] + rows[1][5:]] + rows[2:], "robot_id: row 2 is not an integer"),
 ])
 def test_bad_telemetry_gets_one_line_errors(tmp_path, mutate, needle):
     import csv

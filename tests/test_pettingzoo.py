@@ -47,3 +47,19 @@ def test_two_instances_with_the_same_seed_agree_over_a_whole_episode(n):
             assert x[1:] == y[1:]
     c = _episode(scenarios.parallel_env(f"navigation-n{n}", seed=6, horizon=40), seed=6, action_seed=9)
     assert not np.array_equal(a[0]["robot_0"]["observation"], c[0]["robot_0"]["observation"])
+
+
+@pytest.mark.parametrize("bad,needle", [({"robot_9": 0}, "unknown agent"), ({"robot_0": 1.7}, "must be an integer"),
+                                        ({"robot_0": "2"}, "must be an integer"), ({"robot_0": True}, "must be an integer")])
+def test_bad_actions_get_one_line_errors(bad, needle):
+    from common import ConfigError
+
+    env = scenarios.parallel_env("navigation-n4", seed=0)
+    env.reset(seed=0)
+    actions = {a: 0 for a in env.agents}
+    actions.update(bad)
+    with pytest.raises(ConfigError, match=needle) as exc:
+        env.step(actions)
+    assert "\n" not in str(exc.value)
+    obs, *_ = env.step({a: 2.0 for a in env.agents})  # integral floats are fine
+    assert set(obs) == set(env.possible_agents)

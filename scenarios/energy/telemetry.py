@@ -150,7 +150,11 @@ def load_telemetry(path: str | Path) -> dict[str, np.ndarray]:
         if bad.size:
             raise TelemetryError(f"{c}: NaN or infinite value at row {bad[0] + 2}")
         data[c] = vals
-    data["robot_id"] = data["robot_id"].astype(np.int64)
+    ids = data["robot_id"]
+    bad = np.flatnonzero((ids != np.round(ids)) | (np.abs(ids) >= 2**31))
+    if bad.size:
+        raise TelemetryError(f"robot_id: row {bad[0] + 2} is not an integer id ({ids[bad[0]]!r})")
+    data["robot_id"] = ids.astype(np.int64)
     data["trial"] = np.array([row[idx["trial"]] for row in rows], dtype=object)
     p = data["power_mW"]
     if p.max() < 50.0:
@@ -169,4 +173,13 @@ def load_telemetry(path: str | Path) -> dict[str, np.ndarray]:
     if bad.size:
         raise TelemetryError(f"t: not strictly increasing at row {bad[0] + 3} "
                              f"(robot {data['robot_id'][bad[0] + 1]}, trial {data['trial'][bad[0] + 1]})")
+    from .predictor import LAGS  # the predictor's lag window: a run needs it plus one target sample
+
+    starts = np.concatenate([[0], np.flatnonzero(~same) + 1, [len(key)]])
+    lengths = np.diff(starts)
+    short = np.flatnonzero(lengths < LAGS + 1)
+    if short.size:
+        r = starts[short[0]]
+        raise TelemetryError(f"telemetry: run (robot {data['robot_id'][r]}, trial {data['trial'][r]}) has "
+                             f"{lengths[short[0]]} samples; the predictor needs at least {LAGS + 1} per run")
     return data
