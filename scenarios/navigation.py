@@ -24,7 +24,7 @@ from .registry import register_scenario
 #: battery's motion budget, and the total-draw battery (a clock) of earlier fleetbench versions.
 CAPACITY_J = {"motion": 42.0, "total": 122.0}
 
-__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS"]
+__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS", "spaced_points"]
 
 #: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
@@ -169,6 +169,20 @@ def _predictor(path: str):
     return _PREDICTORS[path]
 
 
+def spaced_points(cand: np.ndarray, k: int, spacing: float) -> np.ndarray | None:
+    """The first ``k`` of the candidate points [M, 2] that keep ``spacing`` from every point taken
+    before them (greedy acceptance, in candidate order), or None if fewer than ``k`` fit."""
+    mind = np.full(len(cand), np.inf)
+    picked = []
+    for _ in range(k):
+        ok = np.flatnonzero(mind >= spacing ** 2)
+        if ok.size == 0:
+            return None
+        picked.append(ok[0])
+        mind = np.minimum(mind, np.sum((cand - cand[ok[0]]) ** 2, axis=1))
+    return cand[picked]
+
+
 def _env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
     if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
         # prefix-stable: env e's seed does not depend on num_envs
@@ -232,20 +246,9 @@ class NavigationEnv:
         """2N points with pairwise spacing >= min_spacing by greedy acceptance of random candidates."""
         n = self.num_agents
         hx, hy = self.config.spawn_half_extent
-        s2 = self.config.min_spacing ** 2
         while True:
-            cand = rng.uniform([-hx, -hy], [hx, hy], size=(64 * 2 * n, 2))
-            mind = np.full(len(cand), np.inf)
-            picked = []
-            for _ in range(2 * n):
-                ok = np.flatnonzero(mind >= s2)
-                if ok.size == 0:
-                    break
-                k = ok[0]
-                picked.append(k)
-                mind = np.minimum(mind, np.sum((cand - cand[k]) ** 2, axis=1))
-            if len(picked) == 2 * n:
-                pts = cand[picked]
+            pts = spaced_points(rng.uniform([-hx, -hy], [hx, hy], size=(64 * 2 * n, 2)), 2 * n, self.config.min_spacing)
+            if pts is not None:
                 theta = rng.uniform(-np.pi, np.pi, size=n)
                 return pts[:n], pts[n:], theta
 

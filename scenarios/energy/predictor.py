@@ -174,6 +174,7 @@ class NumpyPredictor:
         self.b32 = [bk.astype(np.float32) for bk in self.b]
         self._bufs: dict[int, list[np.ndarray]] = {}
         self._kernel_args = None
+        self._idle: dict[int, float] = {}
 
     def fast(self, x: np.ndarray) -> np.ndarray:
         """float32 forward for the simulator's hot loop (``x`` float32 [M, 11]), into cached buffers.
@@ -244,12 +245,15 @@ class NumpyPredictor:
                    model.in_mean.numpy(), model.in_std.numpy(), float(model.out_mean), float(model.out_std))
 
     def idle_power(self, iters: int = 600) -> float:
-        """Fixed point of the idle recursion (v = w = 0): the predictor's standing power, mW."""
+        """Fixed point of the idle recursion (v = w = 0): the predictor's standing power, mW (memoised)."""
+        if iters in self._idle:
+            return self._idle[iters]
         lags = np.full((1, LAGS), 2000.0)
         p = 0.0
         for _ in range(iters):
             p = float(self(np.concatenate([np.zeros((1, 6)), lags], axis=1))[0])
             lags = np.concatenate([[[p]], lags[:, :-1]], axis=1)
+        self._idle[iters] = p
         return p
 
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from common import ConfigError
 from scenarios import NavigationConfig, NavigationEnv, register_scenario
+from scenarios.navigation import spaced_points
 
 __all__ = ["FormationConfig", "FormationEnv"]
 
@@ -74,17 +75,9 @@ class FormationEnv(NavigationEnv):
             slots = centre + r * np.column_stack([np.cos(ang), np.sin(ang)])  # [N, 2], by angle
             cand = rng.uniform([-hx, -hy], [hx, hy], size=(64 * n, 2))
             cand = cand[np.min(np.linalg.norm(cand[:, None] - slots[None], axis=-1), axis=1) >= cfg.clearance]
-            mind = np.full(len(cand), np.inf)
-            picked = []
-            for _ in range(n):
-                ok = np.flatnonzero(mind >= cfg.min_spacing ** 2)
-                if ok.size == 0:
-                    break
-                picked.append(ok[0])
-                mind = np.minimum(mind, np.sum((cand - cand[ok[0]]) ** 2, axis=1))
-            if len(picked) < n:
+            starts = spaced_points(cand, n, cfg.min_spacing)
+            if starts is None:
                 continue
-            starts = cand[picked]
             order = np.argsort(np.arctan2(*(starts - centre).T[::-1]) - phase) if n > 1 else np.arange(1)
             goals = np.empty_like(slots)
             goals[order] = slots  # the k-th robot by angle takes the k-th slot
