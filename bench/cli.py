@@ -85,9 +85,31 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_testbed(args) -> int:
+    from common import ConfigError
+
     from .export import testbed_run
 
-    print(json.dumps(testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes)))
+    if args.episodes < 1:
+        raise ConfigError(f"episodes: must be >= 1, got {args.episodes}")
+    res = testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes, official=args.official)
+    for line in res.pop("testbed_output"):  # what the simulator itself printed (its debug output)
+        print(line, file=sys.stderr)
+    print(json.dumps(res))
+    return 0
+
+
+def _cmd_testbed_compare(args) -> int:
+    from pathlib import Path
+
+    from analysis.deploy import make_deploy_outputs
+
+    from .deploy import deploy_compare, write_compare
+
+    res = deploy_compare(args.runs, episodes=args.episodes, seed=args.seed, official=False if args.no_official else None,
+                         echo=lambda s: print(s, file=sys.stderr))
+    path = write_compare(res, args.out)
+    files = make_deploy_outputs(res, Path(args.figures)) if args.figures else []
+    print(json.dumps({"data": str(path), "files": files, "official": res["official"]}, indent=2))
     return 0
 
 
@@ -102,7 +124,7 @@ def _cmd_reproduce(args) -> int:
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
-    print(json.dumps(regenerate(args.runs, args.out), indent=2))
+    print(json.dumps(regenerate(args.runs, args.out, deploy=args.deploy), indent=2))
     return 0
 
 
@@ -261,13 +283,26 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--scenario", default=None, help="refuse the export if the run's fleet size differs")
     ex.set_defaults(func=_cmd_export)
 
-    tb = sub.add_parser("testbed", help="run an export's unchanged main.py on fleetbench's simulator")
+    tb = sub.add_parser("testbed", help="run an export's unchanged main.py on a classic Robotarium simulator")
     tbsub = tb.add_subparsers(dest="what", required=True)
-    tbr = tbsub.add_parser("run")
+    tbr = tbsub.add_parser("run", help="fleetbench's simulator through the rps shim, or --official")
     tbr.add_argument("export_dir")
     tbr.add_argument("--seed", type=int, default=0)
     tbr.add_argument("--episodes", type=int, default=1)
+    tbr.add_argument("--official", action="store_true",
+                     help="use the installed official simulator (robotarium-python-simulator) instead of the shim")
     tbr.set_defaults(func=_cmd_testbed)
+    from .deploy import DEFAULT_RUNS
+
+    tbc = tbsub.add_parser("compare", help="policies in fleetbench's simulator, on the shim and on the official "
+                           "simulator, side by side (the Figure 8 / Table 9 analogues)")
+    tbc.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="runs or pretrained:SCENARIO (default: %(default)s)")
+    tbc.add_argument("--episodes", type=int, default=10, help="episodes per run and simulator (default: %(default)s)")
+    tbc.add_argument("--seed", type=int, default=0)
+    tbc.add_argument("--out", default="results/deploy.json", help="the data file (default: %(default)s)")
+    tbc.add_argument("--figures", default="paper_figures", help="write fig8/table9 here too ('' for none; default: %(default)s)")
+    tbc.add_argument("--no-official", action="store_true", help="skip the official simulator even where it is installed")
+    tbc.set_defaults(func=_cmd_testbed_compare)
 
     rp = sub.add_parser("reproduce", help="run a profile's matrix and regenerate every table, figure and REPORT.md")
     rp.add_argument("--profile", default="quick", help="smoke | quick | paper")
@@ -280,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True)
     fg.add_argument("--out", default="paper_figures")
+    fg.add_argument("--deploy", default="results/deploy.json",
+                    help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues, where it exists")
     fg.set_defaults(func=_cmd_figures)
 
     ck = sub.add_parser("check", help="the conformance kit: does a registered plugin keep the contracts?")

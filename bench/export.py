@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -12,11 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ConfigError
+from common import ConfigError, atomic_write, atomic_write_text, default_mode
 
 TEMPLATE = Path(__file__).with_name("export_template") / "main.py"
 SHIM = Path(__file__).resolve().parents[1] / "scenarios" / "testbed_shim"
 REQUIRED = ("main.py", "policy.npz")
+#: Marks a folder as a fleetbench export, so a later export may replace its files (and only those).
+MARKER = ".fleetbench-export"
+OWN_FILES = REQUIRED + (MARKER,)
 
 
 def _actor_arrays(actor) -> dict[str, np.ndarray]:
@@ -63,25 +68,98 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
     arrays.update(pred_in_mean=pw["in_mean"], pred_in_std=pw["in_std"], pred_out_mean=pw["out_mean"],
                   pred_out_std=pw["out_std"], config=np.array(json.dumps(cfg)))
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"out: {out} exists and is not a directory")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        with open(tmp / "policy.npz", "wb") as f:
+    fresh = _check_out(out)
+    marker = json.dumps({"fleetbench_export": 1, "run": str(run), **{k: cfg[k] for k in ("scenario", "algo", "env_steps")}})
+
+    def write_npz(tmp: str) -> None:
+        with open(tmp, "wb") as f:
             np.savez(f, **arrays)
-        shutil.copyfile(TEMPLATE, tmp / "main.py")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+    if fresh:  # a new folder appears whole or not at all
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        try:
+            write_npz(str(tmp / "policy.npz"))
+            shutil.copyfile(TEMPLATE, tmp / "main.py")
+            (tmp / MARKER).write_text(marker + "\n")
+            for f in (tmp, *tmp.iterdir()):
+                os.chmod(f, default_mode(f.is_dir()))
+            os.replace(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    else:  # an empty folder or a previous export: each of the export's files replaced atomically
+        atomic_write(out / "policy.npz", write_npz)
+        atomic_write_text(out / "main.py", TEMPLATE.read_text())
+        atomic_write_text(out / MARKER, marker + "\n")
     return {"export": str(out), "files": sorted(p.name for p in out.iterdir()), **{k: cfg[k] for k in ("scenario", "algo", "env_steps", "mask")}}
 
 
-def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeout: float = 3600) -> dict:
-    """Run the unchanged main.py against fleetbench's simulator through the rps shim."""
+def _check_out(out: Path) -> bool:
+    """Whether ``out`` is new (True) or a folder export may write into (False): an empty folder or a
+    previous export (its marker, or exactly main.py + a fleetbench policy.npz). Anything else is
+    refused before anything is written, so export never deletes or replaces a user's file."""
+    if not out.exists():
+        if out.is_symlink():
+            raise ConfigError(f"out: {out} is a dangling symbolic link")
+        return True
+    if not out.is_dir():
+        raise ConfigError(f"out: {out} exists and is not a directory")
+    have = {p.name for p in out.iterdir()}
+    if not have:
+        return False
+    foreign = sorted(have - set(OWN_FILES))
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise ConfigError(f"out: {out} holds files that are not a fleetbench export's ({shown}); "
+                          "export writes only into a new or empty folder or over a previous export")
+    if MARKER not in have and not _is_export_npz(out / "policy.npz"):
+        raise ConfigError(f"out: {out} holds main.py/policy.npz that are not a fleetbench export's; "
+                          "export writes only into a new or empty folder or over a previous export")
+    return False
+
+
+def _is_export_npz(path: Path) -> bool:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "fleetbench_export" in str(z["config"]) or "inp_w" in z.files and "pred_w0" in z.files
+    except Exception:  # noqa: BLE001
+        return False
+
+
+_ERROR_KEYS = (("outside the boundaries", "boundary"), ("robots collided", "collision"),
+               ("actuator limits", "actuator"))
+
+
+def _testbed_report(lines: list[str]) -> dict:
+    """What the classic simulator's ``call_at_scripts_end`` printed, parsed: its real-time
+    estimate and its error counts (the official rules; 0 where it printed none)."""
+    report: dict = {"estimate_s": None, "errors": {key: 0 for _, key in _ERROR_KEYS}}
+    for ln in lines:
+        m = re.search(r"approximately (\d+) real seconds", ln)
+        if m:
+            report["estimate_s"] = int(m.group(1))
+        m = re.search(r"Simulation had (\d+) (.*)", ln)
+        if m:
+            for text, key in _ERROR_KEYS:
+                if text in m.group(2):
+                    report["errors"][key] = int(m.group(1))
+    return report
+
+
+def official_rps_available() -> bool:
+    """Whether the official classic simulator (``robotarium-python-simulator``, package ``rps``)
+    is importable, not counting fleetbench's own shim."""
+    spec = importlib.util.find_spec("rps")
+    return spec is not None and spec.origin is not None and SHIM not in Path(spec.origin).resolve().parents
+
+
+def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeout: float = 3600,
+                official: bool = False) -> dict:
+    """Run the unchanged main.py: on fleetbench's simulator through the rps shim, or with
+    ``official`` on the installed official classic simulator. Returns the script's JSON line plus
+    ``testbed`` (the simulator's own printed estimate and error counts) and ``testbed_output``
+    (what it printed)."""
     d = Path(export_dir)
     missing = [f for f in REQUIRED if not (d / f).is_file()]
     if missing:
@@ -92,13 +170,20 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
             _ = z["inp_w"], z["pred_w0"]
     except Exception as exc:  # noqa: BLE001
         raise ConfigError(f"export: {d / 'policy.npz'} is missing or corrupted ({type(exc).__name__})") from None
+    if official and not official_rps_available():
+        raise ConfigError("official: the official Robotarium simulator is not installed "
+                          "(pip install robotarium-python-simulator==0.0.0 cvxopt, or the [testbed] extra)")
     root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SHIM), str(root), os.environ.get("PYTHONPATH", "")]),
+    path = [str(root), os.environ.get("PYTHONPATH", "")] if official else [str(SHIM), str(root), os.environ.get("PYTHONPATH", "")]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in path if p), "MPLBACKEND": "Agg",
            "FLEETBENCH_SEED": str(seed), "FLEETBENCH_EPISODES": str(episodes)}
     p = subprocess.run([sys.executable, "main.py"], cwd=d, env=env, capture_output=True, text=True, timeout=timeout)
     if p.returncode != 0:
         raise RuntimeError(f"main.py failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
-    lines = [ln for ln in p.stdout.strip().splitlines() if ln.startswith("{")]
+    out = p.stdout.strip().splitlines()
+    lines = [ln for ln in out if ln.startswith("{")]
     if not lines:
         raise RuntimeError(f"main.py printed no JSON line:\n{p.stdout[-2000:]}")
-    return json.loads(lines[-1])
+    printed = [ln for ln in out if not ln.startswith("{") and ln.strip()]
+    return {**json.loads(lines[-1]), "simulator": "official" if official else "shim",
+            "testbed": _testbed_report(printed), "testbed_output": printed}

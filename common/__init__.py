@@ -126,8 +126,17 @@ def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
 
 # --- files ------------------------------------------------------------------------------------
 
+def default_mode(directory: bool = False) -> int:
+    """The mode ``open``/``mkdir`` would give a new file or folder under the process's umask
+    (``mkstemp``/``mkdtemp`` make them private, 0600/0700, which hides reports on shared machines)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return (0o777 if directory else 0o666) & ~mask
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
-    """Call ``write(tmp_path)``, fsync, then rename onto ``path``: readers never see a partial file."""
+    """Call ``write(tmp_path)``, fsync, then rename onto ``path``: readers never see a partial file.
+    The file keeps the mode of the one it replaces, or gets the umask's default."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
@@ -136,6 +145,11 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
         write(tmp)
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
+        try:
+            mode = os.stat(path).st_mode & 0o7777
+        except FileNotFoundError:
+            mode = default_mode()
+        os.chmod(tmp, mode)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -39,12 +39,14 @@ HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "batter
 def navigation_spec(config: "NavigationConfig") -> ScenarioSpec:
     """The navigation layout by name (docs/scenarios.md): per-agent observation, then the
     agent-specific critic state = that observation + the fleet's poses, goal offsets and velocities
-    + a one-hot agent id."""
+    + a one-hot agent id + the fraction of the horizon left (survival bonuses make the return
+    depend on it, and under motion-driven drain nothing else in the state encodes it)."""
     n = config.num_agents
     own = (("pose", 3), ("goal_offset", 2), ("battery", 1), ("fleet_battery", n))
     return ScenarioSpec(num_agents=n, horizon=config.horizon, actions=ACTION_NAMES, obs_fields=own,
                         state_fields=own + (("fleet_poses", 3 * n), ("fleet_goal_offsets", 2 * n),
-                                            ("fleet_velocities", 2 * n), ("agent_id", n)),
+                                            ("fleet_velocities", 2 * n), ("agent_id", n),
+                                            ("time_left", 1)),
                         reward_terms=REWARD_TERMS, episode_metrics=EPISODE_METRICS,
                         headline_metrics=HEADLINE_METRICS, energy_fields=("battery", "fleet_battery"))
 
@@ -280,8 +282,11 @@ class NavigationEnv:
         obs = np.concatenate([self.poses, disp, self.battery[..., None], fleet_b], axis=-1)
         glob = np.concatenate([self.poses.reshape(e, 3 * n), disp.reshape(e, 2 * n),
                                self.velocities.reshape(e, 2 * n)], axis=-1)  # [E, 7N]
+        # time_left: with per-step survival bonuses and truncation at the horizon the return depends
+        # on the steps left, which the battery no longer encodes once its drain is driven by motion
+        time_left = np.broadcast_to((1.0 - self.t / self.config.horizon)[:, None, None], (e, n, 1))
         state = np.concatenate([obs, np.broadcast_to(glob[:, None, :], (e, n, 7 * n)),
-                                np.broadcast_to(np.eye(n), (e, n, n))], axis=-1)
+                                np.broadcast_to(np.eye(n), (e, n, n)), time_left], axis=-1)
         return obs.astype(np.float32), state.astype(np.float32)
 
     @property

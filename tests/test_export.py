@@ -3,7 +3,9 @@
 import ast
 import importlib.util
 import json
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from bench.policy_io import load_policy
 from bench.trainer import resolve, train
 from scenarios import ConfigError
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
         "num_minibatches": "2", "train.eval_envs": "2", "train.torch_threads": "1"}
 
@@ -29,6 +32,9 @@ def tiny_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def template():
+    """The script imported against the shim, even where the official ``rps`` is installed (and
+    perhaps already imported by another test): its modules are set aside and restored."""
+    official = {k: sys.modules.pop(k) for k in list(sys.modules) if k == "rps" or k.startswith("rps.")}
     sys.path.insert(0, str(SHIM))
     try:
         spec = importlib.util.spec_from_file_location("fleetbench_export_main", TEMPLATE)
@@ -36,6 +42,10 @@ def template():
         spec.loader.exec_module(mod)
     finally:
         sys.path.remove(str(SHIM))
+        for k in [k for k in sys.modules if k == "rps" or k.startswith("rps.")]:
+            del sys.modules[k]
+        sys.modules.update(official)
+    assert str(SHIM) in mod.robotarium.__file__
     return mod
 
 
@@ -123,7 +133,7 @@ def test_script_mask_matches_the_simulator(tmp_path, tiny_run, template, mode):
 
 def test_testbed_run_completes_an_episode_safely(tiny_run, tmp_path):
     export_policy(str(tiny_run), tmp_path / "exp")
-    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == ["main.py", "policy.npz"]
+    assert sorted(p.name for p in (tmp_path / "exp").iterdir()) == [".fleetbench-export", "main.py", "policy.npz"]
     res = run_testbed(tmp_path / "exp", seed=1, episodes=1)
     assert res["episodes"] == 1 and res["robots"] == 4
     assert res["collisions"] == 0 and res["boundary_violations"] == 0
@@ -168,3 +178,50 @@ def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
     assert out["collisions"] == 0 and out["boundary_violations"] == 0
     with pytest.raises(ConfigError, match="no shipped policy"):
         export_policy("pretrained:navigation-n99", tmp_path / "x")
+
+
+def _tree(d):
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def test_export_never_touches_a_users_files(tiny_run, tmp_path):
+    """Into a folder with a user's file, into a run directory and into ``.`` (the CLI, exit 2):
+    refused with the one-line error and nothing touched."""
+    import subprocess
+
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "notes.txt").write_text("mine")
+    (user / "main.py").write_text("my own script")
+    cases = [(user, tmp_path), (tiny_run, tmp_path), (Path("."), user)]
+    for out, cwd in cases:
+        target = (cwd / out).resolve()
+        before = _tree(target)
+        p = subprocess.run([sys.executable, "-m", "bench.cli", "export", "--run", str(tiny_run), "--out", str(out)],
+                           cwd=cwd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert p.returncode == 2, p.stderr
+        assert p.stderr.count("\n") == 1 and "out:" in p.stderr and "Traceback" not in p.stderr
+        assert _tree(target) == before
+
+
+def test_export_into_an_empty_folder_or_over_a_previous_export(tiny_run, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    export_policy(str(tiny_run), empty)
+    assert sorted(p.name for p in empty.iterdir()) == [".fleetbench-export", "main.py", "policy.npz"]
+    (empty / "main.py").write_text("edited")
+    export_policy(str(tiny_run), empty)  # a previous export: its own files are replaced
+    assert (empty / "main.py").read_text() == TEMPLATE.read_text()
+    # files are readable by others, as ordinary files are (not mkstemp's 0600)
+    mode = (empty / "policy.npz").stat().st_mode & 0o777
+    assert mode & 0o044 == 0o044 & ~_umask()
+    (empty / "extra.txt").write_text("x")
+    with pytest.raises(ConfigError, match="extra.txt"):
+        export_policy(str(tiny_run), empty)
+    assert (empty / "extra.txt").read_text() == "x"
+
+
+def _umask():
+    m = os.umask(0)
+    os.umask(m)
+    return m

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scenarios.robotarium import (Robotarium, create_clf_unicycle_position_controller,
-                                  create_unicycle_barrier_certificate_with_boundary, at_position)
+                                  create_unicycle_barrier_certificate_with_boundary)
 
 
 def test_classic_testbed_script_runs_unchanged():
@@ -22,16 +22,17 @@ def test_classic_testbed_script_runs_unchanged():
     x = r.get_poses()
     r.call_at_scripts_end()
     assert r.errors == {"collision": 0, "boundary": 0}
-    assert len(at_position(x, goals, position_error=0.05)) >= n - 1  # crossing swaps mostly complete
+    arrived = np.linalg.norm(x[:2] - goals, axis=0) <= 0.05
+    assert arrived.sum() >= n - 1  # crossing swaps mostly complete
 
 
 def test_get_poses_and_step_must_alternate():
     r = Robotarium(number_of_robots=2, initial_conditions=np.array([[0.0, 0.5], [0.0, 0.0], [0.0, 0.0]]))
     r.get_poses()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(AssertionError):
         r.get_poses()
     r.step()
-    with pytest.raises(RuntimeError):
+    with pytest.raises(AssertionError):
         r.step()
 
 

@@ -25,7 +25,6 @@ import numpy as np
 import rps.robotarium as robotarium
 from rps.utilities.barrier_certificates import create_unicycle_barrier_certificate_with_boundary
 from rps.utilities.controllers import create_clf_unicycle_position_controller
-from rps.utilities.misc import at_position
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
@@ -173,11 +172,20 @@ def clip_waypoints(wp, cfg):
 
 
 def clip_wheels(dxu, r=0.016, l=0.105, lim=12.5):
-    """The testbed's wheel-speed thresholding (what step() applies), for the predictor's input."""
+    """Wheel-speed saturation (what fleetbench's simulator and the robots apply), for the predictor's input."""
     v, w = dxu[0], dxu[1]
     pl = np.clip((2 * v - l * w) / (2 * r), -lim, lim)
     pr = np.clip((2 * v + l * w) / (2 * r), -lim, lim)
     return np.vstack([r / 2 * (pl + pr), r / l * (pr - pl)])
+
+
+def within_limits(dxu, w_max=0.4 / 0.11):
+    """The command the script sends: wheels saturated just inside 12.5 rad/s and |w| <= 2 v_max / d
+    (the classic simulator's set_velocities limit), so both the official simulator and the shim
+    apply it unchanged and count no actuator error."""
+    dxu = clip_wheels(dxu, lim=12.5 * (1 - 1e-9))
+    dxu[1] = np.clip(dxu[1], -w_max, w_max)
+    return dxu
 
 
 def sample_layout(rng, cfg):
@@ -210,21 +218,26 @@ class Fleet:
         self.r, self.cert, self.clf = r, cert, clf
         self.collisions = 0
         self.boundary = 0
-        self.x = r.get_poses()
+        self.iterations = 0
+        self.x = r.get_poses().copy()  # the testbed's get_poses() returns its live array
 
     def iterate(self, waypoints):
-        """One testbed iteration toward waypoints (2 x N); returns the applied (wheel-clipped) command."""
-        dxu = self.cert(self.clf(self.x, waypoints), self.x)
-        self.r.set_velocities(np.arange(self.x.shape[1]), dxu)
+        """One testbed iteration toward waypoints (2 x N); returns the applied command.
+
+        The certified command is brought within the testbed's limits here (``within_limits``), so
+        the testbed applies it as sent and the predictor is fed what the wheels do."""
+        dxu = within_limits(self.cert(self.clf(self.x, waypoints), self.x))
+        self.r.set_velocities(np.arange(self.x.shape[1]), dxu.copy())
         self.r.step()
-        self.x = self.r.get_poses()
+        self.iterations += 1
+        self.x = self.r.get_poses().copy()
         p = self.x[:2] + 0.025 * np.vstack([np.cos(self.x[2]), np.sin(self.x[2])])
         d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=0)
         iu = np.triu_indices(self.x.shape[1], 1)
         self.collisions += int(np.sum(d[iu] < 0.135))
         self.boundary += int(np.sum((self.x[0] < ARENA[0]) | (self.x[0] > ARENA[1]) |
                                     (self.x[1] < ARENA[2]) | (self.x[1] > ARENA[3])))
-        return clip_wheels(dxu)
+        return dxu
 
     def idle_power_mW(self, iters):
         """Hardware only: each robot's measured power at rest, averaged over ``iters`` iterations
@@ -236,16 +249,22 @@ class Fleet:
         for _ in range(iters):
             self.r.set_velocities(np.arange(n), np.zeros((2, n)))
             self.r.step()
-            self.x = self.r.get_poses()
+            self.iterations += 1
+            self.x = self.r.get_poses().copy()
             total += np.asarray(measured_power_mW(self.r), dtype=float)
         return total / iters
 
-    def drive_to(self, points, max_iters=3000):
-        """Between episodes: bring the robots to the next start positions."""
-        for _ in range(max_iters):
-            if len(at_position(self.x, points, position_error=0.03)) == points.shape[1]:
-                return
+    def drive_to(self, points, tolerance=0.05, max_iters=3000):
+        """Between episodes: bring the robots to the next start positions (2 x N) and stop as soon
+        as every one is within ``tolerance``; returns the iterations it took. 5 cm is ``at_pose``'s
+        default: the unicycle CLF crawls inside it (about 300 iterations to 5 cm, 1,400 to 3 cm).
+        The position check is done here: the classic testbed's ``at_position`` cannot be called
+        (it raises NameError)."""
+        for k in range(max_iters):
+            if np.all(np.linalg.norm(self.x[:2] - points, axis=0) <= tolerance):
+                return k
             self.iterate(points)
+        return max_iters
 
 
 def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
@@ -304,10 +323,10 @@ def main():
     r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=x0, sim_in_real_time=False)
     fleet = Fleet(r, create_unicycle_barrier_certificate_with_boundary(), create_clf_unicycle_position_controller())
     offset = fleet.idle_power_mW(cfg["substeps"]) if cfg["battery_drain"] == "motion" else None
-    results = []
+    results, resets = [], []
     for k, (starts, goals, _) in enumerate(layouts):
         if k > 0:
-            fleet.drive_to(starts.T)
+            resets.append(fleet.drive_to(starts.T))
         results.append(run_episode(fleet, cfg, actor, pred, goals, offset))
     r.call_at_scripts_end()
     print(json.dumps({
@@ -316,7 +335,7 @@ def main():
         "depletion_events": int(sum(e["depletion_events"] for e in results)),
         "final_batteries": [e["final_batteries"] for e in results],
         "collisions": fleet.collisions, "boundary_violations": fleet.boundary,
-        "steps": [e["steps"] for e in results],
+        "steps": [e["steps"] for e in results], "reset_iterations": resets, "iterations": fleet.iterations,
     }))
 
 
