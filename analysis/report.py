@@ -97,7 +97,30 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
     return out
 
 
-def write_report(runs: list[Run], out_dir: Path, profile: str | None = None) -> Path:
+def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
+    """Which run directories every number above comes from, and which were left out and why."""
+    def rel(p: Path) -> str:
+        try:
+            return str(p.relative_to(root)) if root is not None else str(p)
+        except ValueError:
+            return str(p)
+
+    lines = ["## Provenance", "", f"Runs used ({len(runs)}):", "", "| run | algo | scenario | seed | tag | env steps | finished |",
+             "|---|---|---|---|---|---|---|"]
+    for r in sorted(runs, key=lambda r: str(r.path)):
+        lines.append(f"| `{rel(r.path)}` | {r.algo} | {r.scenario} | {r.seed} | {r.tag or '-'} | {r.env_steps:,} | "
+                     f"{'yes' if r.done else 'no'} |")
+    lines += [""]
+    if skipped:
+        lines += [f"Left out ({len(skipped)}; `fleetbench figures --strict` refuses instead):", ""]
+        lines += [f"- `{rel(d)}`: {why}" for d, why in skipped]
+    else:
+        lines += ["Left out: none."]
+    return lines + [""]
+
+
+def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, skipped: list | None = None,
+                 root: Path | None = None) -> Path:
     from common import atomic_write_text
 
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
@@ -124,4 +147,5 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None) -> 
     lines += ["Statistics: mean ± std over seeds (sample std); IQM with 95% stratified-bootstrap confidence "
               "intervals over seeds (2000 resamples, fixed random state). With 2 seeds an interval says little; "
               "the paper profile runs 5.", ""]
+    lines += provenance(runs, skipped or [], root)
     return atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")

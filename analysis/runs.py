@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from common import ConfigError
 
-__all__ = ["Run", "read_runs", "read_metrics"]
+__all__ = ["Run", "read_runs", "scan_runs", "read_metrics"]
 
 
 @dataclass
@@ -54,26 +55,68 @@ def read_metrics(path: Path) -> list[dict]:
     return rows
 
 
-def read_runs(root: str | Path) -> list[Run]:
-    """Every run directory under ``root`` (found by its config.json)."""
+#: Files that make a directory look like a run (so a missing or bad config.json is reported, not ignored).
+RUN_FILES = ("config.json", "metrics.jsonl", "DONE", "checkpoints")
+
+
+def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
+    """(runs, skipped): every run directory under ``root``, and every directory that looks like
+    a run (it holds one of RUN_FILES) but cannot be read, with the reason."""
     root = Path(root)
     if not root.is_dir():
         raise ConfigError(f"runs: {root} is not a directory")
-    runs = []
-    for cfg_path in sorted(root.rglob("config.json")):
-        d = cfg_path.parent
+    candidates = sorted({p.parent for name in RUN_FILES for p in root.rglob(name)
+                         if not any(q in RUN_FILES for q in p.parent.relative_to(root).parts)})
+    runs, skipped = [], []
+    for d in candidates:
+        cfg_path = d / "config.json"
+        if not cfg_path.is_file():
+            skipped.append((d, "no config.json"))
+            continue
         try:
             cfg = json.loads(cfg_path.read_text())
             algo, scenario, seed = cfg["algo"], cfg["scenario"], int(cfg["seed"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            continue  # not a fleetbench run
-        rows = read_metrics(d / "metrics.jsonl")
+        except json.JSONDecodeError:
+            skipped.append((d, "config.json is not valid JSON"))
+            continue
+        except (KeyError, TypeError, ValueError):
+            if (d / "metrics.jsonl").exists() or (d / "checkpoints").exists():
+                skipped.append((d, "config.json lacks algo/scenario/seed"))
+            continue  # some other tool's config.json
+        if not (d / "metrics.jsonl").is_file():
+            skipped.append((d, "no metrics.jsonl"))
+            continue
+        try:
+            rows = read_metrics(d / "metrics.jsonl")
+        except ConfigError as exc:
+            skipped.append((d, str(exc).removeprefix("runs: ")))
+            continue
+        if not rows:
+            skipped.append((d, "metrics.jsonl is empty"))
+            continue
         m = re.fullmatch(r"seed\d+-(.+)", d.name)  # matrix variants live in seed<S>-<tag> directories
         tag = m.group(1) if m else ""
         if "studies" in d.relative_to(root).parts:  # Optuna trials are not part of the comparison
             tag = "study"
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
                         [r for r in rows if r.get("kind") == "eval"], (d / "DONE").exists()))
+    return runs, skipped
+
+
+def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None) -> list[Run]:
+    """Every readable run directory under ``root``. A directory that looks like a run but cannot
+    be read is never dropped silently: it is reported through ``warn`` (default: one line each on
+    stderr) and appended to ``skipped_out`` as (directory, reason), or with ``strict`` it is an error."""
+    runs, skipped = scan_runs(root)
+    if skipped_out is not None:
+        skipped_out.extend(skipped)
+    if skipped:
+        if strict:
+            d, why = skipped[0]
+            raise ConfigError(f"runs: {d} cannot be read ({why}); {len(skipped)} such run(s) (--strict)")
+        warn = warn or (lambda line: print(line, file=sys.stderr))
+        for d, why in skipped:
+            warn(f"analysis: skipped {d} ({why})")
     if not runs:
         raise ConfigError(f"runs: no fleetbench run directories under {root} (each run has a config.json)")
     return runs

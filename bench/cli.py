@@ -124,7 +124,7 @@ def _cmd_reproduce(args) -> int:
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
-    print(json.dumps(regenerate(args.runs, args.out, deploy=args.deploy), indent=2))
+    print(json.dumps(regenerate(args.runs, args.out, deploy=args.deploy, strict=args.strict), indent=2))
     return 0
 
 
@@ -315,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True)
     fg.add_argument("--out", default="paper_figures")
+    fg.add_argument("--strict", action="store_true", help="refuse (exit 2) if any run directory cannot be read, "
+                    "instead of warning and listing it in REPORT.md")
     fg.add_argument("--deploy", default="results/deploy.json",
                     help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues, where it exists")
     fg.set_defaults(func=_cmd_figures)

@@ -69,6 +69,21 @@ def job_status(job: Job, root: str | Path) -> str:
     return "partial"
 
 
+def _die_with_parent(parent: int, every_s: float = 0.5) -> None:
+    """Process-pool worker initializer: exit as soon as the matrix process is gone (killed with -9,
+    say), so no orphan keeps training queued jobs or idles forever. A run it was training keeps its
+    last checkpoint and resumes when the matrix is run again; its lock dies with it."""
+    import threading
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(every_s)
+
+    threading.Thread(target=watch, name="fleetbench-parent-watch", daemon=True).start()
+
+
 def _run_one(job: Job, root: str, device: str = "cpu") -> dict:
     """Worker entry point (process pool or Ray task): one torch thread, one BLAS thread."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -90,6 +105,8 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
                echo=print) -> list[dict]:
     """Run every job not yet done. Returns one record per job (skipped ones included)."""
     root = str(root)
+    if workers is not None and workers < 1:
+        raise ConfigError(f"workers: must be >= 1, got {workers}")
     todo, records = [], []
     for job in jobs:
         st = job_status(job, root)
@@ -104,7 +121,8 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
     t0 = time.perf_counter()
     if backend == "process":
         workers = workers or max(1, min(len(todo), os.cpu_count() or 1))
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                 initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             futs = {pool.submit(_run_one, job, root): job for job, _ in todo}
             for k, fut in enumerate(as_completed(futs), 1):
                 rec = fut.result()

@@ -48,23 +48,41 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
         raise ConfigError(f"study: {study_dir / 'sea_safety.journal'} was made for another objective or budget "
                           f"(signature {have} != {sig}); use another --runs directory")
 
-    def objective(trial):
+    def objective(trial, slot: int):
         params = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in SPACE.items()}
         ov = {**overrides, **{k: str(v) for k, v in params.items()}}
         spec = resolve("sea-mappo", scenario, seed, ov)
-        summary = train(spec, steps, study_dir / f"trial_{trial.number:03d}", progress=False, echo=lambda s: None)
+        summary = train(spec, steps, study_dir / f"trial_{slot:03d}", progress=False, echo=lambda s: None)
         ev = summary["last_eval"]
         return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
 
-    # A trial killed mid-run stays RUNNING in the journal: mark it failed; its run directory resumes
-    # when TPE proposes those parameters again (the directory is per trial number, so a new trial).
-    for t in study.get_trials(deepcopy=False):
-        if t.state == optuna.trial.TrialState.RUNNING:
-            study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
-    done = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.get_trials(deepcopy=False))
+    # A trial killed mid-run stays RUNNING in the journal: it is marked failed and its parameters
+    # are enqueued again, so the next ask() re-runs it in the same slot (and the same run
+    # directory, which resumes from its checkpoint).
+    TS = optuna.trial.TrialState
+    for t in study.get_trials(deepcopy=False, states=(TS.RUNNING,)):
+        study.tell(t.number, state=TS.FAIL)
+        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
+    done = len(study.get_trials(deepcopy=False, states=(TS.COMPLETE,)))
     if done < n_trials:
         echo(f"study: {done} of {n_trials} trials done, running {n_trials - done}")
-        study.optimize(objective, n_trials=n_trials - done)
+    while done < n_trials:
+        # The sampler is re-seeded from the slot (completed trials so far), so what it proposes
+        # depends only on the completed history: a resumed study proposes what an uninterrupted
+        # one would have, instead of replaying trial 0 from a fresh seed.
+        study.sampler = optuna.samplers.TPESampler(seed=seed * 1_000_003 + done)
+        trial = study.ask()
+        trial.set_user_attr("slot", done)
+        try:
+            value = objective(trial, done)
+        except BaseException:
+            study.tell(trial, state=TS.FAIL)
+            study.enqueue_trial(trial.params, user_attrs={"retry_of": trial.number})
+            raise
+        study.tell(trial, value)
+        done += 1
+        echo(f"study: trial {done}/{n_trials}: {value:.4f} with "
+             + ", ".join(f"{k}={v:.3g}" for k, v in trial.params.items()))
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
     if out_dir is not None:

@@ -528,8 +528,17 @@ def _tensorboard(run: Path, echo):
     return SummaryWriter(str(run / "tensorboard"))
 
 
+_LOG_ROWS = [0]  # rows written by this process (for the crash test hook)
+
+
 def _log(f, row: dict, tb) -> None:
-    f.write(json.dumps(row, default=float) + "\n")
+    line = json.dumps(row, default=float) + "\n"
+    _LOG_ROWS[0] += 1
+    if os.environ.get("FLEETBENCH_CRASH_DURING_LOG") == str(_LOG_ROWS[0]):  # test hook: die mid-row
+        f.write(line[: len(line) // 2])
+        f.flush()
+        os._exit(18)
+    f.write(line)
     if tb is not None:
         step = row["env_steps"]
         for k, v in row.items():

@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 import textwrap
 from pathlib import Path
 
@@ -203,6 +204,52 @@ def test_kill_during_a_checkpoint_write_then_resume_is_exact(tmp_path):
     assert sorted(c.name for c in (run / "checkpoints").glob("ckpt_*.pt")) == ["ckpt_0000001.pt", "ckpt_0000002.pt"]
     p = _cli_train(run, 100)
     assert p.returncode == 0 and "resumed at update 2" in p.stderr
+    assert _rows(run) == _rows(ref)
+
+
+def test_kills_at_random_moments_leave_the_log_of_an_uninterrupted_run(tmp_path):
+    """A tiny run killed again and again (kill -9 at seeded random moments, and inside log-row and
+    checkpoint writes, the final one included), resumed each time: its log ends up identical to
+    an uninterrupted run's, with no duplicated, interleaved or torn rows."""
+    import random
+
+    extra = ("--set", "train.checkpoint_every=2")
+    ref = tmp_path / "ref"
+    assert _cli_train(ref, 160, extra=extra).returncode == 0
+    run = tmp_path / "killed"
+    rng = random.Random(7)
+    hooks = [{"FLEETBENCH_CRASH_DURING_LOG": "1"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "4"}, None,
+             {"FLEETBENCH_CRASH_DURING_LOG": "3"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "8"}, None]
+    sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    args = [sys.executable, "-m", "bench.cli", "train", "--algo", "sea-mappo", "--scenario", "navigation-n4",
+            "--steps", "160", "--out", str(run), "--quiet", *sets, *extra]
+    kills = 0
+    for hook in hooks:
+        if (run / "DONE").exists():
+            break
+        if hook is not None:
+            p = subprocess.run(args, env={**os.environ, **hook}, cwd=Path(__file__).parents[1], capture_output=True)
+            kills += p.returncode in (17, 18)
+            continue
+        def stamp():
+            try:
+                st = (run / "metrics.jsonl").stat()
+                return st.st_size, st.st_mtime_ns
+            except FileNotFoundError:
+                return None
+
+        before = stamp()
+        p = subprocess.Popen(args, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 60  # start the clock once this process touches the log (it is training)
+        while time.time() < deadline and p.poll() is None and stamp() == before:
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 1.5))
+        if p.poll() is None:
+            p.kill()
+            kills += 1
+        p.wait()
+    assert kills >= 5
+    assert _cli_train(run, 160, extra=extra).returncode == 0
     assert _rows(run) == _rows(ref)
 
 

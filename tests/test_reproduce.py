@@ -104,6 +104,40 @@ def test_partial_and_killed_runs_are_tolerated(fixture_runs):
     table8(runs)  # still computes with the unfinished run
 
 
+def test_analysis_never_drops_a_run_silently(fixture_runs, tmp_path):
+    """Runs with a missing metrics.jsonl, a missing or broken config.json, or a corrupt middle line
+    are named on stderr and in REPORT.md's provenance; --strict refuses with exit 2."""
+    bad = {
+        "no-metrics": _write_run(fixture_runs, "mappo", "navigation-n4", 5, 4, [(0.1, 0.1, 0.1)], 1),
+        "no-config": _write_run(fixture_runs, "mappo", "navigation-n4", 6, 4, [(0.1, 0.1, 0.1)], 1),
+        "bad-config": _write_run(fixture_runs, "mappo", "navigation-n4", 7, 4, [(0.1, 0.1, 0.1)], 1),
+        "corrupt": _write_run(fixture_runs, "mappo", "navigation-n4", 8, 4, [(0.1, 0.1, 0.1)] * 3, 1),
+    }
+    (bad["no-metrics"] / "metrics.jsonl").unlink()
+    (bad["no-config"] / "config.json").unlink()
+    (bad["bad-config"] / "config.json").write_text("{not json")
+    lines = (bad["corrupt"] / "metrics.jsonl").read_text().splitlines()
+    lines[1] = "garbage"
+    (bad["corrupt"] / "metrics.jsonl").write_text("\n".join(lines) + "\n")
+    cwd = Path(__file__).parents[1]
+    out = tmp_path / "figs"
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs), "--out", str(out),
+                        "--deploy", ""], capture_output=True, text=True, cwd=cwd)
+    assert p.returncode == 0, p.stderr
+    warned = [ln for ln in p.stderr.splitlines() if ln.startswith("analysis: skipped")]
+    assert len(warned) == 4
+    for d in bad.values():
+        assert any(str(d) in ln for ln in warned)
+    report = (out / "REPORT.md").read_text()
+    assert "## Provenance" in report and "Left out (4" in report
+    for why in ("no metrics.jsonl", "no config.json", "not valid JSON", "line 2 is not valid JSON"):
+        assert why in report, why
+    assert json.loads(p.stdout)["skipped"] == 4 and json.loads(p.stdout)["runs"] == 5
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs), "--out",
+                        str(tmp_path / "strict"), "--strict"], capture_output=True, text=True, cwd=cwd)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--strict" in p.stderr
+
+
 def test_iqm_and_bootstrap():
     assert iqm([1, 2, 3, 4, 100, 5, 6, 7]) == pytest.approx(4.5)
     p, lo, hi = stratified_bootstrap_ci([np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.5, 0.6])])
@@ -165,6 +199,87 @@ def test_optuna_study_resumes_from_its_storage(tmp_path):
     assert r2["trials"] == 2 and len(list(d.glob("trial_*"))) == 2  # one new trial, the first kept
     with pytest.raises(ConfigError, match="another objective"):
         run_safety_study(d, "navigation-n4", 2, 40, TINY, seed=0, echo=lambda s: None)
+
+
+def _study_code(d: Path, n: int) -> str:
+    return ("from bench.studies import run_safety_study; "
+            f"run_safety_study({str(d)!r}, 'navigation-n4', {n}, 60, {TINY!r}, seed=0, echo=lambda s: None)")
+
+
+def _completed(d: Path) -> list[tuple]:
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    study = optuna.load_study(study_name="sea-mappo-safety",
+                              storage=JournalStorage(JournalFileBackend(str(d / "sea_safety.journal"))))
+    done = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+    return [(t.user_attrs["slot"], t.params, t.value) for t in sorted(done, key=lambda t: t.user_attrs["slot"])]
+
+
+def test_optuna_study_killed_mid_trial_resumes_as_if_uninterrupted(tmp_path):
+    """A trial killed mid-run (here: during its final checkpoint write) is re-run with the same
+    parameters in the same slot, and the sampler proposes what it would have without the kill."""
+    from bench.studies import run_safety_study
+
+    cwd = Path(__file__).parents[1]
+    a, b = tmp_path / "interrupted", tmp_path / "straight"
+    subprocess.run([sys.executable, "-c", _study_code(a, 1)], cwd=cwd, check=True)
+    p = subprocess.run([sys.executable, "-c", _study_code(a, 2)], cwd=cwd,
+                       env={**os.environ, "FLEETBENCH_CRASH_DURING_CHECKPOINT": "3"})
+    assert p.returncode == 17  # died inside trial 1
+    assert len(_completed(a)) == 1
+    run_safety_study(a, "navigation-n4", 3, 60, TINY, seed=0, echo=lambda s: None)
+    run_safety_study(b, "navigation-n4", 3, 60, TINY, seed=0, echo=lambda s: None)
+    assert _completed(a) == _completed(b)
+    assert len({str(t[1]) for t in _completed(a)}) == 3  # three different proposals, not trial 0 again
+    assert sorted(p.name for p in a.glob("trial_*")) == ["trial_000", "trial_001", "trial_002"]
+
+
+def test_pool_workers_die_with_the_matrix_process(tmp_path):
+    """kill -9 of the matrix process alone: its spawn workers exit too (they do not go on training
+    queued jobs or idle forever), and the run they were training resumes on the next matrix run."""
+    root = tmp_path / "m"
+    code = ("from bench.matrix import expand, run_matrix; "
+            f"jobs = expand(['mappo', 'ea-mappo'], ['navigation-n4'], [0], 20000, {TINY!r}); "
+            f"run_matrix(jobs, {str(root)!r}, workers=2, echo=print)")
+    p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and len(list(root.rglob("metrics.jsonl"))) < 2:
+            time.sleep(0.2)
+        kids = _children(p.pid)
+        assert len(kids) >= 2
+        os.kill(p.pid, 9)
+        p.wait()
+        deadline = time.time() + 15
+        while time.time() < deadline and any(_alive(k) for k in kids):
+            time.sleep(0.2)
+        assert not [k for k in kids if _alive(k)]
+    finally:
+        try:
+            os.killpg(p.pid, 9)
+        except ProcessLookupError:
+            pass
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def test_bad_input(tmp_path):
