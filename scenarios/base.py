@@ -37,6 +37,8 @@ Methods
     When any is done: ``"final_obs"``, ``"final_state"`` (as obs/state) and ``"episode"``, a
     dict of [E] arrays holding every name of ``spec.episode_metrics`` plus ``"done"`` [E] (which
     entries are valid); it includes ``"cost"`` (the episode's summed cost) and ``"length"``.
+    Optionally ``"final_action_mask"`` (as action_mask): the mask that belongs to ``final_obs``
+    (the PettingZoo view reports it with the final observation; all-allowed where absent).
 
 Reward-term vocabulary: the main objective is ``"task"`` (weight 1 in every algorithm); a scenario
 with batteries names its energy terms as in :data:`ENERGY_TERMS`, so that EA-/SEA-MAPPO's weights

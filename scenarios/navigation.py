@@ -455,6 +455,7 @@ class NavigationEnv:
         }
         if done.any():
             info["final_obs"], info["final_state"] = self._observe()
+            info["final_action_mask"] = self.action_mask()
             info["final_poses"], info["final_battery"] = self.poses.copy(), self.battery.copy()
             info["episode"] = self._episode_metrics(done)
             self._reset_envs(np.flatnonzero(done))

@@ -1,0 +1,96 @@
+"""Real external clients of the PettingZoo view, run unchanged (the ``test`` extra): SuperSuit's
+vectorisation with Stable-Baselines3 PPO, sb3-contrib's MaskablePPO using the mask (through the
+``scenarios.adapters.sb3_action_masks`` adapter), and TorchRL's ``PettingZooWrapper`` with the
+mask and the global state."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import scenarios
+
+supersuit = pytest.importorskip("supersuit")
+pytest.importorskip("stable_baselines3")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _sb3_vec(mask="paper", copies=2):
+    venv = supersuit.pettingzoo_env_to_vec_env_v1(scenarios.parallel_env("navigation-n4", mask=mask))
+    return supersuit.concat_vec_envs_v1(venv, copies, num_cpus=0, base_class="stable_baselines3")
+
+
+def test_supersuit_and_sb3_ppo_train_a_few_thousand_steps():
+    from stable_baselines3 import PPO
+
+    venv = _sb3_vec()
+    assert venv.num_envs == 8  # 2 copies x 4 robots
+    model = PPO("MultiInputPolicy", venv, n_steps=256, batch_size=256, n_epochs=2, verbose=0)  # no seed: SuperSuit's ConcatVecEnv has no seed()
+    model.learn(3072)
+    assert model.num_timesteps >= 3072
+    assert all(np.isfinite(p.detach().numpy()).all() for p in model.policy.parameters())
+
+
+def test_maskable_ppo_never_takes_a_masked_action():
+    sb3_contrib = pytest.importorskip("sb3_contrib")
+    from scenarios.adapters import sb3_action_masks
+
+    venv = sb3_action_masks(_sb3_vec(mask="invariant"))
+    model = sb3_contrib.MaskablePPO("MultiInputPolicy", venv, n_steps=256, batch_size=256, n_epochs=1, verbose=0)
+    model.learn(2048)
+    assert model.num_timesteps >= 2048
+    # the masks the adapter serves are the observations' own, and the policy respects them
+    obs = venv.reset()
+    for _ in range(150):
+        masks = np.stack(venv.env_method("action_masks"))
+        np.testing.assert_array_equal(masks, obs["action_mask"].astype(bool))
+        act, _ = model.predict(obs, action_masks=masks, deterministic=False)
+        assert masks[np.arange(len(act)), act].all()
+        obs, *_ = venv.step(act)
+
+
+def test_torchrl_pettingzoo_wrapper_collects_with_mask_and_state():
+    pytest.importorskip("torchrl")
+    from torchrl.envs import PettingZooWrapper
+
+    env = PettingZooWrapper(scenarios.parallel_env("navigation-n4", mask="paper"), use_mask=True, return_state=True)
+    td = env.rollout(300, break_when_any_done=False)
+    assert td.batch_size == torch.Size([300])
+    assert td["robot", "action_mask"].shape == (300, 4, 5)
+    assert td["state"].shape == (300, env.state_space.shape[0])
+    acts, masks = td["robot", "action"], td["robot", "action_mask"]
+    assert masks.gather(-1, acts.unsqueeze(-1)).all()  # random actions drawn from the mask
+    assert set(td["next", "robot", "info"].keys()) >= {"cost", "reward_task", "reward_energy"}
+
+
+def test_view_contract_for_clients():
+    """render_mode, flat JSON-able infos with the same keys at reset and step, a global state with
+    its space, and the mask of the observation it comes with (also on the last step)."""
+    env = scenarios.parallel_env("navigation-n4", mask="paper", render_mode="rgb_array")
+    obs, info = env.reset(seed=3)
+    keys = {a: set(v) for a, v in info.items()}
+    assert env.state().shape == env.state_space.shape and env.state_space.contains(env.state())
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 0
+    for _ in range(200):
+        obs, rew, term, trunc, info = env.step({a: 4 for a in env.agents})  # all drive right
+        json.dumps(info)
+        assert {a: set(v) for a, v in info.items()} == keys
+        np.testing.assert_array_equal(env.action_masks(), np.stack([obs[a]["action_mask"] for a in env.possible_agents]).astype(bool))
+        if not env.agents:
+            break
+    assert not env.agents  # truncated at the horizon
+    # the last observation and its mask are the finished episode's: the batteries are spent
+    b = np.array([obs[a]["observation"][5] for a in env.possible_agents])
+    assert (b < 0.9).all()
+    assert env.render().shape == frame.shape
+    with pytest.raises(scenarios.ConfigError, match="render_mode"):
+        scenarios.parallel_env("navigation-n4", render_mode="video")
