@@ -85,12 +85,8 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_testbed(args) -> int:
-    from common import ConfigError
-
     from .export import testbed_run
 
-    if args.episodes < 1:
-        raise ConfigError(f"episodes: must be >= 1, got {args.episodes}")
     res = testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes, official=args.official)
     for line in res.pop("testbed_output"):  # what the simulator itself printed (its debug output)
         print(line, file=sys.stderr)
@@ -187,134 +183,221 @@ def _cmd_check(args) -> int:
     return 1 if failed else 0
 
 
+class _Help(argparse.HelpFormatter):
+    """Every help line shows its default (where there is one to show)."""
+
+    def _get_help_string(self, action):
+        h = action.help or ""
+        d = action.default
+        if "%(default)" in h or action.required or d is None or d is False or d == [] or d is argparse.SUPPRESS:
+            return h
+        return h + " (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Defaults shown in every help line; a usage error is the one-line error, exit 2."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str):
+        self.exit(2, f"fleetbench: error: {message}\n")
+
+
+def _int(rule: str, lo: int):
+    """An argparse type: an integer >= lo (the message names the rule; argparse names the flag)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer {rule}, got {text!r}") from None
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"must be {rule}, got {value}")
+        return value
+
+    parse.__name__ = f"int {rule}"
+    return parse
+
+
+POSITIVE, NONNEG = _int(">= 1", 1), _int(">= 0", 0)
+
+
+def _out_dir(text: str) -> str:
+    """An output folder: new, or an existing directory (never a file)."""
+    if os.path.exists(text) and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory")
+    return text
+
+
+def _out_file(text: str) -> str:
+    if os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} is a directory, not a file")
+    return text
+
+
+def _device(text: str) -> str:
+    if text == "cpu":
+        return text
+    if text == "cuda" or text.startswith("cuda:"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise argparse.ArgumentTypeError(f"{text} requested but torch sees no CUDA device")
+        return text
+    raise argparse.ArgumentTypeError(f"must be 'cpu', 'cuda' or 'cuda:N', got {text!r}")
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fleetbench")
+    except PackageNotFoundError:  # running from a source tree that is not installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="fleetbench", description="Safe, energy-aware multi-robot RL benchmark")
-    sub = p.add_subparsers(dest="command", required=True)
+    import scenarios
+    from algorithms import algorithm_names
+
+    from .deploy import DEFAULT_RUNS
+    from .reproduce import PROFILES
+
+    algos, scens = algorithm_names(), scenarios.scenario_names()
+    p = _Parser(prog="fleetbench", description="Safe, energy-aware multi-robot RL benchmark (docs/ and README.md).")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def seed(q, default=0, what="random seed"):
+        q.add_argument("--seed", type=NONNEG, default=default, help=what)
+
+    def device(q):
+        q.add_argument("--device", type=_device, default="cpu", help="torch device: cpu, cuda or cuda:N")
 
     d = sub.add_parser("demo", help="scripted go-to-goal episode: metrics + trajectory PNG")
-    d.add_argument("--scenario", default="navigation-n7")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--out", default="demo_out")
+    d.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    seed(d)
+    d.add_argument("--out", type=_out_dir, default="demo_out", help="output folder")
     d.set_defaults(func=_cmd_demo)
 
     b = sub.add_parser("bench", help="performance benchmarks")
-    bsub = b.add_subparsers(dest="what", required=True)
+    bsub = b.add_subparsers(dest="what", required=True, metavar="WHAT")
     be = bsub.add_parser("env", help="simulator env-steps/s, fast path vs one Clarabel solve per env per iteration")
-    be.add_argument("--sizes", type=int, nargs="+", default=[4, 7, 14])
-    be.add_argument("--envs", type=int, nargs="+", default=[1, 16, 64])
-    be.add_argument("--steps", type=int, default=40, help="RL steps timed for the fast path (at E = 16)")
-    be.add_argument("--clarabel-steps", type=int, default=3, help="RL steps timed for the Clarabel variant")
-    be.add_argument("--seed", type=int, default=0)
-    be.add_argument("--out", default=None, help="also write the rows as JSON here")
+    be.add_argument("--sizes", type=POSITIVE, nargs="+", default=[4, 7, 14], help="fleet sizes N")
+    be.add_argument("--envs", type=POSITIVE, nargs="+", default=[1, 16, 64], help="batch sizes E")
+    be.add_argument("--steps", type=POSITIVE, default=40, help="RL steps timed for the fast path (at E = 16)")
+    be.add_argument("--clarabel-steps", type=POSITIVE, default=3, help="RL steps timed for the Clarabel variant")
+    seed(be)
+    be.add_argument("--out", type=_out_file, default=None, help="also write the rows as JSON here")
     be.set_defaults(func=_cmd_bench_env)
     bt = bsub.add_parser("train", help="end-to-end training throughput at the paper's configuration")
-    bt.add_argument("--algo", default="sea-mappo")
-    bt.add_argument("--scenario", default="navigation-n7")
-    bt.add_argument("--updates", type=int, default=3)
-    bt.add_argument("--threads", type=int, default=2)
+    bt.add_argument("--algo", default="sea-mappo", choices=algos, help="registered algorithm")
+    bt.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    bt.add_argument("--updates", type=POSITIVE, default=3, help="timed PPO updates per precision")
+    bt.add_argument("--threads", type=POSITIVE, default=2, help="torch threads")
     bt.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
                     help="network precisions to time, in one run (ratios are against the first)")
     bt.set_defaults(func=_cmd_bench_train)
 
     en = sub.add_parser("energy", help="GTernal telemetry, the energy predictor, the sim-to-real protocol")
-    esub = en.add_subparsers(dest="what", required=True)
+    esub = en.add_subparsers(dest="what", required=True, metavar="WHAT")
     t = esub.add_parser("telemetry", help="generate six-trial telemetry from the physical model (CSV)")
-    t.add_argument("--out", default="telemetry.csv")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--robots", type=int, default=8)
-    t.add_argument("--samples", type=int, default=1000, help="samples per robot and trial (30 Hz)")
+    t.add_argument("--out", type=_out_file, default="telemetry.csv", help="CSV file to write")
+    seed(t)
+    t.add_argument("--robots", type=POSITIVE, default=8, help="robots")
+    t.add_argument("--samples", type=POSITIVE, default=1000, help="samples per robot and trial (30 Hz)")
     tr = esub.add_parser("train", help="train the 7,041-parameter predictor")
     tr.add_argument("--telemetry", default=None, help="CSV to train on (default: generated with --seed)")
-    tr.add_argument("--out", default="gternal_predictor.npz")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--epochs", type=int, default=40)
+    tr.add_argument("--out", type=_out_file, default="gternal_predictor.npz", help="weights file to write")
+    seed(tr)
+    tr.add_argument("--epochs", type=POSITIVE, default=40, help="training epochs")
     ev = esub.add_parser("eval", help="R^2 / MAE teacher-forced and autoregressive, latency")
-    ev.add_argument("--weights", default=None, help="default: the shipped predictor")
+    ev.add_argument("--weights", default=None, help="predictor weights (default: the shipped predictor)")
     ev.add_argument("--telemetry", default=None, help="evaluate on this CSV instead of fresh held-out sets")
     ev.add_argument("--protocol", action="store_true", help="also run leave-one-motion-pattern-out retraining")
-    ev.add_argument("--seed", type=int, default=0)
+    seed(ev)
     s2r = esub.add_parser("sim2real", help="battery from the physical model, mask from the predictor (Table 9 analogue)")
-    s2r.add_argument("--scenario", default="navigation-n7")
-    s2r.add_argument("--episodes", type=int, default=10)
-    s2r.add_argument("--seed", type=int, default=0)
+    s2r.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    s2r.add_argument("--episodes", type=POSITIVE, default=10, help="episodes")
+    seed(s2r)
     cal = esub.add_parser("calibrate", help="random and go-to-goal battery use per capacity (docs/energy.md 4)")
-    cal.add_argument("--scenario", default="navigation-n7")
+    cal.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
     cal.add_argument("--capacity", type=float, nargs="+", default=None,
                      help="capacity_J values to try (default: the scenario's own)")
-    cal.add_argument("--episodes", type=int, default=96)
-    cal.add_argument("--seed", type=int, default=3)
+    cal.add_argument("--episodes", type=POSITIVE, default=96, help="episodes per policy and capacity")
+    seed(cal, 3)
     cal.add_argument("--drain", default="motion", choices=["motion", "total"], help="battery_drain (docs/energy.md 4)")
     cal.add_argument("--masks", action="store_true", help="add the mask table: random-policy depletions per mask mode")
     for q in (t, tr, ev, s2r, cal):
         q.set_defaults(func=_cmd_energy)
 
     tr = sub.add_parser("train", help="train an algorithm on a scenario (re-running resumes)")
-    tr.add_argument("--algo", required=True)
-    tr.add_argument("--scenario", required=True)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--steps", type=int, required=True, help="environment steps (each env step = all N robots)")
-    tr.add_argument("--out", default=None, help="run directory (default runs/ALGO/SCENARIO/seedS)")
+    tr.add_argument("--algo", required=True, choices=algos, help="registered algorithm")
+    tr.add_argument("--scenario", required=True, choices=scens, help="registered scenario")
+    seed(tr)
+    tr.add_argument("--steps", type=POSITIVE, required=True,
+                    help="environment steps (each env step = all N robots); rounded up to whole updates")
+    tr.add_argument("--out", type=_out_dir, default=None, help="run directory (default runs/ALGO/SCENARIO/seedS)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override: algorithm field, env.FIELD (scenario) or train.FIELD (trainer)")
-    tr.add_argument("--device", default="cpu")
-    tr.add_argument("--quiet", action="store_true")
-    tr.add_argument("--stop-after", type=int, default=None, metavar="UPDATES",
+                    help="override: algorithm field, env.FIELD (scenario) or train.FIELD (trainer); see `fleetbench list`")
+    device(tr)
+    tr.add_argument("--quiet", action="store_true", help="no progress display")
+    tr.add_argument("--stop-after", type=POSITIVE, default=None, metavar="UPDATES",
                     help="end this invocation after UPDATES updates (checkpointed); rerun to continue")
     tr.add_argument("--wait", action="store_true",
                     help="if another process owns the run directory, wait for it instead of failing")
     tr.set_defaults(func=_cmd_train)
 
     ev = sub.add_parser("eval", help="greedy evaluation of a run's checkpoint")
-    ev.add_argument("--run", required=True)
-    ev.add_argument("--episodes", type=int, default=64)
-    ev.add_argument("--seed", type=int, default=12345)
-    ev.add_argument("--device", default="cpu")
+    ev.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
+    ev.add_argument("--episodes", type=POSITIVE, default=64, help="evaluation episodes (one env each)")
+    seed(ev, 12345, "seed of the evaluation episodes")
+    device(ev)
     ev.set_defaults(func=_cmd_eval)
 
     rd = sub.add_parser("render", help="an episode of a run's policy: trajectories and batteries (PNG)")
-    rd.add_argument("--run", required=True)
-    rd.add_argument("--out", default=None)
-    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
+    rd.add_argument("--out", type=_out_file, default=None, help="PNG to write (default: in the run directory)")
+    seed(rd, 0, "seed of the episode")
     rd.set_defaults(func=_cmd_render)
 
     ex = sub.add_parser("export", help="a trained policy as a Robotarium testbed submission (main.py + policy.npz)")
     ex.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
-    ex.add_argument("--out", required=True)
-    ex.add_argument("--scenario", default=None, help="refuse the export if the run's fleet size differs")
+    ex.add_argument("--out", required=True, help="new or empty folder, or a previous export (docs/deploy.md)")
+    ex.add_argument("--scenario", default=None, choices=scens, help="refuse the export if the run's fleet size differs")
     ex.set_defaults(func=_cmd_export)
 
     tb = sub.add_parser("testbed", help="run an export's unchanged main.py on a classic Robotarium simulator")
-    tbsub = tb.add_subparsers(dest="what", required=True)
+    tbsub = tb.add_subparsers(dest="what", required=True, metavar="WHAT")
     tbr = tbsub.add_parser("run", help="fleetbench's simulator through the rps shim, or --official")
-    tbr.add_argument("export_dir")
-    tbr.add_argument("--seed", type=int, default=0)
-    tbr.add_argument("--episodes", type=int, default=1)
+    tbr.add_argument("export_dir", help="a folder written by `fleetbench export`")
+    seed(tbr, 0, "FLEETBENCH_SEED: the layouts of the episodes")
+    tbr.add_argument("--episodes", type=POSITIVE, default=1, help="FLEETBENCH_EPISODES")
     tbr.add_argument("--official", action="store_true",
                      help="use the installed official simulator (robotarium-python-simulator) instead of the shim")
     tbr.set_defaults(func=_cmd_testbed)
-    from .deploy import DEFAULT_RUNS
-
     tbc = tbsub.add_parser("compare", help="policies in fleetbench's simulator, on the shim and on the official "
                            "simulator, side by side (the Figure 8 / Table 9 analogues)")
-    tbc.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="runs or pretrained:SCENARIO (default: %(default)s)")
-    tbc.add_argument("--episodes", type=int, default=10, help="episodes per run and simulator (default: %(default)s)")
-    tbc.add_argument("--seed", type=int, default=0)
-    tbc.add_argument("--out", default="results/deploy.json", help="the data file (default: %(default)s)")
-    tbc.add_argument("--figures", default="paper_figures", help="write fig8/table9 here too ('' for none; default: %(default)s)")
+    tbc.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="runs or pretrained:SCENARIO")
+    tbc.add_argument("--episodes", type=POSITIVE, default=10, help="episodes per run and simulator")
+    seed(tbc, 0, "seed of the layouts")
+    tbc.add_argument("--out", type=_out_file, default="results/deploy.json", help="the data file")
+    tbc.add_argument("--figures", default="paper_figures", help="write fig8/table9 here too ('' for none)")
     tbc.add_argument("--no-official", action="store_true", help="skip the official simulator even where it is installed")
     tbc.set_defaults(func=_cmd_testbed_compare)
 
     rp = sub.add_parser("reproduce", help="run a profile's matrix and regenerate every table, figure and REPORT.md")
-    rp.add_argument("--profile", default="quick", help="smoke | quick | paper")
-    rp.add_argument("--runs", default=None, help="run directories (default runs/PROFILE)")
-    rp.add_argument("--out", default="paper_figures")
-    rp.add_argument("--backend", default="process", choices=["process", "ray"])
-    rp.add_argument("--workers", type=int, default=None)
+    rp.add_argument("--profile", default="quick", choices=list(PROFILES), help="budget profile (docs/reproduction.md)")
+    rp.add_argument("--runs", type=_out_dir, default=None, help="run directories (default runs/PROFILE)")
+    rp.add_argument("--out", type=_out_dir, default="paper_figures", help="tables, figures and REPORT.md")
+    rp.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
+    rp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
     rp.set_defaults(func=_cmd_reproduce)
 
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
-    fg.add_argument("--runs", required=True)
-    fg.add_argument("--out", default="paper_figures")
+    fg.add_argument("--runs", required=True, help="folder of run directories")
+    fg.add_argument("--out", type=_out_dir, default="paper_figures", help="tables, figures and REPORT.md")
     fg.add_argument("--strict", action="store_true", help="refuse (exit 2) if any run directory cannot be read, "
                     "instead of warning and listing it in REPORT.md")
     fg.add_argument("--deploy", default="results/deploy.json",
@@ -322,12 +405,12 @@ def build_parser() -> argparse.ArgumentParser:
     fg.set_defaults(func=_cmd_figures)
 
     ck = sub.add_parser("check", help="the conformance kit: does a registered plugin keep the contracts?")
-    cksub = ck.add_subparsers(dest="what", required=True)
+    cksub = ck.add_subparsers(dest="what", required=True, metavar="WHAT")
     cka = cksub.add_parser("algorithm", help="the algorithm interface (algorithms/base.py) on a scenario")
-    cka.add_argument("name", help="registered algorithm (fleetbench list)")
-    cka.add_argument("--scenario", default="navigation-n4", help="scenario to check it on (default: %(default)s)")
+    cka.add_argument("name", choices=algos, help="registered algorithm")
+    cka.add_argument("--scenario", default="navigation-n4", choices=scens, help="scenario to check it on")
     cks = cksub.add_parser("scenario", help="the scenario contract (scenarios/base.py)")
-    cks.add_argument("name", help="registered scenario (fleetbench list)")
+    cks.add_argument("name", choices=scens, help="registered scenario")
     for q in (cka, cks):
         q.set_defaults(func=_cmd_check)
 

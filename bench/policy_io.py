@@ -57,7 +57,7 @@ def load_policy(run_dir: str | Path, device: str = "cpu"):
 
 def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
     """A run's actor, config and counters only (what eval, render and export need): a shippable policy."""
-    from .trainer import CHECKPOINT_FORMAT
+    from .trainer import CHECKPOINT_FORMAT, checkpoint_bytes
 
     spec, algo, ck = load_policy(run_dir)
     dest = Path(dest)
@@ -65,7 +65,13 @@ def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
     payload = {"format": CHECKPOINT_FORMAT, "scenario": ck["scenario"], "num_agents": ck["num_agents"],
                "algo_name": ck["algo_name"], "actor": algo.actor.state_dict(), "counters": ck["counters"],
                "last_eval": ck.get("last_eval")}
-    atomic_write(dest / "policy.pt", lambda tmp: torch.save(payload, tmp))
+    data = checkpoint_bytes(payload)
+
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(data)
+
+    atomic_write(dest / "policy.pt", w)
     meta = json.loads((Path(run_dir) / "config.json").read_text())
     meta["source_run"] = str(run_dir)
     atomic_write_text(dest / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
@@ -139,9 +145,36 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     return str(path)
 
 
-if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST
+def upgrade_checkpoints(run_dir: str | Path) -> list[str]:
+    """Rewrite a run's checkpoints from before weights-only loading (pickled numpy) in the current
+    format. This unpickles them with ``weights_only=False``, which can run code: only for run
+    directories you made or trust."""
+    from .trainer import _checkpoints, checkpoint_bytes
+
+    done = []
+    for path in _checkpoints(Path(run_dir) / "checkpoints"):
+        raw = path.read_bytes()
+        blob = raw.partition(b"\n")[2] if raw.startswith(b"fleetbench-checkpoint") else raw
+        import io
+
+        payload = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=False)
+        data = checkpoint_bytes(payload)
+
+        def w(tmp: str, data=data) -> None:
+            with open(tmp, "wb") as f:
+                f.write(data)
+
+        atomic_write(path, w)
+        done.append(str(path))
+    return done
+
+
+if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR
     import sys
 
-    if len(sys.argv) != 4 or sys.argv[1] != "slim":
-        sys.exit("usage: python -m bench.policy_io slim RUN_DIR DEST")
-    print(save_slim(sys.argv[2], sys.argv[3]))
+    if len(sys.argv) == 4 and sys.argv[1] == "slim":
+        print(save_slim(sys.argv[2], sys.argv[3]))
+    elif len(sys.argv) == 3 and sys.argv[1] == "upgrade":
+        print("\n".join(upgrade_checkpoints(sys.argv[2])))
+    else:
+        sys.exit("usage: python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR (trusted runs only)")

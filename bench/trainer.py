@@ -22,6 +22,7 @@ import hashlib
 import io
 import json
 import os
+import pickle
 import platform
 import sys
 import time
@@ -197,18 +198,53 @@ CHECKPOINT_MAGIC = b"fleetbench-checkpoint sha256 "
 KEEP_CHECKPOINTS = 2
 
 
+_NDARRAY = "__ndarray__"
+
+
+def _to_plain(obj):
+    """numpy arrays -> tagged tensors, numpy scalars -> Python numbers: what ``torch.load(...,
+    weights_only=True)`` accepts, so loading a checkpoint never runs pickled code."""
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            raise TypeError("a checkpoint cannot hold object arrays")
+        return {_NDARRAY: torch.from_numpy(np.ascontiguousarray(obj).copy())}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_plain(v) for v in obj)
+    return obj
+
+
+def _from_plain(obj):
+    if isinstance(obj, dict):
+        if len(obj) == 1 and _NDARRAY in obj:
+            return obj[_NDARRAY].numpy()
+        return {k: _from_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_from_plain(v) for v in obj)
+    return obj
+
+
+def checkpoint_bytes(payload: dict) -> bytes:
+    """A checkpoint file's bytes: the magic line with the SHA-256 of the torch payload, then the
+    payload (tensors and plain types only)."""
+    buf = io.BytesIO()
+    torch.save(_to_plain(payload), buf)
+    blob = buf.getvalue()
+    return CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob
+
+
 def _write_checkpoint(ckpt_dir: Path, update: int, payload: dict) -> Path:
     """Atomic (temporary file, fsync, rename) and checksummed; the newest two are kept, so one bad
     checkpoint never loses the run."""
     path = ckpt_dir / f"ckpt_{update:07d}.pt"
-    buf = io.BytesIO()
-    torch.save(payload, buf)
-    blob = buf.getvalue()
+    data = checkpoint_bytes(payload)
 
     def w(tmp: str) -> None:
         with open(tmp, "wb") as f:
-            f.write(CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n")
-            f.write(blob)
+            f.write(data)
         if os.environ.get("FLEETBENCH_CRASH_DURING_CHECKPOINT") == str(update):  # test hook: die mid-write
             with open(tmp, "r+b") as f:
                 f.truncate(os.path.getsize(tmp) // 2)
@@ -231,14 +267,21 @@ def _latest_checkpoint(ckpt_dir: Path) -> Path | None:
 
 
 def _read_checkpoint(path: Path) -> dict:
-    """The payload of a checkpoint file, its checksum verified (files from before checksums load as they are)."""
+    """The payload of a checkpoint file, its checksum verified, loaded with ``weights_only=True``
+    (tensors and plain types: a checkpoint from someone else's run directory cannot run code).
+    A file from before checksums loads only if it holds nothing but tensors and plain types."""
     raw = path.read_bytes()
     if raw.startswith(CHECKPOINT_MAGIC):
         head, _, blob = raw.partition(b"\n")
         if hashlib.sha256(blob).hexdigest().encode() != head[len(CHECKPOINT_MAGIC):]:
             raise ValueError("its contents do not match its checksum")
         raw = blob
-    return torch.load(io.BytesIO(raw), map_location="cpu", weights_only=False)
+    try:
+        return _from_plain(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True))
+    except pickle.UnpicklingError:
+        raise ValueError("it holds pickled objects other than tensors and plain types, which weights-only "
+                         "loading refuses (a file from an older fleetbench: `python -m bench.policy_io upgrade RUN` "
+                         "converts a run you trust)") from None
 
 
 def _load_checkpoint(path: Path, spec: RunSpec, num_agents: int) -> dict:
@@ -408,6 +451,8 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
     same command again continues exactly. The run directory is locked for the call (``wait``:
     block until another owner is done instead of failing).
     """
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 1:
+        raise ConfigError(f"steps: must be an integer >= 1, got {steps!r}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     torch.set_num_threads(spec.trainer_cfg.torch_threads)
@@ -430,6 +475,9 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
     n, headline = env.num_agents, env.spec.headline_metrics
     steps_per_update = cfg.num_envs * algo.rollout_length
     num_updates = max(1, -(-steps // steps_per_update))
+    if num_updates * steps_per_update != steps:
+        echo(f"steps: {steps:,} rounded up to {num_updates * steps_per_update:,} "
+             f"({num_updates} update(s) of num_envs x rollout = {steps_per_update:,} env steps)")
     eval_every = max(1, int(round(num_updates * tc.eval_every)))
     eval_env = scenarios.make(spec.scenario, num_envs=tc.eval_envs, seed=spec.seed + tc.eval_seed, **spec.env_overrides)
     eval_seeds = list(eval_env.env_seeds)

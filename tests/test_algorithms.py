@@ -258,8 +258,8 @@ def test_bad_input_is_one_line_exit_2_and_nothing_overwritten(tmp_path):
     assert _cli_train(run, 20).returncode == 0
     before = (run / "metrics.jsonl").read_bytes()
     cases = [
-        (["train", "--algo", "ppo-magic", "--scenario", "navigation-n4", "--steps", "10"], "algo: unknown name"),
-        (["train", "--algo", "mappo", "--scenario", "navigation-n99", "--steps", "10"], "scenario: unknown name"),
+        (["train", "--algo", "ppo-magic", "--scenario", "navigation-n4", "--steps", "10"], "argument --algo: invalid choice"),
+        (["train", "--algo", "mappo", "--scenario", "navigation-n99", "--steps", "10"], "argument --scenario: invalid choice"),
         (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "lr=-1"], "lr: must be > 0"),
         (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "colour=red"], "unknown config key"),
         (["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "env.b_mask=0.1"], "b_mask"),
@@ -407,3 +407,37 @@ def test_a_corrupt_latest_checkpoint_falls_back_to_the_previous_one(tmp_path):
     summary = train(spec, 60, run, progress=False, echo=said.append)
     assert any("checksum" in s and "falling back to ckpt_0000001.pt" in s for s in said), said
     assert summary["update"] == 3 and _rows(run) == _rows(ref)
+
+
+class _Evil:
+    def __reduce__(self):
+        import os
+
+        return (os.system, ("touch /tmp/fleetbench_pwned",))
+
+
+def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
+    """A run directory made by someone else cannot run code through its checkpoint: loading is
+    weights_only (numpy state is stored as tensors), and a pickled object is refused in one line."""
+    import hashlib
+    import io
+
+    import torch
+
+    from bench.trainer import CHECKPOINT_MAGIC
+
+    run = tmp_path / "run"
+    assert _cli_train(run, 20).returncode == 0
+    assert _cli_train(run, 40).returncode == 0  # resumes from a weights-only load
+    buf = io.BytesIO()
+    torch.save({"format": 1, "evil": _Evil()}, buf)
+    blob = buf.getvalue()
+    newest = run / "checkpoints" / "ckpt_9999999.pt"
+    newest.write_bytes(CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob)
+    marker = Path("/tmp/fleetbench_pwned")
+    marker.unlink(missing_ok=True)
+    p = _cli(["eval", "--run", str(run), "--episodes", "2"])  # eval reads the newest: refused
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "pickled objects" in p.stderr
+    p = _cli_train(run, 60)  # resume falls back to the newest valid checkpoint, with a warning
+    assert p.returncode == 0 and "ckpt_9999999" in p.stderr, p.stderr
+    assert not marker.exists()

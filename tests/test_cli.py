@@ -18,7 +18,10 @@ def test_demo_writes_metrics_and_png(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("argv,needle", [
-    (["demo", "--scenario", "navigation-n99"], "scenario: unknown name"),
+    (["demo", "--scenario", "navigation-n99"], "argument --scenario: invalid choice"),
+    (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "-5"], "argument --steps: must be >= 1"),
+    (["eval", "--run", "pretrained:navigation-n4", "--episodes", "0"], "argument --episodes: must be >= 1"),
+    (["reproduce", "--workers", "-1"], "argument --workers: must be >= 1"),
 ])
 def test_bad_input_exit_code_2_one_line(argv, needle):
     proc = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
@@ -42,3 +45,91 @@ def test_energy_calibrate_orders_capacities(capsys):
         assert rows[0]["random_depletion_rate"] > 0.5 > rows[1]["random_depletion_rate"]
         assert rows[0]["go_to_goal_mean_battery"] < rows[1]["go_to_goal_mean_battery"]
         assert all(r["go_to_goal_depletion_events"] == 0 for r in rows)
+
+
+def _subparsers(parser, path=()):
+    """(command path, parser) for every leaf subcommand."""
+    import argparse
+
+    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not subs:
+        yield path, parser
+        return
+    for name, sp in subs[0].choices.items():
+        yield from _subparsers(sp, path + (name,))
+
+
+REQUIRED = {"--algo": "mappo", "--scenario": "navigation-n4", "--steps": "10", "--run": "pretrained:navigation-n4",
+            "--runs": ".", "export_dir": "x", "name": "mappo"}
+
+
+def test_every_flag_has_help_and_version_works(capsys):
+    from bench.cli import build_parser
+
+    for path, sp in _subparsers(build_parser()):
+        for a in sp._actions:
+            if a.option_strings and a.dest != "help":
+                assert a.help and a.help.strip(), (path, a.option_strings)
+        if path == ("train",):
+            text = sp.format_help()
+            assert "(default: 0)" in text and "sea-mappo" in text and "navigation-n14" in text
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.startswith("fleetbench ")
+
+
+def test_every_subcommand_rejects_bad_values_in_one_line(tmp_path, capsys):
+    """Walk every subcommand: each integer flag gets 0, -1 and a word, each choice flag an unknown
+    name, each output folder an existing file, --device a device that is not there. Every case is
+    the one-line error naming the flag, exit 2, and nothing is written."""
+    import torch
+
+    from bench.cli import NONNEG, POSITIVE, _device, _out_dir, build_parser
+
+    afile = tmp_path / "a_file"
+    afile.write_text("mine")
+    bad_for = {POSITIVE: ["0", "-1", "two"], NONNEG: ["-1", "1.5"], _out_dir: [str(afile)]}
+    cases = 0
+    for path, sp in _subparsers(build_parser()):
+        base = list(path)
+        for a in sp._actions:
+            if a.dest != "help" and not a.option_strings:
+                base.append("navigation-n4" if path == ("check", "scenario") else REQUIRED[a.dest])
+            elif a.required:
+                base += [a.option_strings[0], REQUIRED.get(a.option_strings[0], str(tmp_path / "new"))]
+        for a in sp._actions:
+            if not a.option_strings or a.dest == "help":
+                continue
+            values = list(bad_for.get(a.type, []))
+            if a.choices is not None:
+                values.append("no-such-choice")
+            if a.type is _device:
+                values.append("tpu")
+                if not torch.cuda.is_available():
+                    values.append("cuda")
+            for v in values:
+                argv = [x for x in base]
+                if a.option_strings[0] in argv:  # a required flag: replace its valid value
+                    i = argv.index(a.option_strings[0])
+                    argv[i + 1] = v
+                else:
+                    argv += [a.option_strings[0], v]
+                with pytest.raises(SystemExit) as e:
+                    main(argv)
+                err = capsys.readouterr().err.strip().splitlines()
+                assert e.value.code == 2 and len(err) == 1, (argv, err)
+                assert err[0].startswith("fleetbench: error: argument " + a.option_strings[0]), (argv, err)
+                cases += 1
+    assert cases > 60
+    assert afile.read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
+def test_steps_below_one_update_say_they_were_rounded_up(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+                           "--steps", "5", "--out", str(tmp_path / "r"), "--quiet", "--set", "num_envs=2",
+                           "--set", "rollout_steps=10", "--set", "chunk_length=5", "--set", "hidden=16",
+                           "--set", "ppo_epochs=1", "--set", "num_minibatches=2", "--set", "train.eval_envs=2"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "steps: 5 rounded up to 20 (1 update(s)" in proc.stderr
+    assert json.loads(proc.stdout)["env_steps"] == 20
