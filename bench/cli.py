@@ -66,14 +66,19 @@ def _cmd_train(args) -> int:
 def _cmd_eval(args) -> int:
     from .policy_io import eval_run
 
-    print(json.dumps(eval_run(args.run, episodes=args.episodes, seed=args.seed, device=args.device), indent=2, default=float))
+    res = eval_run(args.run, episodes=args.episodes, seed=args.seed, device=args.device, out=args.out)
+    print(f"fleetbench: wrote {res['written']} (per-episode metrics and their spread)", file=sys.stderr)
+    print(json.dumps(res, indent=2, default=float))
     return 0
 
 
 def _cmd_render(args) -> int:
+    from pathlib import Path
+
     from .policy_io import render_run
 
-    print(render_run(args.run, out=args.out, seed=args.seed))
+    png = render_run(args.run, out=args.out, seed=args.seed)
+    print(json.dumps({"png": png, "gif": str(Path(png).with_suffix(".gif"))}))
     return 0
 
 
@@ -354,9 +359,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=POSITIVE, default=64, help="evaluation episodes (one env each)")
     seed(ev, 12345, "seed of the evaluation episodes")
     device(ev)
+    ev.add_argument("--out", type=_out_file, default=None,
+                    help="JSON with per-episode metrics and spread (default: RUN/eval.json, or eval_SCENARIO.json here for a shipped policy)")
     ev.set_defaults(func=_cmd_eval)
 
-    rd = sub.add_parser("render", help="an episode of a run's policy: trajectories and batteries (PNG)")
+    rd = sub.add_parser("render", help="an episode of a run's policy: trajectories and batteries (PNG) and an animation (GIF)")
     rd.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
     rd.add_argument("--out", type=_out_file, default=None, help="PNG to write (default: in the run directory)")
     seed(rd, 0, "seed of the episode")

@@ -45,7 +45,7 @@ def deploy_compare(runs=DEFAULT_RUNS, episodes: int = 10, seed: int = 0, officia
     with tempfile.TemporaryDirectory() as tmp:
         for run in runs:
             t0 = time.perf_counter()
-            ev = eval_run(run, episodes=episodes, seed=seed)
+            ev = eval_run(run, episodes=episodes, seed=seed, write=False)
             exp = Path(tmp) / str(run).replace(":", "_").replace("/", "_")
             info = export_policy(run, exp)
             shim = testbed_run(exp, seed=seed, episodes=episodes)

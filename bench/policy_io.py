@@ -78,16 +78,31 @@ def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
     return dest
 
 
-def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu") -> dict:
+def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu",
+             out: str | Path | None = None, write: bool = True) -> dict:
+    """Greedy evaluation; with ``write`` the result, its per-episode metrics and their spread (std,
+    95% interval of the mean) go to ``out`` (default: RUN/eval.json, or eval_<scenario>.json in the
+    current folder for a shipped policy). The path written is in the result's ``written``."""
     spec, algo, ck = load_policy(run_dir, device)
     env = scenarios.make(spec.scenario, num_envs=episodes, seed=seed, **spec.env_overrides)
-    res = evaluate_policy(algo, env, list(env.env_seeds))
-    out = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario, "checkpoint_update": ck["counters"]["update"],
-           "env_steps": ck["counters"]["env_steps"], "episodes": episodes, "seed": seed, **res}
-    d = resolve_run(run_dir)
-    if not str(run_dir).startswith("pretrained:"):
-        atomic_write_text(d / "eval.json", json.dumps(out, indent=2, default=float) + "\n")
-    return out
+    res = evaluate_policy(algo, env, list(env.env_seeds), per_episode=True)
+    per = res.pop("per_episode")
+    spread = {}
+    for k, v in per.items():
+        a = np.asarray(v, dtype=float)
+        sd = float(a.std(ddof=1)) if len(a) > 1 else 0.0
+        half = 1.96 * sd / np.sqrt(len(a))
+        spread[k] = {"std": sd, "ci95": [float(a.mean() - half), float(a.mean() + half)]}
+    result = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario,
+              "checkpoint_update": ck["counters"]["update"], "env_steps": ck["counters"]["env_steps"],
+              "episodes": episodes, "seed": seed, **res}
+    if write:
+        if out is None:
+            out = (Path(f"eval_{spec.scenario}.json") if str(run_dir).startswith("pretrained:")
+                   else resolve_run(run_dir) / "eval.json")
+        atomic_write_text(out, json.dumps({**result, "spread": spread, "per_episode": per}, indent=2, default=float) + "\n")
+        result["written"] = str(out)
+    return result
 
 
 def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> str:
@@ -103,17 +118,26 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     n = env.num_agents
     policy = algo.policy(1)
     r = env.reset()
+    from scenarios.render import rgb_frame
+
     goals = env.goals[0].copy()
+    cfg, arena = env.config, env.fleet.c.arena
     traj, bats = [env.poses[0, :, :2].copy()], [env.battery[0].copy()]
+    frames = [rgb_frame(env.poses[0], goals, env.battery[0], env.lost[0], arena, cfg.b_crit, cfg.b_mask)]
+    lost = env.lost[0].copy()
     while True:
         r = env.step(policy(r))
         if r.info["done"][0]:
             traj.append(r.info["final_poses"][0, :, :2])
             bats.append(r.info["final_battery"][0])
             ep = {k: float(v[0]) for k, v in r.info["episode"].items() if k != "done"}
+            b = r.info["final_battery"][0]
+            frames.append(rgb_frame(r.info["final_poses"][0], goals, b, lost | (b < cfg.b_crit), arena, cfg.b_crit, cfg.b_mask))
             break
         traj.append(env.poses[0, :, :2].copy())
         bats.append(env.battery[0].copy())
+        lost = env.lost[0].copy()
+        frames.append(rgb_frame(env.poses[0], goals, env.battery[0], lost, arena, cfg.b_crit, cfg.b_mask))
     traj, bats = np.array(traj), np.array(bats)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
     ax.add_patch(Rectangle((-1.6, -1.0), 3.2, 2.0, fill=False, lw=2))
@@ -122,9 +146,13 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
         ax.plot(traj[:, i, 0], traj[:, i, 1], "-", color=colors[i])
         ax.plot(*traj[0, i], "o", color=colors[i], mfc="white", mew=2)
         ax.plot(*traj[-1, i], "o", color=colors[i])
-        ax.add_patch(Circle(goals[i], 0.1, fill=False, ls="--", color=colors[i]))
+        ax.add_patch(Circle(goals[i], env.config.goal_radius, fill=False, ls="--", color=colors[i]))
+        ax.annotate(str(i), traj[0, i], textcoords="offset points", xytext=(4, 4), fontsize=8, color=colors[i])
+        ax.annotate(f"g{i}", goals[i], textcoords="offset points", xytext=(4, -10), fontsize=7, color=colors[i])
         bx.plot(bats[:, i], color=colors[i], label=f"robot {i}")
     ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
     ax.set_xlim(-1.7, 1.7)
     ax.set_ylim(-1.1, 1.1)
     ax.set_title(f"{spec.algo} on {spec.scenario} after {ck['counters']['env_steps']:,} steps (seed {seed})\n"
@@ -132,6 +160,7 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
                  f"{int(ep['collisions'])} collisions", fontsize=10)
     cfg = env.config
     bx.axhline(cfg.b_crit, color="red", ls="--", lw=1, label="b_crit")
+    bx.axhline(cfg.b_mask, color="orange", ls=":", lw=1, label="b_mask")
     bx.set_xlabel("RL step")
     bx.set_ylabel("battery")
     bx.set_ylim(0, 1.02)
@@ -142,7 +171,21 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
                                   if str(run_dir).startswith("pretrained:") else Path(run_dir) / f"render_seed{seed}.png")
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
+    gif = path.with_suffix(".gif")
+    _write_gif(gif, frames, fps=10)
     return str(path)
+
+
+def _write_gif(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
+    """An animated GIF of [H, W, 3] uint8 frames (Pillow, which matplotlib already needs)."""
+    from PIL import Image
+
+    imgs = [Image.fromarray(f) for f in frames]
+
+    def w(tmp: str) -> None:
+        imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
+
+    atomic_write(path, w)
 
 
 def upgrade_checkpoints(run_dir: str | Path) -> list[str]:

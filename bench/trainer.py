@@ -131,9 +131,10 @@ def _versions() -> dict:
 
 # --- evaluation -----------------------------------------------------------------------------------
 
-def evaluate_policy(algo, env, seeds: list[int]) -> dict:
+def evaluate_policy(algo, env, seeds: list[int], per_episode: bool = False) -> dict:
     """Greedy rollouts with ``algo.policy``: every test environment runs one episode from fixed seeds.
-    Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time."""
+    Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time
+    (and with ``per_episode`` each episode's metrics and return, as lists)."""
     e = env.num_envs
     policy = algo.policy(e)
     result = env.reset(seed=seeds)
@@ -166,6 +167,8 @@ def evaluate_policy(algo, env, seeds: list[int]) -> dict:
     out["fleet_inference_ms_per_step"] = fleet_ms
     out["return"] = float(ret.mean())
     out["inference_ms_per_step"] = 1e3 * t_act / max(n_act, 1)  # whole batch of test envs, one RL step
+    if per_episode:
+        out["per_episode"] = {**{k: v.tolist() for k, v in metrics.items()}, "return": ret.tolist()}
     return out
 
 

@@ -133,3 +133,17 @@ def test_steps_below_one_update_say_they_were_rounded_up(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "steps: 5 rounded up to 20 (1 update(s)" in proc.stderr
     assert json.loads(proc.stdout)["env_steps"] == 20
+
+
+def test_eval_writes_per_episode_metrics_and_render_writes_png_and_gif(tmp_path, capsys):
+    out = tmp_path / "ev.json"
+    assert main(["eval", "--run", "pretrained:navigation-n4", "--episodes", "4", "--out", str(out)]) == 0
+    assert str(out) in capsys.readouterr().err
+    ev = json.loads(out.read_text())
+    assert len(ev["per_episode"]["goal_completion"]) == 4 and len(ev["per_episode"]["return"]) == 4
+    lo, hi = ev["spread"]["goal_completion"]["ci95"]
+    assert lo <= ev["goal_completion"] <= hi
+    assert main(["render", "--run", "pretrained:navigation-n4", "--out", str(tmp_path / "r.png")]) == 0
+    paths = json.loads(capsys.readouterr().out)
+    assert open(paths["png"], "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    assert open(paths["gif"], "rb").read(6) in (b"GIF89a", b"GIF87a")

@@ -171,7 +171,7 @@ def test_script_draws_the_same_layouts_as_the_simulator(template):
 def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
     from bench.policy_io import eval_run
 
-    res = eval_run("pretrained:navigation-n4", episodes=8, seed=1)
+    res = eval_run("pretrained:navigation-n4", episodes=8, seed=1, write=False)
     assert res["algo"] == "sea-mappo" and res["goal_completion"] >= 0.7 and res["collisions"] == 0
     export_policy("pretrained:navigation-n4", tmp_path / "exp", scenario="navigation-n4")
     out = run_testbed(tmp_path / "exp", seed=2, episodes=1)
