@@ -10,7 +10,7 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -118,16 +118,24 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
          f"({sum(s == 'partial' for _, s in todo)} resuming) on backend {backend!r}")
     if not todo:
         return records
+    from common.progress import Progress
+
     t0 = time.perf_counter()
+    bar = Progress("matrix", len(todo), unit="run")
     if backend == "process":
         workers = workers or max(1, min(len(todo), os.cpu_count() or 1))
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
                                  initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             futs = {pool.submit(_run_one, job, root): job for job, _ in todo}
-            for k, fut in enumerate(as_completed(futs), 1):
-                rec = fut.result()
-                records.append({**rec, "status": "ran"})
-                _progress(echo, k, len(todo), rec, t0)
+            pending, k = set(futs), 0
+            while pending:
+                finished, pending = wait(pending, timeout=5, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    k += 1
+                    rec = fut.result()
+                    records.append({**rec, "status": "ran"})
+                    _progress(echo, k, len(todo), rec, t0)
+                bar.update(k + _fraction_running([futs[f] for f in pending], root), **_current([futs[f] for f in pending], root))
     elif backend == "ray":
         import ray
 
@@ -145,9 +153,42 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
             k += 1
             records.append({**rec, "status": "ran"})
             _progress(echo, k, len(todo), rec, t0)
+            bar.update(k)
     else:
         raise ConfigError(f"backend: must be 'process' or 'ray', got {backend!r}")
+    bar.close()
     return records
+
+
+def _latest_steps(job: Job, root: str) -> int:
+    """The env steps a run's log has reached (0 if none yet): read from the end of metrics.jsonl."""
+    path = job.run_dir(root) / "metrics.jsonl"
+    try:
+        with open(path, "rb") as f:
+            f.seek(max(0, os.path.getsize(path) - 4096))
+            tail = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return 0
+    for line in reversed(tail):
+        try:
+            return int(json.loads(line).get("env_steps", 0))
+        except (json.JSONDecodeError, ValueError, TypeError):
+            continue
+    return 0
+
+
+def _fraction_running(jobs: list[Job], root: str) -> float:
+    return sum(min(1.0, _latest_steps(j, root) / j.steps) for j in jobs)
+
+
+def _current(jobs: list[Job], root: str) -> dict:
+    """The progress display's part about runs in flight: the most advanced one's steps."""
+    live = [(j, _latest_steps(j, root)) for j in jobs]
+    live = [(j, s) for j, s in live if s > 0]
+    if not live:
+        return {}
+    j, s = max(live, key=lambda js: js[1] / js[0].steps)
+    return {"running": sum(1 for _ in live), "current": f"{j.algo}/{j.scenario}/seed{j.seed} {s:,}/{j.steps:,}"}
 
 
 def _progress(echo, k: int, total: int, rec: dict, t0: float) -> None:

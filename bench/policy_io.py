@@ -85,7 +85,11 @@ def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device:
     current folder for a shipped policy). The path written is in the result's ``written``."""
     spec, algo, ck = load_policy(run_dir, device)
     env = scenarios.make(spec.scenario, num_envs=episodes, seed=seed, **spec.env_overrides)
-    res = evaluate_policy(algo, env, list(env.env_seeds), per_episode=True)
+    from common.progress import Progress
+
+    bar = Progress(f"eval {spec.scenario}", env.config.horizon, unit="RL step", every_s=10)
+    res = evaluate_policy(algo, env, list(env.env_seeds), per_episode=True, progress=bar)
+    bar.close()
     per = res.pop("per_episode")
     spread = {}
     for k, v in per.items():
@@ -125,8 +129,12 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     traj, bats = [env.poses[0, :, :2].copy()], [env.battery[0].copy()]
     frames = [rgb_frame(env.poses[0], goals, env.battery[0], env.lost[0], arena, cfg.b_crit, cfg.b_mask)]
     lost = env.lost[0].copy()
+    from common.progress import Progress
+
+    bar = Progress(f"render {spec.scenario}", env.config.horizon, unit="RL step", every_s=10)
     while True:
         r = env.step(policy(r))
+        bar.update(len(traj))
         if r.info["done"][0]:
             traj.append(r.info["final_poses"][0, :, :2])
             bats.append(r.info["final_battery"][0])
@@ -138,6 +146,7 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
         bats.append(env.battery[0].copy())
         lost = env.lost[0].copy()
         frames.append(rgb_frame(env.poses[0], goals, env.battery[0], lost, arena, cfg.b_crit, cfg.b_mask))
+    bar.close()
     traj, bats = np.array(traj), np.array(bats)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
     ax.add_patch(Rectangle((-1.6, -1.0), 3.2, 2.0, fill=False, lw=2))

@@ -66,6 +66,9 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
     done = len(study.get_trials(deepcopy=False, states=(TS.COMPLETE,)))
     if done < n_trials:
         echo(f"study: {done} of {n_trials} trials done, running {n_trials - done}")
+    from common.progress import Progress
+
+    bar = Progress("A.2 study", n_trials, initial=done, unit="trial", enabled=done < n_trials)
     while done < n_trials:
         # The sampler is re-seeded from the slot (completed trials so far), so what it proposes
         # depends only on the completed history: a resumed study proposes what an uninterrupted
@@ -81,8 +84,10 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
             raise
         study.tell(trial, value)
         done += 1
+        bar.update(done, best=float(study.best_value))
         echo(f"study: trial {done}/{n_trials}: {value:.4f} with "
              + ", ".join(f"{k}={v:.3g}" for k, v in trial.params.items()))
+    bar.close()
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
     if out_dir is not None:

@@ -36,6 +36,7 @@ import torch
 import scenarios
 from algorithms import algorithm_config, algorithm_entry
 from common import ConfigError, apply_overrides
+from common.progress import Progress
 
 from common import atomic_write, atomic_write_text
 
@@ -131,7 +132,7 @@ def _versions() -> dict:
 
 # --- evaluation -----------------------------------------------------------------------------------
 
-def evaluate_policy(algo, env, seeds: list[int], per_episode: bool = False) -> dict:
+def evaluate_policy(algo, env, seeds: list[int], per_episode: bool = False, progress=None) -> dict:
     """Greedy rollouts with ``algo.policy``: every test environment runs one episode from fixed seeds.
     Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time
     (and with ``per_episode`` each episode's metrics and return, as lists)."""
@@ -148,6 +149,8 @@ def evaluate_policy(algo, env, seeds: list[int], per_episode: bool = False) -> d
         t_act += time.perf_counter() - t0
         n_act += 1
         result = env.step(actions)
+        if progress is not None:
+            progress.update(n_act)
         ret += np.where(finished, 0.0, algo.reward(result.reward_terms).mean(axis=1))
         ep = result.info.get("episode")
         if ep is not None:
@@ -179,22 +182,6 @@ def _first_env(result):
 
 
 # --- the run ----------------------------------------------------------------------------------------
-
-class _Progress:
-    def __init__(self, enabled: bool, label: str):
-        self.enabled = enabled and sys.stderr.isatty()
-        self.label = label
-        self.plain = enabled and not self.enabled
-
-    def show(self, step: int, total: int, sps: float, last_eval: dict | None, headline: tuple[str, ...],
-             final: bool = False) -> None:
-        ev = ("  eval: " + "  ".join(f"{k} {last_eval[k]:.3g}" for k in headline[:2])) if last_eval else ""
-        line = f"[{self.label}] step {step:,}/{total:,}  {sps:,.0f} steps/s{ev}"
-        if self.enabled:
-            print("\r" + line.ljust(100), end="\n" if final else "", file=sys.stderr, flush=True)
-        elif self.plain and final:
-            print(line, file=sys.stderr)
-
 
 #: A checkpoint file is this line, the SHA-256 of the torch payload that follows, a newline, the payload.
 CHECKPOINT_MAGIC = b"fleetbench-checkpoint sha256 "
@@ -506,7 +493,8 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         (run / "DONE").unlink(missing_ok=True)
     counters = st["counters"]
     tb = _tensorboard(run, echo) if tc.tensorboard else None
-    bar = _Progress(progress, f"{spec.algo} {spec.scenario} seed {spec.seed}")
+    bar = Progress(f"{spec.algo} {spec.scenario} seed {spec.seed}", num_updates * steps_per_update,
+                   initial=counters["env_steps"], unit="step", enabled=progress)
     log = open(metrics_path, "a")
     t_start = time.perf_counter() - counters["wall"]
     stop_at = counters["update"] + stop_after if stop_after else None
@@ -539,7 +527,7 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
             above = st["last_eval"][headline[0]] > tc.early_stop_threshold
             counters["above"] = counters["above"] + 1 if above else 0
             counters["stopped_early"] = counters["above"] >= tc.early_stop_patience
-        bar.show(counters["env_steps"], num_updates * steps_per_update, row["steps_per_s"], st["last_eval"], headline)
+        bar.update(counters["env_steps"], **_postfix(st["last_eval"], headline))
         # checkpoint
         pause = stop_at is not None and counters["update"] >= stop_at
         if (counters["update"] % tc.checkpoint_every == 0 or counters["update"] == num_updates
@@ -552,6 +540,7 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
                 "ep_return": st["ep_return"].copy(), "last_eval": st["last_eval"],
                 "log_offset": os.path.getsize(metrics_path)})
         if pause and counters["update"] < num_updates:
+            bar.close()
             log.close()
             echo(f"{run}: paused after update {counters['update']} (checkpoint written)")
             return {"run": str(run), "resumed": ckpt is not None, "paused": True, **counters,
@@ -559,10 +548,15 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
     log.close()
     if tb is not None:
         tb.close()
-    bar.show(counters["env_steps"], num_updates * steps_per_update, counters["env_steps"] / max(counters["wall"], 1e-9),
-             st["last_eval"], headline, final=True)
+    bar.update(counters["env_steps"])
+    bar.close(**_postfix(st["last_eval"], headline))
     _mark_done(run, counters)
     return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": st["last_eval"]}
+
+
+def _postfix(last_eval: dict | None, headline: tuple[str, ...]) -> dict:
+    """The progress display's eval part: the first two headline metrics of the last evaluation."""
+    return {k: float(last_eval[k]) for k in headline[:2]} if last_eval else {}
 
 
 def _mark_done(run: Path, counters: dict) -> None:

@@ -94,3 +94,45 @@ def test_view_contract_for_clients():
     assert env.render().shape == frame.shape
     with pytest.raises(scenarios.ConfigError, match="render_mode"):
         scenarios.parallel_env("navigation-n4", render_mode="video")
+
+
+def test_torchrl_batched_view_passes_check_env_specs_and_collects():
+    """The EnvBase over all E environments: TorchRL's own spec check, then a collector batch in
+    which every random action respects the mask and finished episodes report their done flags."""
+    pytest.importorskip("torchrl")
+    from tensordict.nn import TensorDictModule
+    from torchrl.collectors import Collector
+    from torchrl.envs.utils import check_env_specs
+
+    from scenarios.torchrl_env import FleetTorchRLEnv
+
+    env = FleetTorchRLEnv("navigation-n4", num_envs=4, seed=0, mask="paper")
+    check_env_specs(env)
+    assert env.group_map == {"robot": ["robot_0", "robot_1", "robot_2", "robot_3"]}
+
+    class Random(torch.nn.Module):
+        def forward(self, mask):
+            return torch.distributions.Categorical(logits=torch.where(mask, 0.0, -1e9)).sample()
+
+    policy = TensorDictModule(Random(), in_keys=[("robot", "action_mask")], out_keys=[("robot", "action")])
+    collector = Collector(env, policy, frames_per_batch=4 * 150, total_frames=4 * 150)
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert batch.batch_size == torch.Size([4, 150])
+    acts, masks = batch["robot", "action"], batch["robot", "action_mask"]
+    assert masks.gather(-1, acts.unsqueeze(-1)).all()
+    assert batch["next", "done"].sum() >= 4  # every env finished at least once (the horizon is 100)
+    assert batch["next", "robot", "reward"].shape == (4, 150, 4, 1)
+
+
+def test_torchrl_mappo_example_trains_a_few_iterations():
+    pytest.importorskip("torchrl")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "torchrl_mappo.py"
+    spec = importlib.util.spec_from_file_location("torchrl_mappo", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--iterations", "2", "--envs", "4"])
+    assert len(out["history"]) == 2 and all(np.isfinite(h["loss"]) for h in out["history"])

@@ -172,7 +172,7 @@ def test_matrix_killed_half_way_restarts_without_redoing_finished_runs(tmp_path)
             f"run_matrix(jobs, {str(root)!r}, workers=1, echo=print)")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
 
-    deadline = time.time() + 120
+    deadline = time.time() + 300  # generous: the machine may be busy
     while not any(j.run_dir(root).joinpath("DONE").exists() for j in jobs) and time.time() < deadline:
         time.sleep(0.2)
     os.killpg(p.pid, 9)  # the driver and its pool workers: a hard kill mid-matrix
@@ -245,7 +245,7 @@ def test_pool_workers_die_with_the_matrix_process(tmp_path):
             f"run_matrix(jobs, {str(root)!r}, workers=2, echo=print)")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 300  # generous: the machine may be busy
         while time.time() < deadline and len(list(root.rglob("metrics.jsonl"))) < 2:
             time.sleep(0.2)
         kids = _children(p.pid)

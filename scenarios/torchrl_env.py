@@ -1,0 +1,127 @@
+"""A TorchRL ``EnvBase`` over the whole batched simulator (all E environments in one call), so that
+TorchRL / BenchMARL algorithms train on fleetbench scenarios without the E = 1 PettingZoo view.
+
+Layout (TorchRL's multi-agent convention, one group ``"robot"`` of N agents; ``group_map``):
+
+- ``("robot", "observation")`` [E, N, obs], ``("robot", "action_mask")`` [E, N, A] bool,
+  ``"state"`` [E, N, state] (the agent-specific critic state) and ``("robot", "action")`` [E, N]
+  (categorical);
+- ``("robot", "reward")`` [E, N, 1]: the task term, or ``weights`` over the reward terms;
+  ``("robot", "cost")`` [E, N, 1];
+- ``done`` / ``terminated`` / ``truncated`` [E, 1], repeated per agent under ``"robot"``.
+
+The simulator resets a finished environment inside its own step; this view returns the finished
+episode's last observation in ``next`` (as TorchRL expects) and hands out the new episode's first
+one at the partial ``reset`` TorchRL then asks for. Requires ``torchrl`` (the ``interop`` extra).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import Binary, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from .registry import make
+
+__all__ = ["FleetTorchRLEnv"]
+
+
+class FleetTorchRLEnv(EnvBase):
+    def __init__(self, name: str, num_envs: int = 16, seed: int = 0, weights: dict[str, float] | None = None,
+                 device: str = "cpu", **overrides):
+        self._env = make(name, num_envs=num_envs, seed=seed, **overrides)
+        spec = self._env.spec
+        e, n, a = num_envs, spec.num_agents, spec.num_actions
+        super().__init__(device=device, batch_size=torch.Size([e]))
+        self.weights = dict(weights or {"task": 1.0})
+        unknown = set(self.weights) - set(spec.reward_terms)
+        if unknown:
+            from common import ConfigError
+
+            raise ConfigError(f"weights: unknown reward terms {sorted(unknown)}; the scenario has {list(spec.reward_terms)}")
+        self.group_map = {"robot": [f"robot_{i}" for i in range(n)]}
+        obs_dim, state_dim = len(spec.columns("obs")), len(spec.columns("state"))
+        self.observation_spec = Composite(
+            robot=Composite(observation=Unbounded(shape=(e, n, obs_dim)), action_mask=Binary(n=a, shape=(e, n, a), dtype=torch.bool),
+                            cost=Unbounded(shape=(e, n, 1)), shape=(e, n)),
+            state=Unbounded(shape=(e, n, state_dim)), shape=(e,))
+        self.action_spec = Composite(robot=Composite(action=Categorical(n=a, shape=(e, n)), shape=(e, n)), shape=(e,))
+        self.reward_spec = Composite(robot=Composite(reward=Unbounded(shape=(e, n, 1)), shape=(e, n)), shape=(e,))
+        self.done_spec = Composite(
+            done=Categorical(2, shape=(e, 1), dtype=torch.bool), terminated=Categorical(2, shape=(e, 1), dtype=torch.bool),
+            truncated=Categorical(2, shape=(e, 1), dtype=torch.bool),
+            robot=Composite(done=Categorical(2, shape=(e, n, 1), dtype=torch.bool),
+                            terminated=Categorical(2, shape=(e, n, 1), dtype=torch.bool),
+                            truncated=Categorical(2, shape=(e, n, 1), dtype=torch.bool), shape=(e, n)),
+            shape=(e,))
+        self._result = None
+        self._pending = np.zeros(e, dtype=bool)  # finished, its next episode already started inside the simulator
+
+    @property
+    def env(self):
+        """The underlying batched simulator."""
+        return self._env
+
+    def _obs_td(self, obs, mask, state) -> TensorDict:
+        e, n = self.batch_size[0], self._env.num_agents
+        t = lambda x, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(x), dtype=dt, device=self.device)  # noqa: E731
+        return TensorDict({"robot": TensorDict({"observation": t(obs), "action_mask": t(mask, torch.bool)}, [e, n]),
+                           "state": t(state)}, [e], device=self.device)
+
+    def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
+        which = None if tensordict is None else tensordict.get("_reset", None)
+        if self._result is None or which is None or bool(which.all()):
+            if self._result is None or which is None or not self._pending.all():
+                self._result = self._env.reset()
+            self._pending[:] = False
+        else:
+            idx = which.reshape(-1).cpu().numpy()
+            if (idx & ~self._pending).any():
+                raise RuntimeError("a partial reset of an unfinished environment (the simulator resets "
+                                   "environments when they finish)")
+            self._pending[idx] = False
+        r = self._result
+        e, n = self.batch_size[0], self._env.num_agents
+        out = self._obs_td(r.obs, r.action_mask, r.state)
+        out["robot"].set("cost", torch.zeros(e, n, 1, device=self.device))
+        z = torch.zeros(e, 1, dtype=torch.bool, device=self.device)
+        out.update({"done": z, "terminated": z.clone(), "truncated": z.clone()})
+        out["robot"].update({k: torch.zeros(e, n, 1, dtype=torch.bool, device=self.device)
+                             for k in ("done", "terminated", "truncated")})
+        return out
+
+    def _step(self, tensordict: TensorDict) -> TensorDict:
+        act = tensordict["robot", "action"]
+        if act.ndim == 3:  # one-hot
+            act = act.argmax(-1)
+        r = self._env.step(act.cpu().numpy())
+        self._result = r
+        done = r.terminated | r.truncated
+        obs, mask, state = r.obs, r.action_mask, r.state
+        if done.any():  # the finished episodes' last observation, not the next episode's first
+            info = r.info
+            obs, state = obs.copy(), state.copy()
+            obs[done], state[done] = info["final_obs"][done], info["final_state"][done]
+            fm = info.get("final_action_mask")
+            mask = mask.copy()
+            mask[done] = fm[done] if fm is not None else True
+            self._pending |= done
+        out = self._obs_td(obs, mask, state)
+        e, n = self.batch_size[0], self._env.num_agents
+        rew = sum(w * r.reward_terms[k] for k, w in self.weights.items())
+        out["robot"].set("reward", torch.as_tensor(rew[..., None], dtype=torch.float32, device=self.device))
+        out["robot"].set("cost", torch.as_tensor(r.cost[..., None], dtype=torch.float32, device=self.device))
+        for key, v in (("done", done), ("terminated", r.terminated), ("truncated", r.truncated)):
+            flag = torch.as_tensor(v, dtype=torch.bool, device=self.device)[:, None]
+            out.set(key, flag)
+            out["robot"].set(key, flag[:, None, :].expand(e, n, 1).clone())
+        return out
+
+    def _set_seed(self, seed: int | None):
+        if seed is not None:
+            e = self.batch_size[0]
+            self._result = self._env.reset(seed=[int(seed) + k for k in range(e)])
+            self._pending[:] = False
+        return seed
