@@ -29,11 +29,14 @@ def deploy_table(data: dict) -> Table:
             m = r.get(c)
             if m is None:
                 continue
+            official_rule = m["testbed"]["errors"]["collision"] if "testbed" in m else "-"
             rows.append([f"N = {r['num_agents']}", dict(COLUMNS)[c], f"{m['goal_completion']:.3f}", m["depletion_events"],
-                         m["collisions"], m["boundary_violations"], f"{m['mean_final_battery']:.3f}", m["robot_trials"]])
+                         m["collisions"], official_rule, m["boundary_violations"], f"{m['mean_final_battery']:.3f}",
+                         m["robot_trials"]])
     return Table("fig8_deploy", f"Deployment side by side ({data['episodes']} episodes per run, seed {data['seed']}); "
                  "collisions and boundary violations as the exported script counts them (offset centres < 0.135 m)",
-                 ["fleet", "where", "goal completion", "depletion events", "collisions", "boundary violations",
+                 ["fleet", "where", "goal completion", "depletion events", "collisions",
+                  "official-rule collision iterations (centres < 0.11 m)", "boundary violations",
                   "mean final battery", "robot-trials"], rows, data)
 
 

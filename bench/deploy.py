@@ -20,7 +20,8 @@ from common import ConfigError, atomic_write_text
 from .export import export_policy, official_rps_available, testbed_run
 from .policy_io import eval_run
 
-DEFAULT_RUNS = ("pretrained:navigation-n4", "pretrained:navigation-n7", "pretrained:navigation-n14")
+#: Every shipped policy (bench/pretrained/<scenario>/policy.pt).
+DEFAULT_RUNS = tuple(f"pretrained:{p.parent.name}" for p in sorted((Path(__file__).with_name("pretrained")).glob("*/policy.pt")))
 
 
 def _summary(res: dict, robots: int) -> dict:
