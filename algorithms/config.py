@@ -42,6 +42,9 @@ class MAPPOConfig:
     hidden: int = 256
     # "bf16": the networks' matmuls run in bfloat16 (torch autocast; weights, optimiser state and
     # losses stay float32). About 1.9x faster updates on CPUs with AMX; docs/performance.md.
+    # "auto": bf16 on a GPU or a CPU with bf16 matrix units (AMX / AVX512-BF16, detected), fp32
+    # elsewhere; resolved when a run is made and recorded resolved. Not the default until the
+    # bf16-vs-fp32 learning-parity study (the throughput issue) is done.
     precision: str = "fp32"
     # what the method sees and optimises (paper 3.6, Table 3)
     energy_obs: bool = False  # battery fields in the actor's observation and the critic's state
@@ -79,7 +82,7 @@ class MAPPOConfig:
         chunks = self.num_envs * self.rollout_steps // self.chunk_length
         need(chunks % self.num_minibatches == 0, "num_minibatches",
              f"a divisor of num_envs * rollout_steps / chunk_length ({chunks}) so the batch splits evenly")
-        need(self.precision in ("fp32", "bf16"), "precision", "'fp32' or 'bf16'")
+        need(self.precision in ("fp32", "bf16", "auto"), "precision", "'fp32', 'bf16' or 'auto'")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from common.hardware import resolve_precision
+
 from .base import Algorithm, Policy
 from .config import MAPPOConfig
 from .registry import register_algorithm
@@ -241,7 +243,8 @@ class MAPPO(Algorithm):
         torch.manual_seed(seed)
         self.gen = torch.Generator(device="cpu").manual_seed(seed)
         h = cfg.hidden
-        bf16 = cfg.precision == "bf16"
+        # "auto" is normally resolved (and recorded) by the trainer; an algorithm built directly resolves it here
+        bf16 = resolve_precision(cfg.precision, str(self.device)) == "bf16"
         self.actor = RecurrentNet(self.obs_dim, h, self.num_actions, 0.01, bf16).to(self.device)
         self.critic = RecurrentNet(self.state_dim, h, 1, 1.0, bf16).to(self.device)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)

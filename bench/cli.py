@@ -55,7 +55,7 @@ def _cmd_energy(args) -> int:
 def _cmd_train(args) -> int:
     from .trainer import resolve, train
 
-    spec = resolve(args.algo, args.scenario, args.seed, _parse_overrides(args.set))
+    spec = resolve(args.algo, args.scenario, args.seed, _parse_overrides(args.set), device=args.device)
     out = args.out or f"runs/{args.algo}/{args.scenario}/seed{args.seed}"
     summary = train(spec, args.steps, out, device=args.device, progress=not args.quiet,
                     echo=lambda s: print(s, file=sys.stderr), stop_after=args.stop_after, wait=args.wait)

@@ -99,7 +99,7 @@ def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device:
         spread[k] = {"std": sd, "ci95": [float(a.mean() - half), float(a.mean() + half)]}
     result = {"run": str(run_dir), "algo": spec.algo, "scenario": spec.scenario,
               "checkpoint_update": ck["counters"]["update"], "env_steps": ck["counters"]["env_steps"],
-              "episodes": episodes, "seed": seed, **res}
+              "episodes": episodes, "seed": seed, "precision": getattr(spec.algo_cfg, "precision", None), **res}
     if write:
         if out is None:
             out = (Path(f"eval_{spec.scenario}.json") if str(run_dir).startswith("pretrained:")

@@ -92,8 +92,9 @@ class RunSpec:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str]) -> RunSpec:
-    """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm."""
+def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], device: str = "cpu") -> RunSpec:
+    """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm.
+    ``precision=auto`` is resolved here for ``device``, so the run records what it ran in."""
     algo_cls, _ = algorithm_entry(algo)
     scenarios.scenario_config(scenario)  # unknown scenario -> one-line error
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -107,6 +108,10 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str]) -> R
         else:
             a_over[k] = v
     algo_cfg = algorithm_config(algo, **a_over)
+    if getattr(algo_cfg, "precision", None) == "auto":
+        from common.hardware import resolve_precision
+
+        algo_cfg = dataclasses.replace(algo_cfg, precision=resolve_precision("auto", device))
     scen_fields = {f.name for f in dataclasses.fields(scenarios.scenario_config(scenario))}
     if "mask" in scen_fields:  # one setting: the scenario's mask; the algorithm supplies its default
         e_over.setdefault("mask", type(algo_cfg).default_mask)

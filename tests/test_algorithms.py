@@ -267,7 +267,7 @@ def test_bad_input_is_one_line_exit_2_and_nothing_overwritten(tmp_path):
          "num_minibatches"),
         (["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "env.mask=off"], "env.mask"),
         (["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "10", "--set", "precision=fp16"],
-         "precision: must be 'fp32' or 'bf16'"),
+         "precision: must be 'fp32', 'bf16' or 'auto'"),
     ]
     for args, needle in cases:
         p = _cli(args + ["--out", str(tmp_path / "x")])
@@ -441,3 +441,32 @@ def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
     p = _cli_train(run, 60)  # resume falls back to the newest valid checkpoint, with a warning
     assert p.returncode == 0 and "ckpt_9999999" in p.stderr, p.stderr
     assert not marker.exists()
+
+
+def test_precision_auto_is_detected_from_cpu_flags_and_recorded_resolved(tmp_path):
+    from common.hardware import has_bf16_matrix_units, resolve_precision
+
+    amx, plain = tmp_path / "amx", tmp_path / "plain"
+    amx.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f amx_tile amx_bf16\n")
+    plain.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f\n")
+    assert has_bf16_matrix_units(amx) and not has_bf16_matrix_units(plain)
+    assert resolve_precision("auto", "cpu", amx) == "bf16" and resolve_precision("auto", "cpu", plain) == "fp32"
+    assert resolve_precision("auto", "cuda", plain) == "bf16" and resolve_precision("fp32", "cuda", amx) == "fp32"
+    spec = resolve("mappo", "navigation-n4", 0, {**TINY, "precision": "auto"})
+    assert spec.algo_cfg.precision in ("fp32", "bf16")  # what the run's config.json records
+
+
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="no CUDA device on this machine")
+def test_cuda_training_runs_and_its_checkpoint_evaluates_on_the_cpu(tmp_path):
+    """The CUDA path: a tiny run trains on the GPU (precision auto resolves to bf16 there), its
+    losses are finite, and its checkpoint loads and evaluates on the CPU. (Sampling uses the
+    CUDA generator, so the numbers are not the CPU run's.)"""
+    from bench.policy_io import eval_run
+
+    spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "precision": "auto"}, device="cuda")
+    assert spec.algo_cfg.precision == "bf16"
+    train(spec, 40, tmp_path / "gpu", device="cuda", progress=False, echo=lambda s: None)
+    rows = [r for r in _rows(tmp_path / "gpu") if r["kind"] == "update"]
+    assert len(rows) == 2 and all(np.isfinite(r["value_loss"]) and np.isfinite(r["policy_loss"]) for r in rows)
+    res = eval_run(tmp_path / "gpu", episodes=2, write=False)
+    assert 0.0 <= res["goal_completion"] <= 1.0
