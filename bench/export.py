@@ -113,18 +113,21 @@ def _check_out(out: Path) -> bool:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise ConfigError(f"out: {out} holds files that are not a fleetbench export's ({shown}); "
                           "export writes only into a new or empty folder or over a previous export")
-    if MARKER not in have and not _is_export_npz(out / "policy.npz"):
+    if MARKER not in have and _export_npz_problem(out / "policy.npz"):
         raise ConfigError(f"out: {out} holds main.py/policy.npz that are not a fleetbench export's; "
                           "export writes only into a new or empty folder or over a previous export")
     return False
 
 
-def _is_export_npz(path: Path) -> bool:
+def _export_npz_problem(path: Path) -> str | None:
+    """None if ``path`` is an export's policy.npz (its config, actor and predictor), else why not."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return "fleetbench_export" in str(z["config"]) or "inp_w" in z.files and "pred_w0" in z.files
-    except Exception:  # noqa: BLE001
-        return False
+            json.loads(str(z["config"]))
+            _ = z["inp_w"], z["pred_w0"]
+    except Exception as exc:  # noqa: BLE001
+        return type(exc).__name__
+    return None
 
 
 _ERROR_KEYS = (("outside the boundaries", "boundary"), ("robots collided", "collision"),
@@ -164,12 +167,9 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
     missing = [f for f in REQUIRED if not (d / f).is_file()]
     if missing:
         raise ConfigError(f"export: {d} lacks {', '.join(missing)} (not a fleetbench export)")
-    try:
-        with np.load(d / "policy.npz", allow_pickle=False) as z:
-            json.loads(str(z["config"]))
-            _ = z["inp_w"], z["pred_w0"]
-    except Exception as exc:  # noqa: BLE001
-        raise ConfigError(f"export: {d / 'policy.npz'} is missing or corrupted ({type(exc).__name__})") from None
+    problem = _export_npz_problem(d / "policy.npz")
+    if problem:
+        raise ConfigError(f"export: {d / 'policy.npz'} is missing or corrupted ({problem})")
     if official and not official_rps_available():
         raise ConfigError("official: the official Robotarium simulator is not installed "
                           "(pip install robotarium-python-simulator==0.0.0 cvxopt, or the [testbed] extra)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import scenarios
 from algorithms import algorithm_config
 from common import ConfigError
 
-from common import atomic_write, atomic_write_text
+from common import atomic_write, atomic_write_bytes, atomic_write_text
 from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_policy, load_run
 
 
@@ -65,13 +66,7 @@ def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
     payload = {"format": CHECKPOINT_FORMAT, "scenario": ck["scenario"], "num_agents": ck["num_agents"],
                "algo_name": ck["algo_name"], "actor": algo.actor.state_dict(), "counters": ck["counters"],
                "last_eval": ck.get("last_eval")}
-    data = checkpoint_bytes(payload)
-
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            f.write(data)
-
-    atomic_write(dest / "policy.pt", w)
+    atomic_write_bytes(dest / "policy.pt", checkpoint_bytes(payload))
     meta = json.loads((Path(run_dir) / "config.json").read_text())
     meta["source_run"] = str(run_dir)
     atomic_write_text(dest / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
@@ -207,16 +202,8 @@ def upgrade_checkpoints(run_dir: str | Path) -> list[str]:
     for path in _checkpoints(Path(run_dir) / "checkpoints"):
         raw = path.read_bytes()
         blob = raw.partition(b"\n")[2] if raw.startswith(b"fleetbench-checkpoint") else raw
-        import io
-
         payload = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=False)
-        data = checkpoint_bytes(payload)
-
-        def w(tmp: str, data=data) -> None:
-            with open(tmp, "wb") as f:
-                f.write(data)
-
-        atomic_write(path, w)
+        atomic_write_bytes(path, checkpoint_bytes(payload))
         done.append(str(path))
     return done
 

@@ -158,6 +158,14 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     return path
 
 
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as f:
+            f.write(data)
+
+    return atomic_write(path, w)
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     def w(tmp: str) -> None:
         with open(tmp, "w") as f:
