@@ -109,7 +109,9 @@ class SEAMAPPOConfig(EAMAPPOConfig):
 class MAPPOLagConfig(EAMAPPOConfig):
     """EA-MAPPO's reward + a cost critic and a Lagrange multiplier on depletions (OmniSafe's factoring)."""
 
-    cost_limit: float = 0.1  # tolerated depletion events per episode (fleet total)
+    # tolerated depletion events per robot per episode; the multiplier holds the fleet's episode cost
+    # to N x this, so one setting means the same risk per robot at N = 4, 7 and 14
+    cost_limit: float = 0.02
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_upper: float = 100.0

@@ -40,18 +40,88 @@ def _ortho(layer: nn.Linear, gain: float) -> nn.Linear:
     return layer
 
 
+def _gru_scan(gi, h, keep, w_hh, b_hh, save: bool):
+    """The GRU recurrence, time-major: gi [L, C, 3H] input projections (with b_ih), h [C, H], keep
+    [L, C, 1] (0 resets the state before step t), w_hh [3H, H], b_hh [3H] -> ys [L, C, H], and with
+    ``save`` the gates the backward pass needs: ru [L, C, 2H] (r and u), n [L, C, H] and
+    gh [L, C, 3H] (W_hh h + b_hh). Gate order and equations are ``nn.GRU``'s. Every step writes
+    into preallocated [L, ...] buffers (``out=``): no per-step copies, no stacking afterwards."""
+    l, c, h3 = gi.shape
+    hd = h3 // 3
+    ys = gi.new_empty(l, c, hd)
+    ru = gi.new_empty(l, c, 2 * hd) if save else gi.new_empty(c, 2 * hd)
+    n = gi.new_empty(l, c, hd) if save else gi.new_empty(c, hd)
+    gh = gi.new_empty(l, c, h3) if save else gi.new_empty(c, h3)
+    for t in range(l):
+        ru_t, n_t, gh_t = (ru[t], n[t], gh[t]) if save else (ru, n, gh)
+        h = h * keep[t]
+        torch.addmm(b_hh, h, w_hh.t(), out=gh_t)
+        torch.sigmoid(torch.add(gi[t, :, :2 * hd], gh_t[:, :2 * hd]), out=ru_t)
+        torch.tanh(torch.addcmul(gi[t, :, 2 * hd:], ru_t[:, :hd], gh_t[:, 2 * hd:]), out=n_t)
+        h = torch.lerp(n_t, h, ru_t[:, hd:], out=ys[t])  # (1 - u) * n + u * h
+    return (ys, ru, n, gh) if save else ys
+
+
+class _GRUScan(torch.autograd.Function):
+    """:func:`_gru_scan` with a hand-written backward pass through time. Every factor that does not
+    depend on the incoming gradient is formed for all steps at once ([L, C, H] kernels); the loop
+    over steps keeps one matmul (dh_prev = dgh @ W_hh) and a few elementwise kernels written in
+    place, and the weight gradient is ONE matmul over all steps, where autograd ran two matmuls
+    and about twenty small kernels per step (docs/performance.md)."""
+
+    @staticmethod
+    def forward(ctx, gi, h0, keep, w_hh, b_hh):
+        ys, ru, n, gh = _gru_scan(gi, h0, keep, w_hh, b_hh, save=True)
+        ctx.save_for_backward(h0, keep, w_hh, ys, ru, n, gh)
+        return ys
+
+    @staticmethod
+    def backward(ctx, dys):
+        h0, keep, w_hh, ys, ru, n, gh = ctx.saved_tensors
+        hd = h0.shape[-1]
+        hp = torch.cat([h0[None], ys[:-1]], 0) * keep  # the state entering each step, after its reset
+        r, u, h_n = ru[..., :hd], ru[..., hd:], gh[..., 2 * hd:]
+        a_n = (1 - u) * (1 - n * n)  # dL/d(n's pre-activation) = dh * a_n
+        a_u = (hp - n) * u * (1 - u)  # dL/d(u's pre-activation) = dh * a_u
+        a_r = h_n * r * (1 - r)  # dL/d(r's pre-activation) = d_n * a_r
+        dgi = torch.empty_like(gh)  # [L, C, 3H]
+        dgh = torch.empty_like(gh)
+        dh = torch.zeros_like(h0)
+        for t in reversed(range(ys.shape[0])):
+            dh = dh + dys[t]
+            d_n = torch.mul(dh, a_n[t], out=dgi[t, :, 2 * hd:])
+            torch.mul(d_n, a_r[t], out=dgh[t, :, :hd])
+            torch.mul(dh, a_u[t], out=dgh[t, :, hd:2 * hd])
+            torch.mul(d_n, r[t], out=dgh[t, :, 2 * hd:])
+            dh = torch.addmm(dh * u[t], dgh[t], w_hh) * keep[t]  # into the state before the reset
+        dgi[..., :2 * hd] = dgh[..., :2 * hd]
+        flat = dgh.reshape(-1, 3 * hd)
+        d_w = flat.t() @ hp.reshape(-1, hd)  # every step's weight gradient in one matmul
+        return dgi, dh, None, d_w, flat.sum(0)
+
+
 class RecurrentNet(nn.Module):
     """Input -> Dense(H) -> ReLU -> GRU(H) -> Dense(H) -> ReLU -> Dense(out) (paper 5.1).
 
-    Training chunks may contain an episode start (``starts``) where the hidden state must be
-    reset. ``sequence`` runs the fused ``nn.GRU`` over the segments between such positions and
-    resets the affected rows in between, so a chunk without starts is a single fused call.
+    The GRU's parameters live in an ``nn.GRU`` (its names, initialisation and checkpoints), but
+    the recurrence is written out here, for two reasons measured in docs/performance.md:
+
+    - an episode start inside a training chunk is a masked reset of the hidden state inside one
+      pass (``h * keep[t]``), not a split of the chunk into several fused calls;
+    - the input projections of all steps are one matmul and the per-step slices are taken with
+      ``unbind``, whose backward writes each step's gradient once (slicing ``gi[:, t]`` instead
+      made every step's backward allocate and add a whole [C, L, 3H] zero tensor).
+
+    ``step`` and ``sequence`` run the same code, so in float32 the update's first minibatch
+    reproduces the rollout's log-probabilities bit for bit. With ``bf16`` the whole pass runs in
+    bfloat16 (float32 master weights cast once per call, not per step, as autocast did per op);
+    outputs and the carried hidden state come back float32.
     """
 
     def __init__(self, in_dim: int, hidden: int, out_dim: int, out_gain: float, bf16: bool = False):
         super().__init__()
         self.hidden = hidden
-        self.bf16 = bf16  # matmuls in bfloat16 under autocast; outputs and hidden states come back float32
+        self.bf16 = bf16
         self.inp = _ortho(nn.Linear(in_dim, hidden), math.sqrt(2))
         self.gru = nn.GRU(hidden, hidden, batch_first=True)
         for name, p in self.gru.named_parameters():
@@ -62,34 +132,33 @@ class RecurrentNet(nn.Module):
         self.mid = _ortho(nn.Linear(hidden, hidden), math.sqrt(2))
         self.out = _ortho(nn.Linear(hidden, out_dim), out_gain)
 
-    def _autocast(self, x: torch.Tensor):
-        return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+    def _forward(self, x: torch.Tensor, h: torch.Tensor, keep: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """x [C, L, D], h [C, H], keep [C, L] (0 where the hidden state resets before step t) or
+        None -> (out [C, L, out], h after the last step), both float32. Runs time-major inside."""
+        dt = torch.bfloat16 if self.bf16 else x.dtype
+        lin = nn.functional.linear
+        w = {k: v.to(dt) for k, v in self.named_parameters()}  # one cast per call (a no-op in float32)
+        x, h = x.transpose(0, 1).to(dt), h.to(dt)  # [L, C, D]
+        z = torch.relu(lin(x, w["inp.weight"], w["inp.bias"]))
+        gi = lin(z, w["gru.weight_ih_l0"], w["gru.bias_ih_l0"])  # [L, C, 3H]: every step's input projection at once
+        w_hh, b_hh = w["gru.weight_hh_l0"], w["gru.bias_hh_l0"]
+        keep = torch.ones(x.shape[:2], dtype=dt, device=x.device) if keep is None else keep.t().to(dt)
+        keep = keep[..., None]  # [L, C, 1]
+        if torch.is_grad_enabled():
+            y = _GRUScan.apply(gi, h, keep, w_hh, b_hh)
+        else:
+            y = _gru_scan(gi, h, keep, w_hh, b_hh, False)
+        out = lin(torch.relu(lin(y, w["mid.weight"], w["mid.bias"])), w["out.weight"], w["out.bias"])
+        return out.transpose(0, 1).float(), y[-1].float()
 
     def step(self, x: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """One step: x [B, D], h [B, H] (already reset where an episode starts) -> (out [B, out], h')."""
-        with self._autocast(x):
-            y, h = self.gru(torch.relu(self.inp(x))[:, None], h[None])
-            out = self.out(torch.relu(self.mid(y[:, 0])))
-        return out.float(), h[0].float()
+        out, h = self._forward(x[:, None], h, None)
+        return out[:, 0], h
 
     def sequence(self, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         """x [C, L, D], h0 [C, H], starts [C, L] (1 where an episode starts) -> out [C, L, out]."""
-        with self._autocast(x):
-            return self._sequence(x, h0, starts).float()
-
-    def _sequence(self, x: torch.Tensor, h0: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
-        z = torch.relu(self.inp(x))
-        l = x.shape[1]
-        cuts = [0] + [t for t in range(1, l) if bool(starts[:, t].any())] + [l]
-        h = (h0 * (1.0 - starts[:, 0:1]))[None]
-        ys = []
-        for a, b in zip(cuts[:-1], cuts[1:]):
-            if a > 0:
-                h = h * (1.0 - starts[:, a])[None, :, None]
-            y, h = self.gru(z[:, a:b], h)
-            ys.append(y)
-        y = torch.cat(ys, dim=1) if len(ys) > 1 else ys[0]
-        return self.out(torch.relu(self.mid(y)))
+        return self._forward(x, h0, 1.0 - starts)[0]
 
 
 def masked_categorical(logits: torch.Tensor, mask: torch.Tensor | None):
@@ -168,13 +237,15 @@ class RolloutBuffer:
     h_critic: torch.Tensor
     actions: torch.Tensor  # [T, B] long
     logp: torch.Tensor
-    values: torch.Tensor  # de-normalised
+    values: torch.Tensor  # de-normalised (GAE)
+    values_n: torch.Tensor  # the critic's own (normalised) output: the value-clipping anchor
     rewards: torch.Tensor
     terminated: torch.Tensor  # [T, B] 1.0 where the episode terminated after step t
     truncated: torch.Tensor
     boot: torch.Tensor  # V(final state) where truncated
     costs: torch.Tensor
     cost_values: torch.Tensor
+    cost_values_n: torch.Tensor
     cost_boot: torch.Tensor
     h_cost: torch.Tensor
     t: int = 0
@@ -183,8 +254,8 @@ class RolloutBuffer:
     def allocate(cls, t: int, b: int, obs_dim: int, state_dim: int, actions: int, hidden: int, device) -> "RolloutBuffer":
         z = lambda *s, dtype=torch.float32: torch.zeros(*s, dtype=dtype, device=device)  # noqa: E731
         return cls(z(t, b, obs_dim), z(t, b, state_dim), z(t, b, actions, dtype=torch.bool), z(t, b),
-                   z(t, b, hidden), z(t, b, hidden), z(t, b, dtype=torch.long), z(t, b), z(t, b), z(t, b),
-                   z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b, hidden))
+                   z(t, b, hidden), z(t, b, hidden), z(t, b, dtype=torch.long), z(t, b), z(t, b), z(t, b), z(t, b),
+                   z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b), z(t, b, hidden))
 
     def add(self, **fields) -> None:
         for k, v in fields.items():
@@ -247,17 +318,22 @@ class MAPPO(Algorithm):
         bf16 = resolve_precision(cfg.precision, str(self.device)) == "bf16"
         self.actor = RecurrentNet(self.obs_dim, h, self.num_actions, 0.01, bf16).to(self.device)
         self.critic = RecurrentNet(self.state_dim, h, 1, 1.0, bf16).to(self.device)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+        self.actor_opt = self._adam(self.actor, cfg.lr)
+        self.critic_opt = self._adam(self.critic, cfg.critic_lr)
         self.value_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         if self.uses_cost:
             self.cost_critic = RecurrentNet(self.state_dim, h, 1, 1.0, bf16).to(self.device)
-            self.cost_opt = torch.optim.Adam(self.cost_critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+            self.cost_opt = self._adam(self.cost_critic, cfg.critic_lr)
             self.cost_norm = (ValueNorm() if cfg.use_valuenorm else _Identity()).to(self.device)
         self.h_actor = self.h_critic = self.h_cost = None
         self._starts = np.ones(num_envs, dtype=bool)  # [E] the next observation starts an episode
         self._buf: RolloutBuffer | None = None
         self._step: dict | None = None  # what act() saw and chose, for observe()
+
+    def _adam(self, net: nn.Module, lr: float) -> torch.optim.Adam:
+        """Adam with the fused kernel (one pass over all parameters: 2.7x faster per step than the
+        per-parameter loop on the 2-core CPU, docs/performance.md)."""
+        return torch.optim.Adam(net.parameters(), lr=lr, eps=self.cfg.adam_eps, fused=True)
 
     # --- what the method sees and optimises ---------------------------------------------------
     def reward(self, terms: dict[str, np.ndarray]) -> np.ndarray:
@@ -332,11 +408,12 @@ class MAPPO(Algorithm):
             boot = torch.where(term, torch.from_numpy(tv.reshape(b)).to(self.device), boot)
         self._buf.add(obs=st["obs"], state=st["state"], mask=torch.from_numpy(st["mask"].reshape(b, -1)).to(self.device),
                       starts=st["starts"], h_actor=out["h_actor"], h_critic=out["h_critic"], actions=out["actions"],
-                      logp=out["logp"], values=out["values"], rewards=torch.from_numpy(rew.reshape(b)).to(self.device),
+                      logp=out["logp"], values=out["values"], values_n=out["values_n"], rewards=torch.from_numpy(rew.reshape(b)).to(self.device),
                       terminated=torch.from_numpy(np.repeat(result.terminated, n).astype(np.float32)).to(self.device),
                       truncated=torch.from_numpy(np.repeat(result.truncated, n).astype(np.float32)).to(self.device),
                       boot=boot, costs=torch.from_numpy(result.cost.reshape(b).astype(np.float32)).to(self.device),
-                      cost_values=out.get("cost_values", torch.zeros(b)), cost_boot=cboot,
+                      cost_values=out.get("cost_values", torch.zeros(b)),
+                      cost_values_n=out.get("cost_values_n", torch.zeros(b)), cost_boot=cboot,
                       h_cost=out.get("h_cost", torch.zeros(b, self.cfg.hidden)))
         self._starts = info["done"].copy()
         self._step = None
@@ -382,11 +459,13 @@ class MAPPO(Algorithm):
         out["logp"] = logp_all.gather(-1, a[:, None])[:, 0]
         if not deterministic:
             v, self.h_critic = self.critic.step(state, self.h_critic)
+            out["values_n"] = v[:, 0]
             out["values"] = self.value_norm.denormalize(v[:, 0])
             if self.uses_cost:
                 self.h_cost = self.h_cost * keep
                 out["h_cost"] = self.h_cost
                 c, self.h_cost = self.cost_critic.step(state, self.h_cost)
+                out["cost_values_n"] = c[:, 0]
                 out["cost_values"] = self.cost_norm.denormalize(c[:, 0])
         return out
 
@@ -425,6 +504,11 @@ class MAPPO(Algorithm):
     def policy_advantage(self, adv_r: torch.Tensor, adv_c: torch.Tensor | None) -> torch.Tensor:
         return adv_r
 
+    def cost_advantage(self, adv_c: torch.Tensor) -> torch.Tensor:
+        """The cost advantage the policy sees: centred, not scaled (OmniSafe's PPOLag). Dividing by
+        its standard deviation, when depletions are rare, blew critic noise up to unit variance."""
+        return adv_c - adv_c.mean()
+
     def after_rollout(self, episode_costs: list[float]) -> dict:
         return {}
 
@@ -435,13 +519,18 @@ class MAPPO(Algorithm):
         l = self.cfg.chunk_length
         return x.transpose(0, 1).reshape(b * (t // l), l, *rest)
 
-    def _value_loss(self, net, norm, h0, state, starts, old_values, returns) -> torch.Tensor:
+    def _value_loss(self, net, norm, h0, state, starts, old_v_n, returns) -> tuple[torch.Tensor, torch.Tensor]:
+        """Clipped Huber value loss in the normalised space, anchored at the critic's own output at
+        rollout time (``old_v_n``, as on-policy MAPPO stores it), not at the old value re-normalised
+        with the updated statistics: that anchor sits away from the critic's output after every
+        ValueNorm update, and clipping then cut the gradient of most samples in the first epochs.
+        Returns the loss and the critic's outputs."""
         cfg = self.cfg
         v = net.sequence(state, h0, starts)[..., 0]
-        old_n = norm.normalize(old_values)
         ret_n = norm.normalize(returns)
-        v_clip = old_n + (v - old_n).clamp(-cfg.value_clip, cfg.value_clip)
-        return torch.max(_huber(v - ret_n, cfg.huber_delta), _huber(v_clip - ret_n, cfg.huber_delta)).mean()
+        v_clip = old_v_n + (v - old_v_n).clamp(-cfg.value_clip, cfg.value_clip)
+        loss = torch.max(_huber(v - ret_n, cfg.huber_delta), _huber(v_clip - ret_n, cfg.huber_delta)).mean()
+        return loss, v
 
     def ppo_update(self, buf: RolloutBuffer, last_value: torch.Tensor, last_cost_value: torch.Tensor | None) -> dict:
         cfg = self.cfg
@@ -454,19 +543,19 @@ class MAPPO(Algorithm):
             adv_c, ret_c = compute_gae(buf.costs, buf.cost_values, buf.terminated, buf.truncated, buf.cost_boot,
                                        last_cost_value, cfg.gamma, cfg.gae_lambda)
             self.cost_norm.update(ret_c)
-            adv_c = (adv_c - adv_c.mean()) / (adv_c.std() + 1e-8)
+            adv_c = self.cost_advantage(adv_c)
         adv = self.policy_advantage(adv_r, adv_c)
 
         ch = self._chunks
         obs, state, mask, starts = ch(buf.obs), ch(buf.state), ch(buf.mask), ch(buf.starts)
-        actions, old_logp, old_v, rets, advs = ch(buf.actions), ch(buf.logp), ch(buf.values), ch(ret), ch(adv)
+        actions, old_logp, old_v, rets, advs = ch(buf.actions), ch(buf.logp), ch(buf.values_n), ch(ret), ch(adv)
         h_a, h_c = ch(buf.h_actor)[:, 0], ch(buf.h_critic)[:, 0]
         if self.uses_cost:
-            old_cv, rets_c, h_k = ch(buf.cost_values), ch(ret_c), ch(buf.h_cost)[:, 0]
+            old_cv, rets_c, h_k = ch(buf.cost_values_n), ch(ret_c), ch(buf.h_cost)[:, 0]
         n_chunks = obs.shape[0]
         per = n_chunks // cfg.num_minibatches
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0,
-                 "first_minibatch_max_logp_diff": None}
+                 "value_clip_frac": 0.0, "first_minibatch_max_logp_diff": None, "first_minibatch_max_value_diff": None}
         if self.uses_cost:
             stats["cost_value_loss"] = 0.0
         n_steps = 0
@@ -484,33 +573,33 @@ class MAPPO(Algorithm):
                 surr = torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
                 ent = entropy_of(logp_all, p).mean()
                 policy_loss = -surr.mean() - cfg.entropy_coef * ent
-                self.actor_opt.zero_grad()
-                policy_loss.backward()
-                nn.utils.clip_grad_norm_(self.actor.parameters(), cfg.max_grad_norm)
-                self.actor_opt.step()
-
-                value_loss = self._value_loss(self.critic, self.value_norm, h_c[idx], state[idx], starts[idx],
-                                              old_v[idx], rets[idx])
-                self.critic_opt.zero_grad()
-                (cfg.value_coef * value_loss).backward()
-                nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
-                self.critic_opt.step()
+                value_loss, v_new = self._value_loss(self.critic, self.value_norm, h_c[idx], state[idx], starts[idx],
+                                                     old_v[idx], rets[idx])
+                if epoch == 0 and k == 0:  # the anchor is the critic's output: 0 in float32
+                    stats["first_minibatch_max_value_diff"] = float((v_new.detach() - old_v[idx]).abs().max())
+                total = policy_loss + cfg.value_coef * value_loss  # disjoint parameters: one backward pass
+                nets = [(self.actor, self.actor_opt), (self.critic, self.critic_opt)]
                 if self.uses_cost:
-                    cost_loss = self._value_loss(self.cost_critic, self.cost_norm, h_k[idx], state[idx], starts[idx],
-                                                 old_cv[idx], rets_c[idx])
-                    self.cost_opt.zero_grad()
-                    (cfg.value_coef * cost_loss).backward()
-                    nn.utils.clip_grad_norm_(self.cost_critic.parameters(), cfg.max_grad_norm)
-                    self.cost_opt.step()
+                    cost_loss, _ = self._value_loss(self.cost_critic, self.cost_norm, h_k[idx], state[idx],
+                                                    starts[idx], old_cv[idx], rets_c[idx])
+                    total = total + cfg.value_coef * cost_loss
+                    nets.append((self.cost_critic, self.cost_opt))
                     stats["cost_value_loss"] += float(cost_loss.detach())
+                for _, opt in nets:
+                    opt.zero_grad()
+                total.backward()
+                for net, opt in nets:
+                    nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+                    opt.step()
                 with torch.no_grad():
                     stats["policy_loss"] += float(policy_loss)
                     stats["value_loss"] += float(value_loss)
                     stats["entropy"] += float(ent)
                     stats["approx_kl"] += float((old_logp[idx] - logp).mean())
                     stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                    stats["value_clip_frac"] += float(((v_new - old_v[idx]).abs() > cfg.value_clip).float().mean())
                 n_steps += 1
-        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "cost_value_loss"):
+        for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "value_clip_frac", "cost_value_loss"):
             if k in stats:
                 stats[k] /= n_steps
         return stats

@@ -24,7 +24,9 @@ class SEAMAPPO(EAMAPPO):
 
 @register_algorithm("mappo-lag", MAPPOLagConfig)
 class MAPPOLag(EAMAPPO):
-    """EA-MAPPO's reward with depletion cost handled by a Lagrange multiplier (OmniSafe's hook)."""
+    """EA-MAPPO's reward with depletion cost handled by a Lagrange multiplier (OmniSafe's hook): the
+    policy maximises (A_r - lambda A_c) / (1 + lambda), with A_r standardised and A_c centred
+    (:meth:`MAPPO.cost_advantage`)."""
 
     uses_cost = True
 
@@ -33,8 +35,12 @@ class MAPPOLag(EAMAPPO):
         self.multiplier = self.make_multiplier(cfg)
         self._last_jc = None
 
+    def fleet_cost_limit(self) -> float:
+        """The limit on the fleet's depletion events per episode: the per-robot limit times N."""
+        return self.cfg.cost_limit * self.num_agents
+
     def make_multiplier(self, cfg):
-        return Lagrange(cfg.cost_limit, cfg.lambda_init, cfg.lambda_lr, cfg.lambda_upper)
+        return Lagrange(self.fleet_cost_limit(), cfg.lambda_init, cfg.lambda_lr, cfg.lambda_upper)
 
     def policy_advantage(self, adv_r, adv_c):
         lam = self.multiplier.value
@@ -64,5 +70,5 @@ class MAPPOPIDLag(MAPPOLag):
     """The same with a PID-controlled multiplier (Stooke et al. 2020)."""
 
     def make_multiplier(self, cfg):
-        return PIDLagrange(cfg.cost_limit, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_delay, cfg.pid_ema,
+        return PIDLagrange(self.fleet_cost_limit(), cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_delay, cfg.pid_ema,
                            cfg.lambda_upper, cfg.lambda_init)

@@ -51,9 +51,14 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
                                               "table8_converged"))
     s_sea, s_map = t4.get((0.95, "sea-mappo")), t4.get((0.95, "mappo"))
     if s_sea and s_map:
-        if s_sea["mean"] is None:
+        if s_sea["mean"] is None and s_map["mean"] is None:
+            out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO",
+                        "inconclusive (neither reached 95% within the budget)",
+                        f"SEA-MAPPO {s_sea['reached']}/{s_sea['of']} seeds, MAPPO {s_map['reached']}/{s_map['of']} seeds"))
+        elif s_sea["mean"] is None:
             out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO", "does not hold",
-                        f"SEA-MAPPO did not reach 95% ({s_sea['reached']}/{s_sea['of']} seeds) within the budget"))
+                        f"MAPPO reached 95% ({s_map['reached']}/{s_map['of']} seeds) and SEA-MAPPO did not "
+                        f"({s_sea['reached']}/{s_sea['of']} seeds) within the budget"))
         elif s_map["mean"] is None:
             out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO", "holds qualitatively",
                         f"SEA-MAPPO reached 95% at {s_sea['mean']:,.0f} steps ({s_sea['reached']}/{s_sea['of']} seeds); "
@@ -119,17 +124,18 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
     return lines + [""]
 
 
+def build_tables(runs: list[Run]) -> dict[str, Table]:
+    """Every table that the runs support, by name."""
+    makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
+    return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
+
+
 def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, skipped: list | None = None,
                  root: Path | None = None) -> Path:
     from common import atomic_write_text
 
-    makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
-    tabs = {}
-    for mk in makers:
-        t = mk(runs)
-        if t is None:
-            continue
-        tabs[t.name] = t
+    tabs = build_tables(runs)
+    for t in tabs.values():
         write_table(t, out_dir)
     scen = main_scenario(runs)
     lines = ["# fleetbench reproduction report", ""]

@@ -24,6 +24,7 @@ class Run:
     updates: list[dict] = field(default_factory=list)
     evals: list[dict] = field(default_factory=list)
     done: bool = False
+    stopped_early: bool = False  # DONE says the run met its early-stopping rule before its budget
 
     @property
     def num_agents(self) -> int:
@@ -99,8 +100,15 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
         if "studies" in d.relative_to(root).parts:  # Optuna trials are not part of the comparison
             tag = "study"
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
-                        [r for r in rows if r.get("kind") == "eval"], (d / "DONE").exists()))
+                        [r for r in rows if r.get("kind") == "eval"], (d / "DONE").exists(), _stopped_early(d)))
     return runs, skipped
+
+
+def _stopped_early(d: Path) -> bool:
+    try:
+        return bool(json.loads((d / "DONE").read_text()).get("stopped_early"))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None) -> list[Run]:

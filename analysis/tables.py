@@ -89,6 +89,19 @@ def at_budget(run: Run, key: str, budget: int) -> float:
     return float(pts[-1][key]) if pts else float("nan")
 
 
+def fixed_budget(runs: list[Run]) -> int:
+    """The budget every run of a comparison is read at: the longest finished run's steps (the
+    profile's budget). Not the shortest: with early stopping that was wherever the first run stopped."""
+    finished = [r.env_steps for r in runs if r.done]
+    return max(finished) if finished else max(r.env_steps for r in runs)
+
+
+def reached_budget(run: Run, budget: int) -> bool:
+    """A run counts at ``budget`` if it got there, or stopped early (it met its stopping rule, and its
+    last evaluation stands for the rest of the budget); a run still under way does not count yet."""
+    return run.env_steps >= budget or run.stopped_early
+
+
 def _budget_caption(runs: list[Run]) -> str:
     steps = sorted({r.env_steps for r in runs})
     b = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}-{steps[-1]:,}"
@@ -128,13 +141,14 @@ def table5(runs: list[Run]) -> Table:
     scen = main_scenario(runs)
     g = group(runs, scen)
     algos = _algos([r for v in g.values() for r in v])
-    finished = [r.env_steps for v in g.values() for r in v if r.done]
-    budget = min(finished) if finished else min(r.env_steps for v in g.values() for r in v)
-    data = {a: [at_budget(r, "goal_completion", budget) for r in g[a]] for a in algos}
+    budget = fixed_budget([r for v in g.values() for r in v])
+    data = {a: [at_budget(r, "goal_completion", budget) if reached_budget(r, budget) else float("nan") for r in g[a]]
+            for a in algos}
     rows = [["Goal Completion (%), mean ± std"] + [fmt_mean_std(*mean_std(data[a]), pct=True) for a in algos],
             ["Goal Completion (%), IQM [95% CI]"] + [fmt_ci(*stratified_bootstrap_ci([np.array(data[a])]), pct=True)
                                                      for a in algos]]
-    cap = f"Table 5. Task performance at a fixed budget of {budget:,} env steps ({scen}, {_seeds(g)})"
+    cap = (f"Table 5. Task performance at a fixed budget of {budget:,} env steps ({scen}, {_seeds(g)}; "
+           f"a run that stopped early counts with its last evaluation)")
     return Table("table5_fixed_budget", cap, ["Metric"] + algos, rows, {"budget": budget, "goal": data})
 
 

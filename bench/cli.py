@@ -132,7 +132,15 @@ def _cmd_figures(args) -> int:
 def _cmd_bench_train(args) -> int:
     from .perf import bench_train
 
-    bench_train(args.algo, args.scenario, args.updates, threads=args.threads, precisions=tuple(args.precision))
+    bench_train(args.algo, args.scenario, args.updates, threads=args.threads, precisions=tuple(args.precision),
+                eval_period=args.eval_period)
+    return 0
+
+
+def _cmd_bench_parity(args) -> int:
+    from .perf import bench_parity
+
+    bench_parity(args.steps, tuple(args.seeds), args.runs, args.out, args.workers)
     return 0
 
 
@@ -299,11 +307,20 @@ def build_parser() -> argparse.ArgumentParser:
     bt = bsub.add_parser("train", help="end-to-end training throughput at the paper's configuration")
     bt.add_argument("--algo", default="sea-mappo", choices=algos, help="registered algorithm")
     bt.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
-    bt.add_argument("--updates", type=POSITIVE, default=3, help="timed PPO updates per precision")
+    bt.add_argument("--updates", type=POSITIVE, default=4, help="timed PPO updates per precision (after a warm-up one)")
+    bt.add_argument("--eval-period", type=POSITIVE, default=2,
+                    help="evaluate and checkpoint every this many updates (a long run's 1%% cadence)")
     bt.add_argument("--threads", type=POSITIVE, default=2, help="torch threads")
     bt.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
                     help="network precisions to time, in one run (ratios are against the first)")
     bt.set_defaults(func=_cmd_bench_train)
+    bp = bsub.add_parser("parity", help="bf16 vs float32 learning parity: MAPPO and SEA-MAPPO, seeds x precisions")
+    bp.add_argument("--steps", type=POSITIVE, default=51_200, help="env steps per run")
+    bp.add_argument("--seeds", type=NONNEG, nargs="+", default=[0, 1, 2], help="seeds per arm and precision")
+    bp.add_argument("--runs", type=_out_dir, default="results/parity", help="run directories (resumable)")
+    bp.add_argument("--out", type=_out_dir, default="paper_figures", help="where the table and figure go")
+    bp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: one per core)")
+    bp.set_defaults(func=_cmd_bench_parity)
 
     en = sub.add_parser("energy", help="GTernal telemetry, the energy predictor, the sim-to-real protocol")
     esub = en.add_subparsers(dest="what", required=True, metavar="WHAT")

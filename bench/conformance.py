@@ -24,6 +24,8 @@ import scenarios
 from algorithms import algorithm_config
 from common import ConfigError
 
+from .trainer import TIMING_KEYS
+
 __all__ = ["Check", "check_scenario", "check_algorithm", "TINY_TRAINING"]
 
 
@@ -151,8 +153,6 @@ def check_scenario(name: str, steps: int = 12, **overrides) -> list[Check]:
 TINY_TRAINING = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
                  "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5",
                  "train.checkpoint_every": "1", "train.torch_threads": "1"}
-_TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update", "inference_ms_per_step",
-           "fleet_inference_ms_per_step"}
 
 
 def _tiny(algo: str, scenario: str, extra: dict) -> dict:
@@ -163,7 +163,7 @@ def _tiny(algo: str, scenario: str, extra: dict) -> dict:
 
 
 def _rows(run: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(line).items() if k not in _TIMING} for line in open(run / "metrics.jsonl")]
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING_KEYS} for line in open(run / "metrics.jsonl")]
 
 
 def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list[Check]:

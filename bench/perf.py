@@ -80,29 +80,111 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
     return rows
 
 
-def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", updates: int = 3, seed: int = 0,
-                threads: int = 2, precisions: tuple[str, ...] = ("fp32", "bf16"), echo=print) -> list[dict]:
-    """End-to-end training throughput at the paper's configuration, with the time shares, for each
-    network precision in one run (the same seed, so the same rollouts up to the precision)."""
+def matmul_peak_gflops(threads: int, dtype: str = "fp32", seconds: float = 0.5) -> float:
+    """This CPU's measured matmul throughput (GFLOP/s): the best of square GEMMs of 1024 and 2048,
+    as close to the arithmetic peak as torch gets here."""
+    import torch
+
+    dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype]
+    best = 0.0
+    old = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for n in (1024, 2048):
+            a, b = torch.randn(n, n, dtype=dt), torch.randn(n, n, dtype=dt)
+            a @ b
+            reps, t0 = 0, time.perf_counter()
+            while time.perf_counter() - t0 < seconds / 2:
+                a @ b
+                reps += 1
+            best = max(best, 2 * n**3 * reps / (time.perf_counter() - t0) / 1e9)
+    finally:
+        torch.set_num_threads(old)
+    return best
+
+
+def training_flops_per_env_step(algo) -> float:
+    """Matmul FLOPs that one environment step costs a recurrent MAPPO-family algorithm: its N agent
+    samples through every network once while acting and ``3 x ppo_epochs`` times in the update
+    (forward + backward ~ 3 forwards). Evaluation is not included."""
+    cfg, h = algo.cfg, algo.cfg.hidden
+    nets = [(algo.obs_dim, algo.num_actions), (algo.state_dim, 1)] + ([(algo.state_dim, 1)] if algo.uses_cost else [])
+    macs = sum(d * h + 2 * h * 3 * h + h * h + h * o for d, o in nets)  # inp, GRU (ih + hh), mid, out
+    return 2.0 * macs * algo.num_agents * (1 + 3 * cfg.ppo_epochs)
+
+
+SHARES = ("sim", "inference", "update", "eval", "checkpoint")
+
+
+def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", updates: int = 4, seed: int = 0,
+                threads: int = 2, precisions: tuple[str, ...] = ("fp32", "bf16"), eval_period: int = 2,
+                echo=print) -> list[dict]:
+    """End-to-end training throughput at the paper's configuration, for each precision in one run:
+    env-steps/s over a whole run of ``updates`` updates (rollouts, updates, an evaluation and a
+    checkpoint every ``eval_period`` updates: what a run of 100 x eval_period updates does at the
+    default 1% cadence), the time shares, and the ratio to the float32 matmul floor measured here.
+    "checkpoint" holds everything else too: checkpoints, log rows, setting the run up."""
     import tempfile
 
-    from .trainer import resolve, train
+    from .trainer import build, resolve, train
 
+    peak = matmul_peak_gflops(threads, "fp32")
     rows = []
     for precision in precisions:
-        spec = resolve(algo, scenario, seed, {"train.eval_every": "1", "train.torch_threads": str(threads),
-                                              "precision": precision})
-        steps = updates * spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
+        over = {"train.eval_every": str(eval_period / updates), "train.checkpoint_every": str(eval_period),
+                "train.torch_threads": str(threads), "precision": precision}
+        spec = resolve(algo, scenario, seed, over)
+        per_update = spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
         with tempfile.TemporaryDirectory() as d:
-            train(spec, steps, d, progress=False, echo=lambda s: None)
-            log = [json.loads(line) for line in open(f"{d}/metrics.jsonl")]
+            train(spec, per_update, f"{d}/warm-up", progress=False, echo=lambda s: None)  # caches, kernels
+            t0 = time.perf_counter()
+            train(spec, updates * per_update, f"{d}/timed", progress=False, echo=lambda s: None)
+            span = time.perf_counter() - t0
+            log = [json.loads(line) for line in open(f"{d}/timed/metrics.jsonl")]
         ups = [r for r in log if r["kind"] == "update"]
-        ups = ups[1:] or ups  # skip the warm-up update
-        sps = float(np.mean([r["steps_per_s"] for r in ups]))
-        shares = {k: float(np.mean([r[k] for r in ups])) for k in ("share_sim", "share_inference", "share_update")}
+        evals = [r for r in log if r["kind"] == "eval"]
+        t = {k: sum(r[f"share_{k}"] * per_update / r["steps_per_s"] for r in ups) for k in ("sim", "inference", "update")}
+        t["eval"] = sum(r["eval_s"] for r in evals)
+        t["checkpoint"] = max(0.0, span - sum(t.values()))  # checkpoints, logging, setting up the run
+        sps = len(ups) * per_update / span
+        _, algo_obj = build(spec, "cpu")
+        floor = peak * 1e9 / training_flops_per_env_step(algo_obj)
+        shares = {k: t[k] / span for k in SHARES}
         ratio = sps / rows[0]["env_steps_per_s"] if rows else 1.0
-        echo(f"{algo} on {scenario}, {precision}: {sps:.0f} env-steps/s ({ratio:.2f}x; mean of {len(ups)} updates "
-             f"after the first; sim {shares['share_sim']:.0%}, rollout inference {shares['share_inference']:.0%}, "
-             f"update {shares['share_update']:.0%}; torch threads {threads})")
-        rows.append({"algo": algo, "scenario": scenario, "precision": precision, "env_steps_per_s": sps, **shares})
+        echo(f"{algo} on {scenario}, {precision}: {sps:.0f} env-steps/s end to end ({ratio:.2f}x the first; "
+             f"{len(ups)} updates after a warm-up run, {len(evals)} evaluations of {spec.trainer_cfg.eval_envs} envs and "
+             f"{len(ups) // eval_period} checkpoints; "
+             f"torch threads {threads})")
+        echo("    shares: " + ", ".join(f"{k} {shares[k]:.0%}" for k in SHARES)
+             + f"; training alone (no evaluation): {len(ups) * per_update / (span - t['eval']):.0f} env-steps/s")
+        echo(f"    float32 matmul floor: {floor:.0f} env-steps/s ({peak:.0f} GFLOP/s measured, "
+             f"{training_flops_per_env_step(algo_obj) / 1e6:.1f} MFLOP per env step); this run is {sps / floor:.2f}x it")
+        rows.append({"algo": algo, "scenario": scenario, "precision": precision, "env_steps_per_s": sps,
+                     "shares": shares, "fp32_floor_env_steps_per_s": floor, "ratio_to_fp32_floor": sps / floor,
+                     "fp32_matmul_gflops": peak, "wall_s": span})
     return rows
+
+
+#: The parity study's arms: MAPPO as configured, SEA-MAPPO with the recipe that learns under the
+#: motion-driven battery (the invariant mask, raw safety-term units: docs/reproduction.md).
+PARITY_ARMS = {"mappo": {}, "sea-mappo": {"env.mask": "invariant", "env.term_units": "raw"}}
+
+
+def bench_parity(steps: int = 51_200, seeds: tuple[int, ...] = (0, 1, 2), runs: str = "results/parity",
+                 out: str = "paper_figures", workers: int | None = None, scenario: str = "navigation-n7",
+                 echo=print) -> dict:
+    """bf16 against float32 at the same budget: every arm x seed x precision as a resumable matrix
+    (finished runs are skipped), then the table and curves (analysis/parity.py)."""
+    from analysis.parity import write_parity
+
+    from .matrix import expand, run_matrix
+
+    jobs = []
+    for algo, over in PARITY_ARMS.items():
+        jobs += expand([algo], [scenario], seeds, steps, {"train.eval_every": "0.0625", **over},
+                       {p: {"precision": p} for p in ("fp32", "bf16")})
+    run_matrix(jobs, runs, workers=workers, echo=echo)
+    res = write_parity(runs, out)
+    for line in res["lines"]:
+        echo(line)
+    return res

@@ -44,6 +44,11 @@ __all__ = ["TrainerConfig", "resolve", "train", "RunSpec", "load_run", "evaluate
 
 CHECKPOINT_FORMAT = 1
 
+#: Log fields that measure this machine rather than the run; everything else in metrics.jsonl is
+#: fixed by the seed (the determinism and exact-resume checks compare rows without these).
+TIMING_KEYS = frozenset({"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update",
+                         "inference_ms_per_step", "fleet_inference_ms_per_step", "eval_s"})
+
 
 @dataclass(frozen=True)
 class TrainerConfig:
@@ -525,9 +530,11 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         _log(log, row, tb)
         # evaluate
         if counters["update"] % eval_every == 0 or counters["update"] == num_updates:
+            t4 = time.perf_counter()
             st["last_eval"] = evaluate_policy(algo, eval_env, eval_seeds)
             _log(log, {"kind": "eval", "update": counters["update"], "env_steps": counters["env_steps"],
-                       "wall_s": counters["wall"], **st["last_eval"], "lambda": extra.get("lambda")}, tb)
+                       "wall_s": counters["wall"], **st["last_eval"], "lambda": extra.get("lambda"),
+                       "eval_s": time.perf_counter() - t4}, tb)
         if tc.early_stop_patience and st["last_eval"] is not None:
             above = st["last_eval"][headline[0]] > tc.early_stop_threshold
             counters["above"] = counters["above"] + 1 if above else 0

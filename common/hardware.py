@@ -31,3 +31,4 @@ def resolve_precision(precision: str, device: str = "cpu", cpuinfo: str | Path =
     if str(device).startswith("cuda"):
         return "bf16"
     return "bf16" if has_bf16_matrix_units(cpuinfo) else "fp32"
+

@@ -15,18 +15,16 @@ import torch
 
 from algorithms import (Lagrange, PIDLagrange, algorithm_names, compute_gae,
                         masked_categorical)
-from bench.trainer import resolve, train
+from bench.trainer import TIMING_KEYS, resolve, train
 from common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
         "train.torch_threads": "1"}
-TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update", "inference_ms_per_step",
-          "fleet_inference_ms_per_step"}
 
 
 def _rows(run: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(line).items() if k not in TIMING} for line in open(run / "metrics.jsonl")]
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING_KEYS} for line in open(run / "metrics.jsonl")]
 
 
 def _train(tmp_path, algo="sea-mappo", scenario="navigation-n4", seed=0, steps=40, name="run", stop_after=None, **extra):
@@ -82,8 +80,27 @@ def test_gae_matches_a_hand_computation():
 @pytest.mark.parametrize("algo", ["mappo", "sea-mappo", "mappo-lag"])
 def test_first_minibatch_logprobs_equal_the_stored_ones(tmp_path, algo):
     _, run = _train(tmp_path, algo, "navigation-n7", steps=60)
-    diffs = [r["first_minibatch_max_logp_diff"] for r in _rows(run) if r["kind"] == "update"]
-    assert max(diffs) < 1e-5, diffs
+    rows = [r for r in _rows(run) if r["kind"] == "update"]
+    diffs = [r["first_minibatch_max_logp_diff"] for r in rows]
+    assert max(diffs) == 0.0, diffs  # float32: the update's recurrence is the rollout's, bit for bit
+    # the value clip is anchored at the critic's own rollout-time output, so it starts inactive (up to
+    # float32 rounding: a 1-wide output layer takes other GEMM kernels at other batch sizes)
+    assert max(r["first_minibatch_max_value_diff"] for r in rows) < 1e-6
+
+
+def test_cost_advantage_is_centred_not_scaled_and_the_limit_is_per_robot():
+    """OmniSafe's PPOLag centres the cost advantage; dividing by its std turned rare-depletion
+    critic noise into unit-variance signal. The cost limit is per robot: N x it per fleet episode."""
+    from bench.trainer import build
+
+    spec = resolve("mappo-lag", "navigation-n4", 0, {**TINY, "cost_limit": "0.05"})
+    _, algo = build(spec, "cpu")
+    adv_c = torch.tensor([0.0, 0.0, 0.0, 0.02])  # one rare cost event
+    out = algo.cost_advantage(adv_c)
+    assert abs(float(out.mean())) < 1e-7 and torch.allclose(out.std(), adv_c.std())
+    assert algo.multiplier.cost_limit == pytest.approx(0.05 * 4)
+    _, algo14 = build(resolve("mappo-pidlag", "navigation-n14", 0, {**TINY, "cost_limit": "0.05"}), "cpu")
+    assert algo14.multiplier.cost_limit == pytest.approx(0.05 * 14)
 
 
 def test_masked_actions_are_never_sampled_nor_given_probability():

@@ -17,15 +17,15 @@ from analysis.stats import iqm, stratified_bootstrap_ci
 from analysis.tables import table4, table5, table6, table7, table8, table10
 from bench.matrix import expand, job_status, run_matrix
 from bench.reproduce import profile
+from bench.trainer import TIMING_KEYS
 from scenarios import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1"}
-TIMING = {"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update", "inference_ms_per_step",
-          "fleet_inference_ms_per_step"}
 
 
-def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: list[dict], cum: int, done=True):
+def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: list[dict], cum: int, done=True,
+               stopped_early=False):
     d = root / algo / scenario / f"seed{seed}"
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"algo": algo, "scenario": scenario, "seed": seed,
@@ -40,7 +40,7 @@ def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: l
                      "fleet_inference_ms_per_step": 0.5 * n})
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     if done:
-        (d / "DONE").write_text("{}")
+        (d / "DONE").write_text(json.dumps({"stopped_early": stopped_early}))
     return d
 
 
@@ -74,6 +74,32 @@ def test_analysis_matches_golden_values(fixture_runs):
     assert t8["goal_completion"]["mappo"] == [pytest.approx((0.5 + 0.8 + 0.96) / 3), pytest.approx((0.4 + 0.7 + 0.85) / 3)]
     t10 = table10(runs).data
     assert sorted(t10["goal_completion"]) == [4, 7] and t10["inference"][4][0] == pytest.approx(2.0)
+
+
+def test_fixed_budget_is_the_budget_not_where_the_first_run_stopped(tmp_path):
+    """Table 5 with early stopping: a run that stopped early counts with its last evaluation, a run
+    still under way does not count, and the budget is the longest finished run's (issue 16)."""
+    from analysis.report import build_tables, claims
+
+    root = tmp_path / "runs"
+    _write_run(root, "sea-mappo", "navigation-n7", 0, 7, [(0.96, 0.0, 0.7), (0.97, 0.0, 0.8)], 0, stopped_early=True)
+    _write_run(root, "sea-mappo", "navigation-n7", 1, 7, [(0.5, 0.0, 0.6), (0.7, 0.0, 0.6), (0.8, 0.0, 0.7), (0.9, 0.0, 0.7)], 0)
+    _write_run(root, "mappo", "navigation-n7", 0, 7, [(0.3, 0.2, 0.4), (0.5, 0.1, 0.4), (0.6, 0.1, 0.5), (0.7, 0.1, 0.5)], 40)
+    _write_run(root, "mappo", "navigation-n7", 1, 7, [(0.2, 0.2, 0.4), (0.4, 0.1, 0.4)], 20, done=False)  # under way
+    runs = read_runs(root)
+    t5 = table5(runs).data
+    assert t5["budget"] == 4000  # not 2000, where the early-stopped run ended
+    assert t5["goal"]["sea-mappo"] == [0.97, 0.9]
+    assert t5["goal"]["mappo"][0] == 0.7 and np.isnan(t5["goal"]["mappo"][1])
+    # neither method reached 95% on every seed in the same way: MAPPO never did, SEA-MAPPO did -> not "does not hold"
+    verdicts = {c: v for c, v, _ in claims(runs, build_tables(runs))}
+    assert verdicts["SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO"] == "holds qualitatively"
+    slow = tmp_path / "slow"
+    _write_run(slow, "sea-mappo", "navigation-n7", 0, 7, [(0.5, 0.0, 0.7), (0.9, 0.0, 0.8)], 0)
+    _write_run(slow, "mappo", "navigation-n7", 0, 7, [(0.3, 0.2, 0.4), (0.6, 0.1, 0.4)], 10)
+    runs = read_runs(slow)
+    verdicts = {c: v for c, v, _ in claims(runs, build_tables(runs))}
+    assert verdicts["SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO"].startswith("inconclusive")
 
 
 def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path):
@@ -146,7 +172,7 @@ def test_iqm_and_bootstrap():
 
 
 def _metric_rows(run_dir: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(line).items() if k not in TIMING} for line in open(run_dir / "metrics.jsonl")]
+    return [{k: v for k, v in json.loads(line).items() if k not in TIMING_KEYS} for line in open(run_dir / "metrics.jsonl")]
 
 
 def test_ray_backend_matches_the_process_pool(tmp_path):
