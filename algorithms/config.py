@@ -40,14 +40,18 @@ class MAPPOConfig:
     chunk_length: int = 10  # recurrent training chunks (data_chunk_length)
     # network
     hidden: int = 256
-    # "bf16": the networks' matmuls run in bfloat16 (torch autocast; weights, optimiser state and
-    # losses stay float32). About 1.9x faster updates on CPUs with AMX; docs/performance.md.
-    # "auto": bf16 on a GPU or a CPU with bf16 matrix units (AMX / AVX512-BF16, detected), fp32
-    # elsewhere; resolved when a run is made and recorded resolved. Not the default until the
-    # bf16-vs-fp32 learning-parity study (the throughput issue) is done.
-    precision: str = "fp32"
+    # "bf16": the networks' forward and backward passes run in bfloat16 (float32 master weights cast
+    # once per call; Adam state, ValueNorms and losses stay float32). About 1.8x faster training on
+    # CPUs with AMX. "auto" (the default): bf16 on a GPU or a CPU with bf16 matrix units (AMX /
+    # AVX512-BF16, detected from /proc/cpuinfo), fp32 elsewhere; resolved when a run is made and
+    # recorded resolved. Learning parity: docs/performance.md (3 seeds x MAPPO, SEA-MAPPO).
+    precision: str = "auto"
     # what the method sees and optimises (paper 3.6, Table 3)
-    energy_obs: bool = False  # battery fields in the actor's observation and the critic's state
+    energy_obs: bool = False  # battery fields in the actor's observation (EA-MAPPO's energy-augmented obs)
+    # battery fields in the centralised critic's global state: the paper's state (3.2) holds every
+    # robot's battery and its critic "accesses global state, including ... battery levels" (4.4),
+    # so standard MAPPO's critic sees them too; only the actor's observation differs (Table 3)
+    critic_energy_obs: bool = True
     use_mask: bool = False  # masked softmax over the scenario's action mask (its `mask` may then not be "off")
     #: The scenario's `mask` when the user sets none (`--set env.mask=...` is the one setting).
     default_mask: ClassVar[str] = "off"

@@ -307,8 +307,8 @@ class MAPPO(Algorithm):
     def __init__(self, cfg: MAPPOConfig, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         super().__init__(cfg, spec, num_envs, device, seed)
         self.device = torch.device(device)
-        drop = () if cfg.energy_obs else spec.energy_fields
-        self._obs_cols, self._state_cols = spec.columns("obs", drop), spec.columns("state", drop)
+        self._obs_cols = spec.columns("obs", () if cfg.energy_obs else spec.energy_fields)
+        self._state_cols = spec.columns("state", () if cfg.critic_energy_obs else spec.energy_fields)
         o, c = self.inputs(np.zeros((1, 1, spec.obs_dim), np.float32), np.zeros((1, 1, spec.state_dim), np.float32))
         self.obs_dim, self.state_dim = o.shape[-1], c.shape[-1]
         torch.manual_seed(seed)
@@ -347,8 +347,8 @@ class MAPPO(Algorithm):
     def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
 
-        Without ``energy_obs`` the spec's energy fields (navigation: own battery, the fleet's
-        batteries) are dropped by name.
+        Without ``energy_obs`` (``critic_energy_obs``) the spec's energy fields (navigation: own
+        battery, the fleet's batteries) are dropped by name from the actor's (critic's) input.
         """
         obs, state = self.inputs(obs, state)
         b = obs.shape[0] * obs.shape[1]
@@ -358,9 +358,8 @@ class MAPPO(Algorithm):
     def inputs(self, obs: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The actor's and the critic's inputs [E, N, D] from the scenario's obs and state (a hook:
         IPPO, for example, gives its critic the observation instead of the global state)."""
-        if not self.cfg.energy_obs:
-            return obs[..., self._obs_cols], state[..., self._state_cols]
-        return obs, state
+        return (obs if self.cfg.energy_obs else obs[..., self._obs_cols],
+                state if self.cfg.critic_energy_obs else state[..., self._state_cols])
 
     def policy_mask(self, action_mask: np.ndarray) -> torch.Tensor | None:
         if not self.cfg.use_mask:

@@ -1,4 +1,10 @@
-"""The paper's figures (2-7, 9, 10) and a masking-versus-Lagrangian figure, as PNG and PDF."""
+"""The paper's figures (2-7, 9, 10) and the masking-versus-Lagrangian figures, as PNG and PDF.
+
+Every curve is the mean over seeds with a 95% bootstrap confidence band (seeds resampled with
+replacement, 2,000 resamples, a fixed random state), never a min-max band. Arms differ by colour
+(the algorithm), line style (the variant) and marker, so the figures read in greyscale too.
+Files are byte-for-byte reproducible: no timestamps in the PDF or PNG metadata.
+"""
 
 from __future__ import annotations
 
@@ -7,20 +13,31 @@ from pathlib import Path
 import numpy as np
 
 from .runs import Run
-from .tables import ALGO_ORDER, LAGRANGE_SET, group, main_scenario
+from .stats import bootstrap_mean_ci
+from .tables import _algos, constraint_arm, group, main_scenario, scaling_arm, arm_of
 
 COLORS = {"mappo": "#d62728", "ea-mappo": "#ff7f0e", "sea-mappo": "#2ca02c", "mappo-lag": "#1f77b4",
           "mappo-pidlag": "#9467bd"}
+STYLES = {"": "-", "invariant": "--", "mask-only": ":", "timedrain": "-."}
+MARKERS = {"mappo": "o", "ea-mappo": "s", "sea-mappo": "^", "mappo-lag": "D", "mappo-pidlag": "v"}
+TAG_MARKERS = {"invariant": "P", "mask-only": "X"}
 
-FIGURES = [  # (file, eval key, y label, title)
-    ("fig2_goal_completion", "goal_completion", "goal completion", "Goal completion (greedy evaluation)"),
-    ("fig3_depletion_rate", "depletion_rate", "depletion rate", "Depletion rate (greedy evaluation)"),
-    ("fig4_mean_battery", "mean_battery", "mean final battery", "Mean fleet battery at episode end"),
-    ("fig5_battery_variance", "battery_variance", "battery variance", "Fleet battery variance at episode end"),
-    ("fig6_readiness", "readiness", "fleet readiness", "Fleet readiness (battery above b_mask)"),
-    ("fig7_returns", "return", "episode return (mean over agents)",
-     "Episode returns (each method's own reward; SEA-MAPPO's per-step survival bonus makes shorter, successful episodes earn less)"),
+FIGURES = [  # (file, eval key, y label, title, y range)
+    ("fig2_goal_completion", "goal_completion", "goal completion (fraction of robots at their goal)",
+     "Goal completion (greedy evaluation, 64 test episodes)", (-0.02, 1.02)),
+    ("fig3_depletion_rate", "depletion_rate", "depletion rate (fraction of the fleet lost per episode)",
+     "Depletion rate (greedy evaluation)", (-0.02, 1.02)),
+    ("fig4_mean_battery", "mean_battery", "mean final battery (fraction of capacity)",
+     "Mean fleet battery at episode end (greedy evaluation)", None),
+    ("fig5_battery_variance", "battery_variance", "battery variance (fraction of capacity squared)",
+     "Fleet battery variance at episode end (greedy evaluation)", None),
+    ("fig6_readiness", "readiness", "fleet readiness (fraction of robots above b_mask)",
+     "Fleet readiness at episode end (greedy evaluation)", (-0.02, 1.02)),
+    ("fig7_returns", "return", "episode return (mean over agents; each method's own reward)",
+     "Episode returns (not comparable across methods: SEA-MAPPO's survival bonus pays per step)", None),
 ]
+
+BAND = "line = mean over seeds, band = 95% bootstrap CI"
 
 
 def _plt():
@@ -33,39 +50,59 @@ def _plt():
 
 
 def _save(fig, out_dir: Path, name: str) -> list[str]:
+    """PNG and PDF, without the creation date or software version in their metadata."""
     from common import atomic_write
 
     paths = []
+    meta = {"png": {"Software": None}, "pdf": {"CreationDate": None, "Producer": None, "Creator": None}}
     for ext in ("png", "pdf"):
         p = out_dir / f"{name}.{ext}"
-        atomic_write(p, lambda tmp, e=ext: fig.savefig(tmp, dpi=130, format=e, bbox_inches="tight"))
+        atomic_write(p, lambda tmp, e=ext: fig.savefig(tmp, dpi=130, format=e, bbox_inches="tight", metadata=meta[e]))
         paths.append(str(p))
     return paths
 
 
-def _band(runs: list[Run], key: str):
-    """Mean and the min-max band over seeds on the evaluation grid they share."""
-    series = [r.series(key) for r in runs]
+def style(arm: str) -> dict:
+    algo, _, tag = arm.partition("/")
+    return {"color": COLORS.get(algo, "#555555"), "ls": STYLES.get(tag, "-."),
+            "marker": TAG_MARKERS.get(tag, MARKERS.get(algo, "*"))}
+
+
+def band(runs: list[Run], key: str, kind: str = "eval"):
+    """(x, mean, low, high, seeds) over the evaluation grid the runs share, or None."""
+    series = [r.series(key, kind) for r in runs]
     series = [s for s in series if s[0]]
     if not series:
         return None
     n = min(len(s[0]) for s in series)
     x = np.array(series[0][0][:n])
     y = np.array([s[1][:n] for s in series])
-    return x, y.mean(axis=0), y.min(axis=0), y.max(axis=0), len(series)
+    ci = np.array([bootstrap_mean_ci(y[:, j]) for j in range(n)])
+    return x, ci[:, 0], ci[:, 1], ci[:, 2], len(series)
 
 
-def _curves(ax, g: dict[str, list[Run]], key: str, algos: list[str]) -> int:
+def _legend(ax, **kw) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
+def _curve(ax, arm: str, b, label: str | None = None) -> None:
+    x, m, lo, hi, k = b
+    st = style(arm)
+    every = max(1, len(x) // 10)
+    ax.plot(x, m, color=st["color"], ls=st["ls"], marker=st["marker"], markevery=every, ms=4, lw=1.6,
+            label=label or f"{arm} ({k} seed{'s' if k > 1 else ''})")
+    if k > 1:
+        ax.fill_between(x, lo, hi, color=st["color"], alpha=0.13, lw=0)
+
+
+def _curves(ax, g: dict[str, list[Run]], key: str, arms: list[str], kind: str = "eval") -> int:
     seeds = 0
-    for a in algos:
-        b = _band(g[a], key)
-        if b is None:
-            continue
-        x, m, lo, hi, k = b
-        seeds = max(seeds, k)
-        ax.plot(x, m, color=COLORS.get(a), label=f"{a} ({k} seed{'s' if k > 1 else ''})", lw=1.8)
-        if k > 1:
-            ax.fill_between(x, lo, hi, color=COLORS.get(a), alpha=0.18, lw=0)
+    for a in arms:
+        b = band(g[a], key, kind)
+        if b is not None:
+            seeds = max(seeds, b[4])
+            _curve(ax, a, b)
     ax.set_xlabel("environment steps")
     ax.grid(alpha=0.3)
     return seeds
@@ -76,64 +113,131 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
     out_dir.mkdir(parents=True, exist_ok=True)
     scen = main_scenario(runs)
     g = group(runs, scen)
-    algos = [a for a in ALGO_ORDER if a in g] + sorted(set(g) - set(ALGO_ORDER))
+    arms = _algos([r for v in g.values() for r in v])
     budget = max(r.env_steps for v in g.values() for r in v)
     written = []
-    for name, key, ylabel, title in FIGURES:
-        fig, ax = plt.subplots(figsize=(7, 4.2))
-        seeds = _curves(ax, g, key, algos)
-        ax.set_ylabel(ylabel)
-        ax.set_title(f"{title}\n{scen}, budget {budget:,} steps, line = mean, band = min-max over seeds "
-                     f"(up to {seeds})", fontsize=9)
-        if key in ("goal_completion", "depletion_rate", "readiness"):
-            ax.set_ylim(-0.02, 1.02)
-        ax.legend(fontsize=8)
+    for name, key, ylabel, title, ylim in FIGURES:
+        fig, ax = plt.subplots(figsize=(7.5, 4.4))
+        seeds = _curves(ax, g, key, arms)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.set_title(f"{title}\n{scen}, budget {budget:,} steps, up to {seeds} seeds; {BAND}", fontsize=8)
+        if ylim:
+            ax.set_ylim(*ylim)
+        _legend(ax, fontsize=7)
         written += _save(fig, out_dir, name)
         plt.close(fig)
-    # Figures 9 and 10: SEA-MAPPO across fleet sizes
-    sea = [r for r in runs if r.algo == "sea-mappo" and not r.tag and r.evals]
+    written += _scaling_figures(plt, runs, out_dir)
+    written += _constraint_figures(plt, runs, g, arms, scen, out_dir)
+    return written
+
+
+def _scaling_figures(plt, runs: list[Run], out_dir: Path) -> list[str]:
+    """Figures 9 and 10: the scaling arm of SEA-MAPPO across fleet sizes."""
+    arm = scaling_arm(runs)
+    sea = [r for r in runs if arm_of(r) == arm and r.evals]
     sizes = sorted({r.num_agents for r in sea})
-    for name, key, ylabel, title in [("fig9_returns_by_fleet_size", "return", "episode return per agent",
-                                      "SEA-MAPPO returns across fleet sizes"),
-                                     ("fig10_mean_battery_by_fleet_size", "mean_battery", "mean final battery",
-                                      "SEA-MAPPO mean battery across fleet sizes")]:
-        fig, ax = plt.subplots(figsize=(7, 4.2))
+    written = []
+    for name, key, ylabel, title in [
+            ("fig9_returns_by_fleet_size", "return", "episode return (mean over agents)",
+             f"SEA-MAPPO ({arm}) returns across fleet sizes (the survival bonus pays per step, so shorter, "
+             f"successful episodes earn less)"),
+            ("fig10_mean_battery_by_fleet_size", "mean_battery", "mean final battery (fraction of capacity)",
+             f"SEA-MAPPO ({arm}) mean fleet battery at episode end across fleet sizes")]:
+        fig, ax = plt.subplots(figsize=(7.5, 4.4))
         cmap = plt.cm.viridis(np.linspace(0.1, 0.85, max(len(sizes), 1)))
-        for c, n in zip(cmap, sizes):
-            b = _band([r for r in sea if r.num_agents == n], key)
+        for c, marker, ls, n in zip(cmap, "os^Dv", ["-", "--", ":", "-.", "-"], sizes):
+            b = band([r for r in sea if r.num_agents == n], key)
             if b is None:
                 continue
             x, m, lo, hi, k = b
-            ax.plot(x, m, color=c, label=f"N = {n} ({k} seed{'s' if k > 1 else ''})")
+            ax.plot(x, m, color=c, ls=ls, marker=marker, markevery=max(1, len(x) // 10), ms=4,
+                    label=f"N = {n} ({k} seed{'s' if k > 1 else ''})")
             if k > 1:
-                ax.fill_between(x, lo, hi, color=c, alpha=0.2, lw=0)
+                ax.fill_between(x, lo, hi, color=c, alpha=0.15, lw=0)
         ax.set_xlabel("environment steps")
-        ax.set_ylabel(ylabel)
-        ax.set_title(f"{title}\n(mean over agents of each agent's episode return; the per-step survival bonus "
-                     f"makes shorter, successful episodes earn less)", fontsize=8)
+        ax.set_ylabel(ylabel, fontsize=8)
+        ax.set_title(f"{title}\n{BAND}", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        _legend(ax, fontsize=7)
         written += _save(fig, out_dir, name)
         plt.close(fig)
-    # masking versus Lagrangian: cumulative training depletions and greedy depletion rate
-    lag = [a for a in LAGRANGE_SET if a in g]
-    if lag:
-        fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 4.2))
-        for a in lag:
-            xs = [np.array([u["env_steps"] for u in r.updates]) for r in g[a]]
-            ys = [np.array([u["cum_depletions"] for u in r.updates]) for r in g[a]]
-            n = min(len(x) for x in xs)
-            ax.plot(xs[0][:n], np.mean([y[:n] for y in ys], axis=0), color=COLORS.get(a), label=f"{a} ({len(xs)} seeds)")
-        ax.set_xlabel("environment steps")
-        ax.set_ylabel("cumulative depletion events (training)")
-        ax.set_title("Depletions paid while learning", fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        _curves(bx, g, "depletion_rate", lag)
-        bx.set_ylabel("depletion rate (greedy evaluation)")
-        bx.set_title("Constraint at evaluation", fontsize=10)
-        bx.legend(fontsize=8)
-        fig.suptitle(f"Predictive masking (SEA-MAPPO) versus Lagrangian constraints, {scen}", fontsize=10)
+    return written
+
+
+def _cum_depletions(run: Run) -> float:
+    return float(run.updates[-1]["cum_depletions"]) if run.updates else float("nan")
+
+
+def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
+    """Masking versus Lagrangian: depletions paid while learning and at evaluation; training
+    violations over time; the Pareto front of task performance against training depletions."""
+    from .tables import converged
+
+    con = [a for a in arms if constraint_arm(a)]
+    written = []
+    if con:
+        fig, (ax, bx) = plt.subplots(1, 2, figsize=(12.5, 4.4))
+        _curves(ax, g, "cum_depletions", con, kind="update")
+        ax.set_ylabel("cumulative depletion events in training (robots lost)", fontsize=8)
+        ax.set_title("Depletions paid while learning", fontsize=9)
+        _legend(ax, fontsize=7)
+        _curves(bx, g, "depletion_rate", con)
+        bx.set_ylabel("depletion rate (fraction of the fleet lost per episode)", fontsize=8)
+        bx.set_title("Constraint at greedy evaluation", fontsize=9)
+        _legend(bx, fontsize=7)
+        fig.suptitle(f"Predictive masking versus Lagrangian constraints, {scen}; {BAND}", fontsize=9)
         written += _save(fig, out_dir, "fig_masking_vs_lagrangian")
         plt.close(fig)
+        # constraint violations during training, over time (the training episodes of each update)
+        fig, ax = plt.subplots(figsize=(7.5, 4.4))
+        _curves(ax, g, "train_depletion_rate", arms, kind="update")
+        ax.set_ylabel("training depletion rate (fraction of the fleet lost per episode)", fontsize=8)
+        ax.set_title(f"Constraint violations during training (sampling policy, every update), {scen}\n{BAND}", fontsize=8)
+        _legend(ax, fontsize=7)
+        written += _save(fig, out_dir, "fig_training_violations")
+        plt.close(fig)
+    # Pareto: final goal completion against cumulative training depletions, one point per arm,
+    # the Lagrangian cost-limit sweep as a curve
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for a in arms:
+        xs = [_cum_depletions(r) for r in g[a]]
+        ys = [converged(r, "goal_completion") for r in g[a]]
+        _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seeds)")
+    sweep = sorted({r.tag for r in runs if r.scenario == scen and r.tag.startswith("limit")})
+    for algo in sorted({r.algo for r in runs if r.tag in sweep}):
+        pts = []
+        limits = {t: float(t[len("limit"):]) for t in sweep}
+        default = [r for r in g.get(algo, [])]
+        if default:
+            lim = default[0].config.get("algo_config", {}).get("cost_limit")
+            if lim is not None:
+                pts.append((float(lim), default))
+        for t, lim in limits.items():
+            rs = [r for r in runs if r.algo == algo and r.tag == t and r.scenario == scen and r.evals]
+            if rs:
+                pts.append((lim, rs))
+        pts.sort(key=lambda p: p[0])
+        xy = [(np.mean([_cum_depletions(r) for r in rs]), np.mean([converged(r, "goal_completion") for r in rs]))
+              for _, rs in pts]
+        if len(xy) > 1:
+            ax.plot(*zip(*xy), color=COLORS.get(algo, "#555555"), lw=1, alpha=0.7,
+                    label=f"{algo} cost-limit sweep ({', '.join(f'{lim:g}' for lim, _ in pts)} per robot-episode)")
+            for (lim, _), (x, y) in zip(pts, xy):
+                ax.annotate(f"{lim:g}", (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("cumulative depletion events in training (robots lost; lower is better)", fontsize=8)
+    ax.set_ylabel("goal completion at the end of training (mean of the last 3 evaluations)", fontsize=8)
+    ax.set_title(f"Task performance against depletions paid while learning, {scen}\n"
+                 f"point = mean over seeds, bars = 95% bootstrap CI", fontsize=8)
+    ax.grid(alpha=0.3)
+    _legend(ax, fontsize=6)
+    written += _save(fig, out_dir, "fig_pareto")
+    plt.close(fig)
     return written
+
+
+def _pareto_point(ax, arm: str, xs: list[float], ys: list[float], label: str) -> None:
+    st = style(arm)
+    mx, lx, hx = bootstrap_mean_ci(xs)
+    my, ly, hy = bootstrap_mean_ci(ys)
+    ax.errorbar([mx], [my], xerr=[[mx - lx], [hx - mx]], yerr=[[my - ly], [hy - my]], color=st["color"],
+                marker=st["marker"], ms=6, capsize=2, lw=1, ls="none", label=label)

@@ -8,7 +8,7 @@ import numpy as np
 
 from .runs import Run
 from .tables import (Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
-                     table_masking_vs_lagrangian, write_table)
+                     table_masking_vs_lagrangian, table_probability_of_improvement, write_table)
 
 PAPER = {
     "table4_sample_efficiency": ("Threshold | MAPPO | EA-MAPPO | SEA-MAPPO",
@@ -126,8 +126,99 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
 
 def build_tables(runs: list[Run]) -> dict[str, Table]:
     """Every table that the runs support, by name."""
-    makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian, table_a1_grid]
+    makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian,
+              table_probability_of_improvement, table_a1_grid]
     return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
+
+
+VERDICT_RULES = (
+    "Verdict rules: **holds** when our measurement meets the paper's claim at the stated strength (a ratio of at "
+    "least 10x for the 19x claim, a reduction of at least 80% for the 93% claim, 95% goal completion for the 100% "
+    "claim, the full ordering for Table 8, a spread of at most 5 points for flat scaling); **holds qualitatively** "
+    "when the direction agrees but not the strength; **does not hold** when the direction is the opposite, or one "
+    "method reached the threshold and the claimed winner did not; **inconclusive** when neither reached the "
+    "threshold, the difference is within the spread over seeds, or the policies compared are not converged "
+    "(below 90% goal completion) where the paper compares converged ones.")
+
+
+def _mci(xs) -> str:
+    from .stats import bootstrap_mean_ci
+
+    m, lo, hi = bootstrap_mean_ci(xs)
+    return "n/a" if not np.isfinite(m) else f"{m:.3g} [{lo:.3g}, {hi:.3g}]"
+
+
+def answer(runs: list[Run]) -> list[str]:
+    """The benchmark's answer in words, from the numbers: which arm handles the battery constraint
+    best during training and at the end, at what price, across fleet sizes, and under a
+    time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
+    from .stats import bootstrap_mean_ci
+    from .tables import _algos, constraint_arm, converged, scaling_arm, steps_to
+
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    arms = _algos([r for v in g.values() for r in v])
+    con = [a for a in arms if constraint_arm(a)]
+    if not con:
+        return []
+    cum = {a: [r.updates[-1]["cum_depletions"] for r in g[a] if r.updates] for a in arms}
+    dep = {a: [converged(r, "depletion_rate") for r in g[a]] for a in arms}
+    gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
+    s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in arms}
+    mean = lambda xs: bootstrap_mean_ci(xs)[0]  # noqa: E731
+    lines = ["## The answer: masking versus Lagrangian constraints", ""]
+    best_train = min(con, key=lambda a: mean(cum[a]))
+    best_end = min(con, key=lambda a: (mean(dep[a]), -mean(gc[a])))
+    best_task = max(arms, key=lambda a: mean(gc[a]))
+    lines.append(f"- **During training**, the fewest depletions were paid by `{best_train}`: "
+                 f"{_mci(cum[best_train])} cumulative depletion events per run, against "
+                 + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms if a != best_train) + ".")
+    lines.append(f"- **At the end of training** (mean of the last 3 greedy evaluations), the lowest depletion rate "
+                 f"among the constraint-handling arms was `{best_end}`'s: {_mci(dep[best_end])} of the fleet per "
+                 f"episode (" + ", ".join(f"`{a}` {_mci(dep[a])}" for a in con if a != best_end) + ").")
+    price = ", ".join(f"`{a}` {_mci(gc[a])}" for a in arms)
+    lines.append(f"- **The price in task performance**: goal completion at the end of training was {price}; the best "
+                 f"task performer was `{best_task}`.")
+    reach = ", ".join(f"`{a}` {_steps_reached(s90[a])}" for a in arms)
+    lines.append(f"- **Sample efficiency**, environment steps to a greedy 90% goal completion: {reach}.")
+    arm = scaling_arm(runs)
+    by_n = {}
+    for r in runs:
+        if r.algo == arm.partition("/")[0] and (f"{r.algo}/{r.tag}" if r.tag else r.algo) == arm and r.evals:
+            by_n.setdefault(r.num_agents, []).append(r)
+    if len(by_n) > 1:
+        lines.append(f"- **Across fleet sizes** (`{arm}`): " + "; ".join(
+            f"N = {n}: goal completion {_mci([converged(r, 'goal_completion') for r in rs])}, depletion rate "
+            f"{_mci([converged(r, 'depletion_rate') for r in rs])}, cumulative training depletions "
+            f"{_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])}" for n, rs in sorted(by_n.items())) + ".")
+    td = group(runs, scen, tag="timedrain")
+    if td:
+        parts = []
+        for algo, rs in sorted(td.items()):
+            base = g.get(algo, [])
+            parts.append(f"`{algo}`: cumulative training depletions {_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])} "
+                         f"(motion-driven: {_mci(cum.get(algo, []))}), goal completion "
+                         f"{_mci([converged(r, 'goal_completion') for r in rs])} (motion-driven: {_mci(gc.get(algo, []))})"
+                         if base else f"`{algo}`: {_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])}")
+        lines.append("- **Under the time-driven battery** (`battery_drain=total`, the contrast arm): " + "; ".join(parts) + ".")
+        both = [a for a in td if a in g]
+        if len(both) > 1:
+            def order(src):
+                return sorted(both, key=lambda a: mean([r.updates[-1]["cum_depletions"] for r in src[a] if r.updates]))
+            same = order(td) == order(g)
+            lines.append(f"  Ranked by cumulative training depletions, {' < '.join(f'`{a}`' for a in order(td))} under the "
+                         f"time-driven battery and {' < '.join(f'`{a}`' for a in order(g))} under the motion-driven one: "
+                         f"the answer {'does not change' if same else 'changes'} with what drives depletion.")
+    lines += ["", "Each number: mean over seeds [95% bootstrap CI]. Pairwise probabilities of improvement are in "
+              "`table_probability_of_improvement`; the Pareto figure is `fig_pareto`.", ""]
+    return lines
+
+
+def _steps_reached(vals: list) -> str:
+    hit = [v for v in vals if v is not None]
+    if not hit:
+        return f"not reached (0/{len(vals)} seeds)"
+    return f"{np.mean(hit):,.0f} ({len(hit)}/{len(vals)} seeds)"
 
 
 def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, skipped: list | None = None,
@@ -146,12 +237,13 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
               "at smaller budgets our numbers are early-training numbers and must be read as such.", ""]
     lines += ["## Headline claims", "", "| claim | verdict | evidence |", "|---|---|---|"]
     lines += [f"| {c} | **{v}** | {e} |" for c, v, e in claims(runs, tabs)]
-    lines += [""]
+    lines += ["", VERDICT_RULES, ""]
+    lines += answer(runs)
     for name, t in tabs.items():
         lines += [f"## {t.caption.split('.')[0]}", "", "Paper:", "", _paper_md(name), "Ours:", "", t.markdown(), ""]
     lines += ["Figures: " + ", ".join(f"`{p.name}`" for p in sorted(out_dir.glob("fig*.png"))), ""]
     lines += ["Statistics: mean ± std over seeds (sample std); IQM with 95% stratified-bootstrap confidence "
-              "intervals over seeds (2000 resamples, fixed random state). With 2 seeds an interval says little; "
-              "the paper profile runs 5.", ""]
+              "intervals over seeds (2000 resamples, fixed random state); curves: mean with a 95% bootstrap band. "
+              "With 2 seeds an interval says little; the standard and paper profiles run 5.", ""]
     lines += provenance(runs, skipped or [], root)
     return atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mean_std", "iqm", "stratified_bootstrap_ci", "fmt_mean_std", "fmt_ci"]
+__all__ = ["mean_std", "iqm", "stratified_bootstrap_ci", "bootstrap_mean_ci", "probability_of_improvement",
+           "fmt_mean_std", "fmt_ci"]
 
 RANDOM_STATE = 20260508  # fixed: regenerated figures and tables are identical
 
@@ -42,6 +43,36 @@ def stratified_bootstrap_ci(scores_by_task: list[np.ndarray], stat=iqm, reps: in
         boots[k] = stat(np.concatenate([t[rng.integers(0, len(t), len(t))] for t in tasks]))
     lo, hi = np.percentile(boots, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(point), float(lo), float(hi)
+
+
+def bootstrap_mean_ci(x, reps: int = 2000, alpha: float = 0.05) -> tuple[float, float, float]:
+    """(mean, low, high) of the finite values of ``x``: the 95% bootstrap CI of the mean over seeds."""
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], dtype=float)
+    if x.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    return stratified_bootstrap_ci([x], stat=np.mean, reps=reps, alpha=alpha)
+
+
+def probability_of_improvement(x, y, higher_is_better: bool = True, reps: int = 2000, alpha: float = 0.05,
+                               random_state: int = RANDOM_STATE) -> tuple[float, float, float]:
+    """P(X > Y) over seeds (rliable's probability of improvement: the Mann-Whitney U statistic over
+    all seed pairs, ties counting half) with a 95% bootstrap CI, seeds of each arm resampled
+    independently. ``higher_is_better=False`` asks P(X < Y) (fewer depletions is better)."""
+    x = np.asarray([v for v in x if v is not None and np.isfinite(v)], dtype=float)
+    y = np.asarray([v for v in y if v is not None and np.isfinite(v)], dtype=float)
+    if x.size == 0 or y.size == 0:
+        return float("nan"), float("nan"), float("nan")
+    if not higher_is_better:
+        x, y = -x, -y
+
+    def poi(a, b):
+        d = a[:, None] - b[None, :]
+        return float(((d > 0) + 0.5 * (d == 0)).mean())
+
+    rng = np.random.default_rng(random_state)
+    boots = [poi(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)]) for _ in range(reps)]
+    lo, hi = np.percentile(boots, [100 * alpha / 2, 100 * (1 - alpha / 2)])
+    return poi(x, y), float(lo), float(hi)
 
 
 def fmt_mean_std(m: float, s: float, digits: int = 3, pct: bool = False) -> str:

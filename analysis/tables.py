@@ -18,10 +18,18 @@ from .runs import Run
 from .stats import fmt_ci, fmt_mean_std, mean_std, stratified_bootstrap_ci
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
-           "table8", "table10", "table_masking_vs_lagrangian", "write_table", "Table"]
+           "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
+           "Table", "arm_of", "constraint_arm", "scaling_arm"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
 LAGRANGE_SET = ["sea-mappo", "mappo-lag", "mappo-pidlag"]
+
+
+def constraint_arm(arm: str) -> bool:
+    """An arm that handles the battery constraint: by masking (SEA-MAPPO, any mask; masking alone)
+    or by a Lagrange multiplier."""
+    algo, _, tag = arm.partition("/")
+    return algo in LAGRANGE_SET or tag == "mask-only"
 
 
 class Table:
@@ -49,9 +57,15 @@ def write_table(t: Table, out_dir: Path) -> None:
 
 
 def _algos(runs: list[Run]) -> list[str]:
-    """Algorithms present, ours in the paper's order, plugins after them alphabetically."""
-    present = {r.algo for r in runs}
-    return [a for a in ALGO_ORDER if a in present] + sorted(present - set(ALGO_ORDER))
+    """Arms present: ours in the paper's order (each algorithm, then its variants), plugins after
+    them alphabetically."""
+    present = {arm_of(r) for r in runs}
+    return sorted(present, key=arm_sort_key)
+
+
+def arm_sort_key(arm: str):
+    algo, _, tag = arm.partition("/")
+    return (ALGO_ORDER.index(algo) if algo in ALGO_ORDER else len(ALGO_ORDER), algo, tag)
 
 
 def main_scenario(runs: list[Run]) -> str:
@@ -63,11 +77,31 @@ def main_scenario(runs: list[Run]) -> str:
     return max(by, key=lambda s: (len(by[s]), s == "navigation-n7"))
 
 
-def group(runs: list[Run], scenario: str | None = None, tag: str = "") -> dict[str, list[Run]]:
+#: Tags of runs that are not arms of the main comparison: the A.1 grid, a cost-limit sweep, the
+#: time-driven contrast, Optuna trials, the precision-parity study.
+SIDE_TAGS = ("beta", "limit", "timedrain", "study", "fp32", "bf16")
+
+
+def arm_of(run: Run) -> str:
+    """The comparison arm a run belongs to: its algorithm, or ``algo/tag`` for a variant
+    (``sea-mappo/invariant``: SEA-MAPPO with the invariant mask; ``ea-mappo/mask-only``: masking alone)."""
+    return f"{run.algo}/{run.tag}" if run.tag else run.algo
+
+
+def is_main_arm(run: Run) -> bool:
+    return not run.tag.startswith(SIDE_TAGS)
+
+
+def group(runs: list[Run], scenario: str | None = None, tag: str | None = None) -> dict[str, list[Run]]:
+    """Runs with evaluations by arm. ``tag=None``: every arm of the main comparison (untagged runs
+    and variants such as ``sea-mappo/invariant``); a string: only runs with that tag, by algorithm."""
     g = defaultdict(list)
     for r in runs:
-        if (scenario is None or r.scenario == scenario) and r.tag == tag and r.evals:
-            g[r.algo].append(r)
+        if (scenario is None or r.scenario == scenario) and r.evals:
+            if tag is None and is_main_arm(r):
+                g[arm_of(r)].append(r)
+            elif tag is not None and r.tag == tag:
+                g[r.algo].append(r)
     return g
 
 
@@ -153,23 +187,63 @@ def table5(runs: list[Run]) -> Table:
 
 
 def table6(runs: list[Run]) -> Table:
+    """Stability, each row saying where it is counted: the greedy evaluations, or the training
+    episodes of every update (the sampling policy that actually pays the depletions)."""
     scen = main_scenario(runs)
     g = group(runs, scen)
     algos = _algos([r for v in g.values() for r in v])
+
     def agg(fn):
         return {a: mean_std([fn(r) for r in g[a]]) for a in algos}
+
+    def train(r: Run, key: str) -> list[float]:
+        return [u[f"train_{key}"] for u in r.updates if u.get(f"train_{key}") is not None]
+
     peak = agg(lambda r: max(e["depletion_rate"] for e in r.evals))
     high = agg(lambda r: sum(e["depletion_rate"] > 0.10 for e in r.evals))
-    gstd = agg(lambda r: float(np.std([e["goal_completion"] for e in r.evals])))
-    dstd = agg(lambda r: float(np.std([e["depletion_rate"] for e in r.evals])))
+    high_train = agg(lambda r: sum(d > 0.10 for d in train(r, "depletion_rate")))
+    gstd = agg(lambda r: float(np.std(train(r, "goal_completion"))) if train(r, "goal_completion") else float("nan"))
+    dstd = agg(lambda r: float(np.std(train(r, "depletion_rate"))) if train(r, "depletion_rate") else float("nan"))
     nev = {a: int(np.mean([len(r.evals) for r in g[a]])) for a in algos}
-    rows = [["Peak Depletion Rate"] + [fmt_mean_std(*peak[a]) for a in algos],
-            ["Eval Points with >10% Depletion"] + [f"{high[a][0]:.1f} of {nev[a]}" for a in algos],
-            ["Goal Completion Std (Training)"] + [f"{gstd[a][0]:.3f}" for a in algos],
-            ["Depletion Rate Std (Training)"] + [f"{dstd[a][0]:.3f}" for a in algos]]
-    cap = f"Table 6. Training stability over the greedy evaluation points ({scen}, {_seeds(g)}; mean over seeds)"
+    nup = {a: int(np.mean([len(r.updates) for r in g[a]])) for a in algos}
+    rows = [["Peak Depletion Rate (evaluation)"] + [fmt_mean_std(*peak[a]) for a in algos],
+            ["Evaluation Points with >10% Depletion"] + [f"{high[a][0]:.1f} of {nev[a]}" for a in algos],
+            ["Training Updates with >10% Depletion"] + [f"{high_train[a][0]:.1f} of {nup[a]}" for a in algos],
+            ["Goal Completion Std (Training episodes)"] + [f"{gstd[a][0]:.3f}" for a in algos],
+            ["Depletion Rate Std (Training episodes)"] + [f"{dstd[a][0]:.3f}" for a in algos]]
+    cap = (f"Table 6. Training stability ({scen}, {_seeds(g)}; mean over seeds). Evaluation rows: the greedy "
+           f"evaluations. Training rows: the episodes that finished in each update's rollout (sampling policy); a "
+           f"count is per seed, so the paper's 1,511 (a total over its runs) compares with our count x seeds only "
+           f"when both count the same unit")
     return Table("table6_stability", cap, ["Metric"] + algos, rows,
-                 {"peak": peak, "high": high, "goal_std": gstd, "depl_std": dstd})
+                 {"peak": peak, "high": high, "high_train": high_train, "goal_std": gstd, "depl_std": dstd})
+
+
+def table_probability_of_improvement(runs: list[Run]) -> Table | None:
+    """P(row arm better than column arm) over seeds, with 95% CIs: on goal completion at the end
+    of training and on cumulative training depletions (fewer is better), for every pair of the
+    arms that handle the battery constraint and MAPPO."""
+    from .stats import probability_of_improvement
+
+    scen = main_scenario(runs)
+    g = group(runs, scen)
+    arms = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(a) or a == "mappo"]
+    if len(arms) < 2:
+        return None
+    gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
+    cum = {a: [r.updates[-1]["cum_depletions"] for r in g[a] if r.updates] for a in arms}
+    rows, data = [], {}
+    for i, a in enumerate(arms):
+        for b in arms[i + 1:]:
+            p_gc = probability_of_improvement(gc[a], gc[b])
+            p_dep = probability_of_improvement(cum[a], cum[b], higher_is_better=False)
+            data[(a, b)] = {"goal_completion": p_gc, "fewer_depletions": p_dep}
+            rows.append([f"{a} vs {b}", fmt_ci(*p_gc), fmt_ci(*p_dep)])
+    cap = (f"Probability of improvement P(first arm better than second) over seeds, 95% bootstrap CI ({scen}, "
+           f"{_seeds(g)}; rliable's definition, ties count half; 0.5 = no difference; a CI excluding 0.5 is a "
+           f"difference at this number of seeds)")
+    return Table("table_probability_of_improvement", cap,
+                 ["Pair", "Goal completion (end of training)", "Fewer cumulative training depletions"], rows, data)
 
 
 def table7(runs: list[Run]) -> Table:
@@ -207,8 +281,18 @@ def table8(runs: list[Run]) -> Table:
     return Table("table8_converged", cap, ["Metric"] + algos, rows, data)
 
 
+def scaling_arm(runs: list[Run]) -> str:
+    """The SEA-MAPPO arm run at the most fleet sizes (the untagged one on a tie): the scaling study's."""
+    sizes = defaultdict(set)
+    for r in runs:
+        if r.algo == "sea-mappo" and r.evals and is_main_arm(r):
+            sizes[arm_of(r)].add(r.num_agents)
+    return max(sizes, key=lambda a: (len(sizes[a]), a == "sea-mappo")) if sizes else "sea-mappo"
+
+
 def table10(runs: list[Run]) -> Table:
-    sea = [r for r in runs if r.algo == "sea-mappo" and not r.tag and r.evals]
+    arm = scaling_arm(runs)
+    sea = [r for r in runs if arm_of(r) == arm and r.evals]
     by_n = defaultdict(list)
     for r in sea:
         by_n[r.num_agents].append(r)
@@ -222,15 +306,15 @@ def table10(runs: list[Run]) -> Table:
     data["inference"] = inf
     rows.append(["Inference Time (ms/step)"] + [f"{inf[n][0]:.2f}" for n in ns])
     seeds = sorted({len(v) for v in by_n.values()}) or [0]
-    cap = (f"Table 10. SEA-MAPPO across fleet sizes (end of training; {seeds[0]}-{seeds[-1]} seeds; inference: one "
-           f"fleet's actor step on this machine's CPU)")
+    cap = (f"Table 10. SEA-MAPPO ({arm}) across fleet sizes (end of training; {seeds[0]}-{seeds[-1]} seeds; inference: "
+           f"one fleet's actor step on this machine's CPU)")
     return Table("table10_scaling", cap, ["Metric"] + [f"N = {n}" for n in ns], rows, data)
 
 
 def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
     scen = main_scenario(runs)
     g = group(runs, scen)
-    algos = [a for a in LAGRANGE_SET if a in g]
+    algos = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(a)]
     cum = {a: mean_std([r.updates[-1]["cum_depletions"] for r in g[a] if r.updates]) for a in algos}
     sat = {a: mean_std([np.mean([e["depletion_rate"] == 0 for e in r.evals]) for r in g[a]]) for a in algos}
     ret = {a: mean_std([converged(r, "return") for r in g[a]]) for a in algos}

@@ -161,7 +161,18 @@ def _cmd_list(args) -> int:
         line(name, scenarios.scenario_config(name))
     print("trainer (override with --set train.KEY=VALUE):")
     line("train", TrainerConfig())
+    from common.hardware import resolve_precision
+
+    print(f"precision='auto' resolves to {resolve_precision('auto', 'cpu')!r} on this machine's CPU"
+          + (f", {resolve_precision('auto', 'cuda')!r} with --device cuda" if _cuda_available() else "")
+          + " (a run records the resolved value)")
     return 0
+
+
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
 
 
 def _parse_overrides(pairs: list[str]) -> dict:
@@ -413,8 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("reproduce", help="run a profile's matrix and regenerate every table, figure and REPORT.md")
     rp.add_argument("--profile", default="quick", choices=list(PROFILES), help="budget profile (docs/reproduction.md)")
-    rp.add_argument("--runs", type=_out_dir, default=None, help="run directories (default runs/PROFILE)")
-    rp.add_argument("--out", type=_out_dir, default="paper_figures", help="tables, figures and REPORT.md")
+    rp.add_argument("--runs", type=_out_dir, default=None,
+                    help="run directories (default runs/PROFILE; standard: results/standard, the committed answer)")
+    rp.add_argument("--out", type=_out_dir, default=None,
+                    help="tables, figures and REPORT.md (default runs/PROFILE/figures; standard: paper_figures)")
     rp.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
     rp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
     rp.set_defaults(func=_cmd_reproduce)

@@ -152,7 +152,7 @@ def check_scenario(name: str, steps: int = 12, **overrides) -> list[Check]:
 #: The smallest training that exercises everything (two updates of two envs).
 TINY_TRAINING = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
                  "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5",
-                 "train.checkpoint_every": "1", "train.torch_threads": "1"}
+                 "train.checkpoint_every": "1", "train.torch_threads": "1", "precision": "fp32"}
 
 
 def _tiny(algo: str, scenario: str, extra: dict) -> dict:

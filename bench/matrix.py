@@ -61,7 +61,7 @@ def job_status(job: Job, root: str | Path) -> str:
         meta = json.loads(cfg.read_text())
     except json.JSONDecodeError:
         return "new"
-    if meta.get("config_hash") != job.spec().config_hash():
+    if not job.spec().same_run(meta):
         raise ConfigError(f"matrix: {d} holds a run with another config; use another --runs directory")
     done = d / "DONE"
     if done.exists() and json.loads(done.read_text()).get("env_steps", 0) >= job.steps:

@@ -96,6 +96,31 @@ class RunSpec:
         d["trainer_config"] = {k: v for k, v in d["trainer_config"].items() if k not in self.NON_SEMANTIC}
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
+    def same_run(self, meta: dict) -> bool:
+        """Does a run directory's config.json (``meta``) hold this run? The same hash, or the same
+        values field by field where a field the run predates has its default value now. So adding a
+        config field (with a default that keeps the old behaviour) leaves committed runs valid,
+        while changing a value, or a default a run used, does not."""
+        if meta.get("config_hash") == self.config_hash():
+            return True
+        cur = self.to_json()
+        if any(meta.get(k) != cur[k] for k in ("algo", "scenario", "seed")):
+            return False
+        defaults = {"algo_config": dataclasses.asdict(algorithm_config(self.algo)),
+                    "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario)),
+                    "trainer_config": dataclasses.asdict(TrainerConfig())}
+        plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731  (tuples == lists, as stored)
+        for section, dflt in defaults.items():
+            old, new = dict(meta.get(section) or {}), cur[section]
+            for k in set(old) | set(new):
+                if section == "trainer_config" and k in self.NON_SEMANTIC:
+                    continue
+                if k not in new:
+                    return False  # a field that no longer exists: not the same code's run
+                if plain(old[k] if k in old else dflt.get(k)) != plain(new[k]):
+                    return False
+        return True
+
 
 def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], device: str = "cpu") -> RunSpec:
     """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm.
@@ -330,9 +355,10 @@ def _open_run(spec: RunSpec, run: Path) -> str:
             old = json.loads(cfg_path.read_text())
         except json.JSONDecodeError:
             raise ConfigError(f"run: {cfg_path} is not valid JSON; not touching this directory") from None
-        if old.get("config_hash") != h:
+        if not spec.same_run(old):
             raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h}); "
                               f"use another --out")
+        h = old.get("config_hash", h)
     elif run.exists() and any(p.name != LOCK_NAME for p in run.iterdir()):
         raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")
     return h

@@ -20,7 +20,7 @@ from common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
-        "train.torch_threads": "1"}
+        "train.torch_threads": "1", "precision": "fp32"}  # fp32: the exactness checks are float32's
 
 
 def _rows(run: Path) -> list[dict]:
@@ -158,8 +158,42 @@ def test_lagrange_multiplier_rises_above_the_limit_and_falls_below():
         assert clone.value == mult.value and clone.update(2.0) == mult.update(2.0)
 
 
+def test_gru_scan_matches_nn_gru_and_its_backward_is_exact():
+    """The written-out recurrence is nn.GRU's (an episode start resets the state mid-chunk), and its
+    hand-written backward pass is the true gradient (gradcheck in float64)."""
+    from algorithms.core import RecurrentNet, _GRUScan
+
+    torch.manual_seed(0)
+    net = RecurrentNet(13, 32, 5, 1.0)
+    x, h0 = torch.randn(6, 10, 13), torch.randn(6, 32) * 0.1
+    starts = torch.zeros(6, 10)
+    starts[0, 0] = starts[2, 4] = starts[5, 9] = 1
+    with torch.no_grad():
+        ref = []
+        for c in range(6):  # nn.GRU one chunk at a time, cut where an episode starts
+            h, ys = h0[c:c + 1][None], []
+            z = torch.relu(net.inp(x[c:c + 1]))
+            for t in range(10):
+                h = h * (1 - starts[c, t])
+                y, h = net.gru(z[:, t:t + 1], h)
+                ys.append(y)
+            ref.append(net.out(torch.relu(net.mid(torch.cat(ys, 1)))))
+        assert (net.sequence(x, h0, starts) - torch.cat(ref)).abs().max() < 1e-5
+        h, outs = h0.clone(), []  # step by step equals the sequence, bit for bit
+        for t in range(10):
+            o, h = net.step(x[:, t], h * (1 - starts[:, t:t + 1]))
+            outs.append(o)
+        assert torch.equal(torch.stack(outs, 1), net.sequence(x, h0, starts))
+    d = dict(dtype=torch.float64)
+    gi = torch.randn(4, 3, 15, **d, requires_grad=True)
+    h = torch.randn(3, 5, **d, requires_grad=True)
+    keep = (torch.rand(4, 3, 1) > 0.3).double()
+    w, b = torch.randn(15, 5, **d, requires_grad=True), torch.randn(15, **d, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda *a: _GRUScan.apply(*a), (gi, h, keep, w, b))
+
+
 def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
-    """``precision=bf16`` (autocast matmuls): the same weights give nearly fp32's outputs, the update's
+    """``precision=bf16`` (bfloat16 passes): the same weights give nearly fp32's outputs, the update's
     first minibatch nearly reproduces the rollout's log-probs, and a seed still fixes every metric."""
     from algorithms.core import RecurrentNet
 
@@ -179,6 +213,32 @@ def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
     assert rows == _rows(b)
     diffs = [r["first_minibatch_max_logp_diff"] for r in rows if r["kind"] == "update"]
     assert max(diffs) < 0.01, diffs
+
+
+def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path):
+    """Committed results outlive code changes that add a config field with a default that keeps the
+    old behaviour; a changed value is another run."""
+    from bench.matrix import Job, job_status
+
+    summary, run = _train(tmp_path, steps=40)
+    meta = json.loads((run / "config.json").read_text())
+    meta["config_hash"] = "from-older-code"
+    del meta["algo_config"]["entropy_coef"], meta["trainer_config"]["early_stop_patience"]  # fields it predates
+    (run / "config.json").write_text(json.dumps(meta))
+    spec = resolve("sea-mappo", "navigation-n4", 0, TINY)
+    assert spec.same_run(meta)
+    more, _ = _train(tmp_path, steps=60)  # resumes into the old directory
+    assert more["resumed"] and more["env_steps"] == 60
+    job = Job("sea-mappo", "navigation-n4", 0, 60, tuple(sorted(TINY.items())))
+    assert job_status(job, tmp_path / "x") == "new"
+    meta["algo_config"]["lr"] = 1.0  # another value: another run
+    (run / "config.json").write_text(json.dumps(meta))
+    assert not spec.same_run(meta)
+    with pytest.raises(ConfigError, match="another config"):
+        _train(tmp_path, steps=80)
+    del meta["algo_config"]["lr"]
+    meta["algo_config"]["entropy_coef"] = 0.5  # the run used a value that is not today's default
+    assert not spec.same_run(meta)
 
 
 def test_same_seed_same_metrics_other_seed_differs(tmp_path):

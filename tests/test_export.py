@@ -20,7 +20,7 @@ from scenarios import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
-        "num_minibatches": "2", "train.eval_envs": "2", "train.torch_threads": "1"}
+        "num_minibatches": "2", "train.eval_envs": "2", "train.torch_threads": "1", "precision": "fp32"}
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,8 @@ from bench.trainer import TIMING_KEYS
 from scenarios import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
-        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1"}
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
+        "precision": "fp32"}
 
 
 def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: list[dict], cum: int, done=True,
@@ -111,13 +112,38 @@ def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path)
         assert f"{t}.md" in names and f"{t}.csv" in names
     for f in ("fig2_goal_completion", "fig3_depletion_rate", "fig4_mean_battery", "fig5_battery_variance",
               "fig6_readiness", "fig7_returns", "fig9_returns_by_fleet_size", "fig10_mean_battery_by_fleet_size",
-              "fig_masking_vs_lagrangian"):
+              "fig_masking_vs_lagrangian", "fig_training_violations", "fig_pareto"):
         assert f"{f}.png" in names and f"{f}.pdf" in names
+    assert {p.stem for p in out.glob("*.png")} == {p.stem for p in out.glob("*.pdf")}  # a PDF for every PNG
     report = (out / "REPORT.md").read_text()
     assert "Headline claims" in report and "9.36 M" in report and "holds" in report
     again = tmp_path / "figs2"
     regenerate(fixture_runs, again)
-    assert (out / "table8_converged.md").read_text() == (again / "table8_converged.md").read_text()  # fixed random state
+    # byte for byte: tables (fixed random state), figures (no timestamps in PNG/PDF metadata), REPORT.md
+    assert sorted(p.name for p in again.iterdir()) == sorted(names)
+    for name in names:
+        assert (out / name).read_bytes() == (again / name).read_bytes(), name
+
+
+def test_variants_are_arms_side_studies_are_not_and_pairs_get_a_probability_of_improvement(fixture_runs):
+    from analysis.stats import probability_of_improvement
+    from analysis.tables import group, table_probability_of_improvement
+
+    assert probability_of_improvement([1, 2, 3], [1, 2, 3])[0] == 0.5
+    assert probability_of_improvement([5, 6], [1, 2])[0] == 1.0
+    assert probability_of_improvement([5, 6], [1, 2], higher_is_better=False)[0] == 0.0
+    _write_run(fixture_runs, "sea-mappo", "navigation-n7", 2, 7, [(0.9, 0.0, 0.7)] * 4, 3)  # untagged third seed
+    inv = _write_run(fixture_runs, "sea-mappo", "navigation-n7", 5, 7, [(0.99, 0.0, 0.8)] * 4, 1)
+    inv.rename(inv.with_name("seed0-invariant"))
+    side = _write_run(fixture_runs, "mappo-lag", "navigation-n7", 0, 7, [(0.5, 0.1, 0.5)] * 4, 50)
+    side.rename(side.with_name("seed0-limit0.005"))
+    runs = read_runs(fixture_runs)
+    g = group(runs, "navigation-n7")
+    assert set(g) == {"mappo", "sea-mappo", "sea-mappo/invariant"}  # the sweep is not an arm
+    poi = table_probability_of_improvement(runs).data
+    assert poi[("sea-mappo", "sea-mappo/invariant")]["goal_completion"][0] == 0.0  # 0.99 beats every seed
+    p, lo, hi = poi[("mappo", "sea-mappo")]["fewer_depletions"]
+    assert p == 0.0 and lo <= p <= hi
 
 
 def test_partial_and_killed_runs_are_tolerated(fixture_runs):
