@@ -120,7 +120,7 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(7.5, 4.4))
         seeds = _curves(ax, g, key, arms)
         ax.set_ylabel(ylabel, fontsize=8)
-        ax.set_title(f"{title}\n{scen}, budget {budget:,} steps, up to {seeds} seeds; {BAND}", fontsize=8)
+        ax.set_title(f"{title}\n{scen}, budget {budget:,} steps, up to {seeds} seed{'s' if seeds != 1 else ''}; {BAND}", fontsize=8)
         if ylim:
             ax.set_ylim(*ylim)
         _legend(ax, fontsize=7)
@@ -202,7 +202,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     for a in arms:
         xs = [_cum_depletions(r) for r in g[a]]
         ys = [converged(r, "goal_completion") for r in g[a]]
-        _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seeds)")
+        _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seed{'s' if len(xs) != 1 else ''})")
     sweep = sorted({r.tag for r in runs if r.scenario == scen and r.tag.startswith("limit")})
     for algo in sorted({r.algo for r in runs if r.tag in sweep}):
         pts = []

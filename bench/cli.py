@@ -10,6 +10,7 @@ import dataclasses
 import json
 import os
 import sys
+from pathlib import Path
 
 # One BLAS thread: at these matrix sizes a second OpenBLAS thread costs more than it gives (on this
 # 2-core machine its spinning halves the simulator's speed); set before numpy is first imported.
@@ -125,7 +126,13 @@ def _cmd_reproduce(args) -> int:
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
-    print(json.dumps(regenerate(args.runs, args.out, deploy=args.deploy, strict=args.strict), indent=2))
+    out = args.out
+    if out is None:  # the committed answer's figures are paper_figures/; anything else gets its own folder
+        from .reproduce import PROFILES, default_dirs
+
+        committed = {str(Path(default_dirs(p)[0]).resolve()): default_dirs(p)[1] for p in PROFILES.values() if p.runs_dir}
+        out = committed.get(str(Path(args.runs).resolve()), Path(args.runs) / "figures")
+    print(json.dumps(regenerate(args.runs, out, deploy=args.deploy, strict=args.strict), indent=2))
     return 0
 
 
@@ -434,7 +441,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True, help="folder of run directories")
-    fg.add_argument("--out", type=_out_dir, default="paper_figures", help="tables, figures and REPORT.md")
+    fg.add_argument("--out", type=_out_dir, default=None,
+                    help="tables, figures and REPORT.md (default: paper_figures for results/standard, RUNS/figures otherwise)")
     fg.add_argument("--strict", action="store_true", help="refuse (exit 2) if any run directory cannot be read, "
                     "instead of warning and listing it in REPORT.md")
     fg.add_argument("--deploy", default="results/deploy.json",

@@ -334,6 +334,41 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def test_the_standard_profile_is_the_issue_16_matrix_and_profiles_keep_to_their_folders():
+    from pathlib import Path as P
+
+    from bench.reproduce import default_dirs, jobs_for
+
+    p = profile("standard")
+    jobs = jobs_for(p)
+    main = [j for j in jobs if j.scenario == "navigation-n7" and j.tag in ("", "invariant", "mask-only")]
+    arms = {(j.algo, j.tag) for j in main}
+    assert arms == {("mappo", ""), ("ea-mappo", ""), ("sea-mappo", ""), ("sea-mappo", "invariant"),
+                    ("ea-mappo", "mask-only"), ("mappo-lag", ""), ("mappo-pidlag", "")}
+    assert len(main) == 7 * 5 and min(j.steps for j in jobs) >= 200_000
+    assert [j.seed for j in main[:7]] == [0] * 7  # seed-major: every arm's seed 0 first
+    scaling = [j for j in jobs if j.scenario != "navigation-n7"]
+    assert {(j.scenario, j.seed) for j in scaling} == {(s, k) for s in ("navigation-n4", "navigation-n14") for k in range(5)}
+    sweep = {j.tag for j in jobs if j.tag.startswith("limit")}
+    assert len(sweep) == 2 and {j.algo for j in jobs if j.tag.startswith("limit")} == {"mappo-lag"}  # + the default
+    drain = [j for j in jobs if j.tag == "timedrain"]
+    assert {j.algo for j in drain} == {"sea-mappo", "mappo-lag"} and len(drain) == 6
+    assert ("env.battery_drain", "total") in drain[0].overrides
+    mask_only = next(j for j in main if j.tag == "mask-only").spec()
+    assert mask_only.algo_cfg.use_mask and mask_only.env_overrides["mask"] == "paper" and mask_only.algo_cfg.w_safety == 0
+    # the committed answer and the main job's outputs never share a folder
+    assert default_dirs(p) == (P("results/standard"), P("paper_figures"))
+    assert default_dirs(profile("quick")) == (P("runs/quick"), P("runs/quick/figures"))
+    assert default_dirs(profile("smoke"))[1] != P("paper_figures")
+
+
+def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs)], capture_output=True,
+                       text=True, cwd=Path(__file__).parents[1])
+    assert p.returncode == 0, p.stderr
+    assert (fixture_runs / "figures" / "REPORT.md").is_file()
+
+
 def test_bad_input(tmp_path):
     with pytest.raises(ConfigError, match="profile: unknown name"):
         profile("huge")
