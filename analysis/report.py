@@ -145,7 +145,10 @@ def _mci(xs) -> str:
     from .stats import bootstrap_mean_ci
 
     m, lo, hi = bootstrap_mean_ci(xs)
-    return "n/a" if not np.isfinite(m) else f"{m:.3g} [{lo:.3g}, {hi:.3g}]"
+    if not np.isfinite(m):
+        return "n/a"
+    f = (lambda v: f"{v:,.0f}") if abs(m) >= 100 else (lambda v: f"{v:.3g}")  # noqa: E731
+    return f"{f(m)} [{f(lo)}, {f(hi)}]"
 
 
 def answer(runs: list[Run]) -> list[str]:
@@ -209,9 +212,39 @@ def answer(runs: list[Run]) -> list[str]:
             lines.append(f"  Ranked by cumulative training depletions, {' < '.join(f'`{a}`' for a in order(td))} under the "
                          f"time-driven battery and {' < '.join(f'`{a}`' for a in order(g))} under the motion-driven one: "
                          f"the answer {'does not change' if same else 'changes'} with what drives depletion.")
+    plateau = plateau_check(g[best_task])
+    if plateau:
+        lines.append(f"- **Budget.** {plateau}")
     lines += ["", "Each number: mean over seeds [95% bootstrap CI]. Pairwise probabilities of improvement are in "
               "`table_probability_of_improvement`; the Pareto figure is `fig_pareto`.", ""]
     return lines
+
+
+#: The best arm has plateaued when its mean greedy goal completion over the last 20% of the budget
+#: differs from that over the 20% before by at most this much.
+PLATEAU_TOLERANCE = 0.02
+
+
+def plateau_check(runs: list[Run]) -> str | None:
+    """Whether the budget was long enough: the best arm's greedy goal completion (mean over seeds)
+    over the last 20% of the budget against the 20% before it."""
+    if not runs or not all(r.evals for r in runs):
+        return None
+    budget = max(r.env_steps for r in runs)
+
+    def window(lo: float, hi: float) -> float:
+        vals = [e["goal_completion"] for r in runs for e in r.evals if lo * budget < e["env_steps"] <= hi * budget]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    early, late = window(0.6, 0.8), window(0.8, 1.0)
+    if not (np.isfinite(early) and np.isfinite(late)):
+        return None
+    flat = abs(late - early) <= PLATEAU_TOLERANCE
+    return (f"The best arm (`{runs[0].algo}{'/' + runs[0].tag if runs[0].tag else ''}`) averaged {early:.3f} goal "
+            f"completion over 60-80% of the budget and {late:.3f} over the last 20%: "
+            + ("it has plateaued (within the rule's 0.02)." if flat else
+               f"it has not plateaued by the rule (a change of more than {PLATEAU_TOLERANCE}), so a longer budget "
+               f"could still change the comparison."))
 
 
 def _steps_reached(vals: list) -> str:

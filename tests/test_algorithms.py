@@ -215,6 +215,20 @@ def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
     assert max(diffs) < 0.01, diffs
 
 
+def test_mappo_critic_sees_the_batteries_its_actor_does_not():
+    """The paper's global state holds every battery (3.2, 4.4): standard MAPPO's critic gets it, and
+    only EA-MAPPO's actor observation adds the energy fields."""
+    from bench.trainer import build
+
+    _, mappo = build(resolve("mappo", "navigation-n4", 0, TINY), "cpu")
+    _, ea = build(resolve("ea-mappo", "navigation-n4", 0, TINY), "cpu")
+    spec = mappo.spec
+    assert mappo.state_dim == ea.state_dim == spec.state_dim
+    assert mappo.obs_dim < ea.obs_dim == spec.obs_dim
+    _, blind = build(resolve("mappo", "navigation-n4", 0, {**TINY, "critic_energy_obs": "false"}), "cpu")
+    assert blind.state_dim < spec.state_dim
+
+
 def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path):
     """Committed results outlive code changes that add a config field with a default that keeps the
     old behaviour; a changed value is another run."""

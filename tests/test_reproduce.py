@@ -35,7 +35,8 @@ def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: l
     for k, e in enumerate(evals, 1):
         steps = 1000 * k
         rows.append({"kind": "update", "update": k, "env_steps": steps, "cum_depletions": cum * k // len(evals),
-                     "lambda": 0.5 if "lag" in algo else None})
+                     "lambda": 0.5 if "lag" in algo else None, "train_goal_completion": e[0],
+                     "train_depletion_rate": e[1]})
         rows.append({"kind": "eval", "update": k, "env_steps": steps, "goal_completion": e[0], "depletion_rate": e[1],
                      "mean_battery": e[2], "battery_variance": 0.01, "readiness": 1.0 - e[1], "return": -10 + 10 * e[0],
                      "fleet_inference_ms_per_step": 0.5 * n})
@@ -68,6 +69,9 @@ def test_analysis_matches_golden_values(fixture_runs):
     assert t5["budget"] == 4000 and t5["goal"]["mappo"] == [0.96, 0.85]
     t6 = table6(runs).data
     assert t6["peak"]["mappo"][0] == pytest.approx(0.45) and t6["high"]["mappo"][0] == pytest.approx(2.0)
+    # the "training" rows count the training episodes of each update, not the greedy evaluations
+    assert t6["high_train"]["mappo"][0] == pytest.approx(2.0) and t6["high_train"]["sea-mappo"][0] == 0.0
+    assert t6["goal_std"]["mappo"][0] == pytest.approx(np.mean([np.std([0.2, 0.5, 0.8, 0.96]), np.std([0.1, 0.4, 0.7, 0.85])]))
     t7 = table7(runs).data
     assert t7["cum"]["mappo"][0] == 120 and t7["reduction"]["sea-mappo"] == pytest.approx(0.95)
     t8 = table8(runs).data
@@ -332,6 +336,17 @@ def _alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def test_the_plateau_rule_says_whether_the_budget_was_long_enough(tmp_path):
+    from analysis.report import plateau_check
+
+    _write_run(tmp_path, "mappo", "navigation-n7", 0, 7, [(0.5, 0, 0.5)] * 5 + [(0.90, 0, 0.5), (0.90, 0, 0.5), (0.91, 0, 0.5),
+                                                          (0.90, 0, 0.5), (0.91, 0, 0.5)], 0)
+    _write_run(tmp_path, "ea-mappo", "navigation-n7", 0, 7, [(0.1 * k, 0, 0.5) for k in range(10)], 0)
+    runs = {r.algo: r for r in read_runs(tmp_path)}
+    assert "has plateaued" in plateau_check([runs["mappo"]])
+    assert "has not plateaued" in plateau_check([runs["ea-mappo"]])
 
 
 def test_the_standard_profile_is_the_issue_16_matrix_and_profiles_keep_to_their_folders():
