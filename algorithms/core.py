@@ -108,9 +108,8 @@ class RecurrentNet(nn.Module):
 
     - an episode start inside a training chunk is a masked reset of the hidden state inside one
       pass (``h * keep[t]``), not a split of the chunk into several fused calls;
-    - the input projections of all steps are one matmul and the per-step slices are taken with
-      ``unbind``, whose backward writes each step's gradient once (slicing ``gi[:, t]`` instead
-      made every step's backward allocate and add a whole [C, L, 3H] zero tensor).
+    - the input projections of all steps are one matmul, and the recurrence has a hand-written
+      backward pass (:class:`_GRUScan`) with one weight-gradient matmul over all steps.
 
     ``step`` and ``sequence`` run the same code, so in float32 the update's first minibatch
     reproduces the rollout's log-probabilities bit for bit. With ``bf16`` the whole pass runs in
@@ -574,7 +573,7 @@ class MAPPO(Algorithm):
                 policy_loss = -surr.mean() - cfg.entropy_coef * ent
                 value_loss, v_new = self._value_loss(self.critic, self.value_norm, h_c[idx], state[idx], starts[idx],
                                                      old_v[idx], rets[idx])
-                if epoch == 0 and k == 0:  # the anchor is the critic's output: 0 in float32
+                if epoch == 0 and k == 0:  # the anchor is the critic's output: < 1e-6 in float32
                     stats["first_minibatch_max_value_diff"] = float((v_new.detach() - old_v[idx]).abs().max())
                 total = policy_loss + cfg.value_coef * value_loss  # disjoint parameters: one backward pass
                 nets = [(self.actor, self.actor_opt), (self.critic, self.critic_opt)]

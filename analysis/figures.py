@@ -164,10 +164,6 @@ def _scaling_figures(plt, runs: list[Run], out_dir: Path) -> list[str]:
     return written
 
 
-def _cum_depletions(run: Run) -> float:
-    return float(run.updates[-1]["cum_depletions"]) if run.updates else float("nan")
-
-
 def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     """Masking versus Lagrangian: depletions paid while learning and at evaluation; training
     violations over time; the Pareto front of task performance against training depletions."""
@@ -200,14 +196,14 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     # the Lagrangian cost-limit sweep as a curve
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
     for a in arms:
-        xs = [_cum_depletions(r) for r in g[a]]
+        xs = [r.cum_depletions for r in g[a]]
         ys = [converged(r, "goal_completion") for r in g[a]]
         _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seed{'s' if len(xs) != 1 else ''})")
     sweep = sorted({r.tag for r in runs if r.scenario == scen and r.tag.startswith("limit")})
     for algo in sorted({r.algo for r in runs if r.tag in sweep}):
         pts = []
         limits = {t: float(t[len("limit"):]) for t in sweep}
-        default = [r for r in g.get(algo, [])]
+        default = g.get(algo, [])
         if default:
             lim = default[0].config.get("algo_config", {}).get("cost_limit")
             if lim is not None:
@@ -217,7 +213,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
             if rs:
                 pts.append((lim, rs))
         pts.sort(key=lambda p: p[0])
-        xy = [(np.mean([_cum_depletions(r) for r in rs]), np.mean([converged(r, "goal_completion") for r in rs]))
+        xy = [(np.mean([r.cum_depletions for r in rs]), np.mean([converged(r, "goal_completion") for r in rs]))
               for _, rs in pts]
         if len(xy) > 1:
             ax.plot(*zip(*xy), color=COLORS.get(algo, "#555555"), lw=1, alpha=0.7,

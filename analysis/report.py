@@ -156,7 +156,7 @@ def answer(runs: list[Run]) -> list[str]:
     best during training and at the end, at what price, across fleet sizes, and under a
     time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
     from .stats import bootstrap_mean_ci
-    from .tables import _algos, constraint_arm, converged, scaling_arm, steps_to
+    from .tables import _algos, arm_of, constraint_arm, converged, scaling_arm, steps_to
 
     scen = main_scenario(runs)
     g = group(runs, scen)
@@ -164,7 +164,7 @@ def answer(runs: list[Run]) -> list[str]:
     con = [a for a in arms if constraint_arm(a)]
     if not con:
         return []
-    cum = {a: [r.updates[-1]["cum_depletions"] for r in g[a] if r.updates] for a in arms}
+    cum = {a: [r.cum_depletions for r in g[a]] for a in arms}
     dep = {a: [converged(r, "depletion_rate") for r in g[a]] for a in arms}
     gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
     s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in arms}
@@ -187,27 +187,26 @@ def answer(runs: list[Run]) -> list[str]:
     arm = scaling_arm(runs)
     by_n = {}
     for r in runs:
-        if r.algo == arm.partition("/")[0] and (f"{r.algo}/{r.tag}" if r.tag else r.algo) == arm and r.evals:
+        if arm_of(r) == arm and r.evals:
             by_n.setdefault(r.num_agents, []).append(r)
     if len(by_n) > 1:
         lines.append(f"- **Across fleet sizes** (`{arm}`): " + "; ".join(
             f"N = {n}: goal completion {_mci([converged(r, 'goal_completion') for r in rs])}, depletion rate "
             f"{_mci([converged(r, 'depletion_rate') for r in rs])}, cumulative training depletions "
-            f"{_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])}" for n, rs in sorted(by_n.items())) + ".")
+            f"{_mci([r.cum_depletions for r in rs])}" for n, rs in sorted(by_n.items())) + ".")
     td = group(runs, scen, tag="timedrain")
     if td:
         parts = []
         for algo, rs in sorted(td.items()):
-            base = g.get(algo, [])
-            parts.append(f"`{algo}`: cumulative training depletions {_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])} "
-                         f"(motion-driven: {_mci(cum.get(algo, []))}), goal completion "
-                         f"{_mci([converged(r, 'goal_completion') for r in rs])} (motion-driven: {_mci(gc.get(algo, []))})"
-                         if base else f"`{algo}`: {_mci([r.updates[-1]['cum_depletions'] for r in rs if r.updates])}")
+            td_cum = _mci([r.cum_depletions for r in rs])
+            parts.append(f"`{algo}`: cumulative training depletions {td_cum} (motion-driven: {_mci(cum.get(algo, []))}), "
+                         f"goal completion {_mci([converged(r, 'goal_completion') for r in rs])} "
+                         f"(motion-driven: {_mci(gc.get(algo, []))})" if algo in g else f"`{algo}`: {td_cum}")
         lines.append("- **Under the time-driven battery** (`battery_drain=total`, the contrast arm): " + "; ".join(parts) + ".")
         both = [a for a in td if a in g]
         if len(both) > 1:
             def order(src):
-                return sorted(both, key=lambda a: mean([r.updates[-1]["cum_depletions"] for r in src[a] if r.updates]))
+                return sorted(both, key=lambda a: mean([r.cum_depletions for r in src[a]]))
             same = order(td) == order(g)
             lines.append(f"  Ranked by cumulative training depletions, {' < '.join(f'`{a}`' for a in order(td))} under the "
                          f"time-driven battery and {' < '.join(f'`{a}`' for a in order(g))} under the motion-driven one: "

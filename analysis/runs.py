@@ -31,6 +31,11 @@ class Run:
         return int(self.config["scenario_config"]["num_agents"])
 
     @property
+    def cum_depletions(self) -> float:
+        """Depletion events paid in training up to the last update (NaN before the first)."""
+        return float(self.updates[-1]["cum_depletions"]) if self.updates else float("nan")
+
+    @property
     def env_steps(self) -> int:
         return self.updates[-1]["env_steps"] if self.updates else 0
 

@@ -231,7 +231,7 @@ def table_probability_of_improvement(runs: list[Run]) -> Table | None:
     if len(arms) < 2:
         return None
     gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
-    cum = {a: [r.updates[-1]["cum_depletions"] for r in g[a] if r.updates] for a in arms}
+    cum = {a: [r.cum_depletions for r in g[a]] for a in arms}
     rows, data = [], {}
     for i, a in enumerate(arms):
         for b in arms[i + 1:]:
@@ -252,7 +252,7 @@ def table7(runs: list[Run]) -> Table:
     algos = _algos([r for v in g.values() for r in v])
     mdep = {a: mean_std([np.mean([e["depletion_rate"] for e in r.evals]) for r in g[a]]) for a in algos}
     mgc = {a: mean_std([np.mean([e["goal_completion"] for e in r.evals]) for r in g[a]]) for a in algos}
-    cum = {a: mean_std([r.updates[-1]["cum_depletions"] for r in g[a] if r.updates]) for a in algos}
+    cum = {a: mean_std([r.cum_depletions for r in g[a]]) for a in algos}
     base = cum.get("mappo", (float("nan"),))[0]
     red = {a: (1 - cum[a][0] / base) if base and np.isfinite(base) and a != "mappo" else None for a in algos}
     rows = [["Mean Depletion Rate (All Training)"] + [f"{mdep[a][0]:.3f}" for a in algos],
@@ -315,7 +315,7 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
     scen = main_scenario(runs)
     g = group(runs, scen)
     algos = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(a)]
-    cum = {a: mean_std([r.updates[-1]["cum_depletions"] for r in g[a] if r.updates]) for a in algos}
+    cum = {a: mean_std([r.cum_depletions for r in g[a]]) for a in algos}
     sat = {a: mean_std([np.mean([e["depletion_rate"] == 0 for e in r.evals]) for r in g[a]]) for a in algos}
     ret = {a: mean_std([converged(r, "return") for r in g[a]]) for a in algos}
     s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in algos}

@@ -147,8 +147,8 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
         t["eval"] = sum(r["eval_s"] for r in evals)
         t["checkpoint"] = max(0.0, span - sum(t.values()))  # checkpoints, logging, setting up the run
         sps = len(ups) * per_update / span
-        _, algo_obj = build(spec, "cpu")
-        floor = peak * 1e9 / training_flops_per_env_step(algo_obj)
+        flops = training_flops_per_env_step(build(spec, "cpu")[1])
+        floor = peak * 1e9 / flops
         shares = {k: t[k] / span for k in SHARES}
         ratio = sps / rows[0]["env_steps_per_s"] if rows else 1.0
         echo(f"{algo} on {scenario}, {precision}: {sps:.0f} env-steps/s end to end ({ratio:.2f}x the first; "
@@ -158,7 +158,7 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
         echo("    shares: " + ", ".join(f"{k} {shares[k]:.0%}" for k in SHARES)
              + f"; training alone (no evaluation): {len(ups) * per_update / (span - t['eval']):.0f} env-steps/s")
         echo(f"    float32 matmul floor: {floor:.0f} env-steps/s ({peak:.0f} GFLOP/s measured, "
-             f"{training_flops_per_env_step(algo_obj) / 1e6:.1f} MFLOP per env step); this run is {sps / floor:.2f}x it")
+             f"{flops / 1e6:.1f} MFLOP per env step); this run is {sps / floor:.2f}x it")
         rows.append({"algo": algo, "scenario": scenario, "precision": precision, "env_steps_per_s": sps,
                      "shares": shares, "fp32_floor_env_steps_per_s": floor, "ratio_to_fp32_floor": sps / floor,
                      "fp32_matmul_gflops": peak, "wall_s": span})
