@@ -14,24 +14,35 @@ import time
 import numpy as np
 
 import scenarios
+from scenarios.navigation import ACTION_NAMES
 from scenarios.policies import random_actions
 
 OFFICIAL_MS_PER_STEP_N7 = 45.0
 
 
-def _time_env(scenario: str, num_envs: int, steps: int, seed: int, **overrides) -> dict:
+RIGHT = ACTION_NAMES.index("right")
+
+
+def _time_env(scenario: str, num_envs: int, steps: int, seed: int, policy: str = "random", **overrides) -> dict:
+    """``policy="crowded"``: every robot keeps choosing "right", a pile-up against the right wall
+    (the scene a formation task or goals near one wall produce), the barrier QP's hardest regime.
+    The pile-up forms in the first 20 steps, which are not timed; an episode lasts 100."""
     env = scenarios.make(scenario, num_envs=num_envs, seed=seed, **overrides)
     rng = np.random.default_rng(seed)
     result = env.reset()
-    result = env.step(random_actions(rng, result.action_mask))  # warm-up (compiled kernels, caches)
+    right = np.full((num_envs, env.num_agents), RIGHT)
+    act = (lambda r: right) if policy == "crowded" else (lambda r: random_actions(rng, r.action_mask))
+    for _ in range(20 if policy == "crowded" else 1):  # warm-up (compiled kernels, caches; the pile-up)
+        result = env.step(act(result))
     fallbacks = 0
     t0 = time.perf_counter()
     for _ in range(steps):
-        result = env.step(random_actions(rng, result.action_mask))
+        result = env.step(act(result))
         fallbacks += int(result.info["solver_fallbacks"].sum())
     dt = time.perf_counter() - t0
+    qps = steps * num_envs * -(-env.config.substeps // env.config.filter_every)  # barrier QPs solved
     return {"env_steps_per_s": steps * num_envs / dt, "ms_per_env_step": 1e3 * dt / (steps * num_envs),
-            "solver_fallbacks": fallbacks}
+            "solver_fallbacks": fallbacks, "fallback_share": fallbacks / qps}
 
 
 def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 200, seed: int = 0, repeats: int = 3, echo=print) -> dict:
@@ -56,22 +67,26 @@ def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 200, seed: int = 0
 
 def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_steps: int = 3, seed: int = 0,
               out: str | None = None, echo=print) -> list[dict]:
-    """Simulator only (battery off): the fast QP path against one Clarabel solve per env per iteration."""
+    """Simulator only (battery off): the fast QP path against one Clarabel solve per env per iteration,
+    and the fast path in a crowded scene (every robot driving into the right wall) against random actions."""
     rows = []
     echo(f"{'N':>3} {'E':>4} {'fast env-steps/s':>17} {'ms/env-step':>12} {'clarabel env-steps/s':>21} "
-         f"{'speed-up':>9} {'vs official':>12}")
+         f"{'speed-up':>9} {'vs official':>12} {'crowded ms/env-step':>20} {'x random':>9} {'fallbacks':>10}")
     for n in sizes:
         for e in envs:
             name = f"navigation-n{n}"
             fast = _time_env(name, e, max(steps // max(1, e // 16), 5), seed, battery="off")
+            crowded = _time_env(name, e, min(80, max(steps // max(1, e // 16), 5)), seed, policy="crowded", battery="off")
             slow = _time_env(name, e, clarabel_steps, seed, qp_method="clarabel", battery="off")
-            row = {"N": n, "E": e, "fast": fast, "clarabel": slow,
+            row = {"N": n, "E": e, "fast": fast, "clarabel": slow, "crowded": crowded,
+                   "crowded_vs_random": crowded["ms_per_env_step"] / fast["ms_per_env_step"],
                    "speedup_vs_clarabel": fast["env_steps_per_s"] / slow["env_steps_per_s"],
                    "speedup_vs_official_quote": (OFFICIAL_MS_PER_STEP_N7 / fast["ms_per_env_step"]) if n == 7 else None}
             rows.append(row)
             off = f"{row['speedup_vs_official_quote']:.0f}x" if n == 7 else "-"
             echo(f"{n:>3} {e:>4} {fast['env_steps_per_s']:>17.0f} {fast['ms_per_env_step']:>12.3f} "
-                 f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12}")
+                 f"{slow['env_steps_per_s']:>21.1f} {row['speedup_vs_clarabel']:>8.1f}x {off:>12} "
+                 f"{crowded['ms_per_env_step']:>20.3f} {row['crowded_vs_random']:>8.1f}x {crowded['fallback_share']:>10.2%}")
     energy = bench_energy(seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
     if out:
         from common import atomic_write_text

@@ -17,8 +17,12 @@ exploits in three exact steps (no approximation is made anywhere):
    convex set is non-expansive, so the optimum satisfies ``|u| <= |u_hat|`` (stacked 2N-norm).
    A row with ``b_k > |u_hat| * |A_k|`` therefore cannot be active at the optimum and is dropped.
    In practice only a handful of rows (close pairs, near walls) survive.
-3. *Solve* the small remaining QP with a batched primal-dual active-set iteration on the dual
-   (Hintermueller-Ito-Kunisch), which stops at an exact KKT point.
+3. *Solve* the small remaining QP exactly. The compiled kernel (``_qp_kernel.py``, the default)
+   uses the Goldfarb-Idnani dual active-set method, warm-started from the previous simulator
+   iteration's active rows: it handles linearly dependent rows (a crowd pressed against a wall)
+   by construction, and in a pile-up the warm start is usually already the answer. The portable
+   numpy path uses a batched primal-dual active-set iteration (Hintermueller-Ito-Kunisch), which
+   can cycle on such degenerate crowds (Clarabel then answers). Both stop at an exact KKT point.
 
 Every answer is verified against *all* rows before it is returned. An environment whose
 active-set iteration did not converge or whose answer fails the check is re-solved with
@@ -242,18 +246,28 @@ except ImportError:  # pragma: no cover - numba not installed
 FAST_PATH = "kernel" if _filter_kernel is not None else "numpy"
 
 
-def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method):
-    """Core of :func:`solve_barrier_qp` on split components, each ``[B, N]`` (the env hot path)."""
+def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm=None):
+    """Core of :func:`solve_barrier_qp` on split components, each ``[B, N]`` (the env hot path).
+
+    ``warm`` ([B, M] uint8, M rows per env, or None) carries the compiled path's active rows from
+    one call to the next; consecutive simulator iterations pass the same array."""
     if method == "auto" and FAST_PATH == "kernel":
-        return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain)
+        return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm)
     return _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, "auto" if method == "numpy" else method)
 
 
-def _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain):
+def qp_rows(n: int, boundary: bool = True) -> int:
+    """Rows of one environment's barrier QP: one per pair, four walls per robot."""
+    return n * (n - 1) // 2 + (4 * n if boundary else 0)
+
+
+def _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm=None):
     out_x, out_y = np.empty_like(px), np.empty_like(px)
     status = np.empty(px.shape[0], dtype=np.uint8)
+    if warm is None:
+        warm = np.zeros((px.shape[0], qp_rows(px.shape[1], boundary)), dtype=np.uint8)
     _filter_kernel(px, py, ux, uy, r_s, gamma, lim, bpts[0], bpts[1], bpts[2], bpts[3], bgain, boundary,
-                   out_x, out_y, status)
+                   out_x, out_y, status, warm)
     failed = np.flatnonzero(status == _KERNEL_FAILED)
     status = status.astype(np.int8)
     if failed.size:  # rare: Clarabel answers these envs (and brakes them if it cannot)

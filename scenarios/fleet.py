@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cbf import ARENA, QPStatus, _filter, _pairs, solve_barrier_qp
+from .cbf import ARENA, QPStatus, _filter, _pairs, qp_rows, solve_barrier_qp
 
 __all__ = ["RobotariumConstants", "ROBOTARIUM", "FleetSim", "IterationStats", "wrap_angle"]
 
@@ -55,6 +55,9 @@ class IterationStats:
     boundary_violations: np.ndarray
     solver_fallbacks: np.ndarray  # Clarabel had to answer
     solver_brakes: np.ndarray  # no verified answer: the env braked
+    #: [E, M] the barrier QP's active rows at the last iteration: the next iteration's warm start.
+    #: It lives here, so it spans one RL step's iterations and is never part of the env's state.
+    qp_warm: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, e: int) -> "IterationStats":
@@ -152,8 +155,11 @@ class FleetSim:
             l = k.projection_distance
             lw = l * w
             uxn, uyn = c * v - s * lw, s * v + c * lw
+            if stats.qp_warm is None:
+                stats.qp_warm = np.zeros((x.shape[0], qp_rows(x.shape[1])), dtype=np.uint8)
             ux, uy, status = _filter(x + l * c, y + l * s, uxn, uyn, k.safety_radius, k.barrier_gain,
-                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method)
+                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method,
+                                     stats.qp_warm)
             if status.any():
                 stats.solver_fallbacks += status == QPStatus.CLARABEL
                 stats.solver_brakes += status == QPStatus.BRAKE

@@ -24,6 +24,68 @@ def test_fast_path_matches_clarabel(n, count, rng):
     assert (np.einsum("bmd,bd->bm", a, u.reshape(count, -1)) - b).max() <= 1e-9
 
 
+def _pile_up(monkeypatch, n, drive, steps, num_envs=4, seed=0):
+    """Every barrier QP of a real pile-up (inputs, warm-started answers, statuses), recorded in the loop.
+
+    ``drive``: an action index every robot keeps choosing (a pile-up against one wall), or
+    "centre" (each robot heads for the arena centre: a crowd with no wall to lean on)."""
+    import scenarios
+    import scenarios.fleet as fleet
+
+    recorded = []
+    real = fleet._filter
+
+    def recording_filter(*args):
+        out = real(*args)
+        recorded.append((np.stack(args[0:2], -1).copy(), np.stack(args[2:4], -1).copy(),
+                         np.stack(out[:2], -1).copy(), out[2].copy()))
+        return out
+
+    monkeypatch.setattr(fleet, "_filter", recording_filter)
+    env = scenarios.make(f"navigation-n{n}", num_envs=num_envs, seed=seed, battery="off")
+    env.reset()
+    for _ in range(steps):
+        if drive == "centre":
+            x, y = env.poses[..., 0], env.poses[..., 1]
+            a = np.where(np.abs(x) > np.abs(y), np.where(x > 0, 3, 4), np.where(y > 0, 2, 1))
+        else:
+            a = np.full((num_envs, n), drive)
+        env.step(a)
+    return recorded
+
+
+@pytest.mark.parametrize("n,drive", [(14, 4), (14, 1), (7, "centre")])
+def test_pile_ups_are_solved_exactly_without_fallbacks(monkeypatch, n, drive):
+    """Crowded scenes: the dual active set stays exact and answers (almost) every QP itself.
+
+    Clarabel, even at 1e-12 tolerances, may stop early on these degenerate QPs (many nearly
+    dependent active rows), so its answer is a bound, not the truth: for the strongly convex
+    objective f(u) = |u - u_hat|^2 and any feasible u, f(u) - f(u*) >= |u - u*|^2. Ours must be
+    feasible, no worse than Clarabel's objective, and within that distance of Clarabel's answer."""
+    recorded = _pile_up(monkeypatch, n, drive, steps=40)
+    statuses = np.concatenate([r[3] for r in recorded])
+    assert (statuses == QPStatus.BRAKE).sum() == 0
+    assert (statuses == QPStatus.CLARABEL).mean() <= 0.001  # issue 11: at most 0.1% fallbacks
+    assert (statuses == QPStatus.ACTIVE_SET).mean() > 0.5  # a real pile-up: most QPs need a solve
+    sample = recorded[60::12]  # after the crowd formed
+    x = np.concatenate([r[0] for r in sample])
+    u_nom = np.concatenate([r[1] for r in sample])
+    u_loop = np.concatenate([r[2] for r in sample])
+    u_cold, _ = solve_barrier_qp(x, u_nom)  # no warm start: the same answer
+    assert np.abs(u_cold - u_loop).max() < 1e-9
+    a, b = barrier_constraints(x)
+    count = len(x)
+    assert (np.einsum("bmd,bd->bm", a, u_loop.reshape(count, -1)) - b).max() <= 1e-9
+    ref = clarabel_reference(x, u_nom)
+    u_hat = cbf._rescale(u_nom, 0.2)
+    f = lambda u: np.sum((u - u_hat) ** 2, axis=(1, 2))  # noqa: E731
+    ref_viol = (np.einsum("bmd,bd->bm", a, ref.reshape(count, -1)) - b).max(axis=1)
+    assert np.all(ref_viol <= 1e-7), "Clarabel's reference is not feasible"
+    assert np.all(f(u_loop) <= f(ref) + 1e-12)
+    dist2 = np.sum((u_loop - ref) ** 2, axis=(1, 2))
+    assert np.all(dist2 <= np.maximum(f(ref) - f(u_loop), 0.0) + 1e-12)
+
+
 def test_numpy_path_equals_compiled_path(rng):
     for n in (4, 7, 14):
         x = safe_instances(rng, 200, n)
@@ -102,7 +164,7 @@ def test_injected_solver_failures_brake(monkeypatch, rng):
     real_kernel = cbf._filter_kernel
 
     def failing_kernel(*args):  # the real kernel, then every env that needed a solve "fails"
-        status = args[-1]
+        status = args[-2]  # (..., out_x, out_y, status, warm)
         real_kernel(*args)
         status[status != 0] = cbf._KERNEL_FAILED
 
