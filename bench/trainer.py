@@ -162,6 +162,9 @@ def _versions() -> dict:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
             out[pkg] = None
+    from scenarios.cbf import FAST_PATH_SOLVER
+
+    out["barrier_qp"] = FAST_PATH_SOLVER  # absent in runs made before the dual active-set kernel
     return out
 
 

@@ -244,6 +244,9 @@ except ImportError:  # pragma: no cover - numba not installed
 
 #: Which fast path ``method="auto"`` uses: "kernel" (numba) when available, else "numpy".
 FAST_PATH = "kernel" if _filter_kernel is not None else "numpy"
+#: The method behind it, recorded in every run's config.json (``versions.barrier_qp``).
+FAST_PATH_SOLVER = ("compiled Goldfarb-Idnani dual active set, warm-started" if FAST_PATH == "kernel"
+                    else "numpy primal-dual active set (Hintermueller-Ito-Kunisch)")
 
 
 def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm=None):

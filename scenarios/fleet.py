@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cbf import ARENA, QPStatus, _filter, _pairs, qp_rows, solve_barrier_qp
+from .cbf import ARENA, QPStatus, _filter, _pairs, solve_barrier_qp
 
 __all__ = ["RobotariumConstants", "ROBOTARIUM", "FleetSim", "IterationStats", "wrap_angle"]
 
@@ -55,9 +55,6 @@ class IterationStats:
     boundary_violations: np.ndarray
     solver_fallbacks: np.ndarray  # Clarabel had to answer
     solver_brakes: np.ndarray  # no verified answer: the env braked
-    #: [E, M] the barrier QP's active rows at the last iteration: the next iteration's warm start.
-    #: It lives here, so it spans one RL step's iterations and is never part of the env's state.
-    qp_warm: np.ndarray | None = None
 
     @classmethod
     def zeros(cls, e: int) -> "IterationStats":
@@ -137,12 +134,16 @@ class FleetSim:
 
     # --- one simulator iteration (the hot path) --------------------------------------------
     def iterate(self, x: np.ndarray, y: np.ndarray, th: np.ndarray, wx: np.ndarray, wy: np.ndarray,
-                stats: IterationStats, held: tuple[np.ndarray, np.ndarray] | None = None):
+                stats: IterationStats, held: tuple[np.ndarray, np.ndarray] | None = None,
+                qp_warm: np.ndarray | None = None):
         """One testbed iteration on split state arrays, each ``[E, N]``.
 
         CLF toward (wx, wy) -> unicycle barrier (unless ``held`` repeats the last filtered command)
         -> wheel clipping -> forward Euler -> counters. Returns ``(x, y, th, v, w)`` where (v, w) is
         the applied, wheel-clipped command: what the robots execute and what drains the battery.
+        ``qp_warm`` ([E, M] uint8, see :func:`cbf.qp_rows`) carries the barrier QP's active rows
+        from one iteration to the next (a warm start; the answer does not depend on it beyond
+        rounding); pass the same array to consecutive iteration calls.
         The arithmetic is the same as :meth:`clf`, :meth:`barrier`, :meth:`clip_wheels` and
         :meth:`integrate`, fused to keep the number of numpy calls low.
         """
@@ -155,11 +156,8 @@ class FleetSim:
             l = k.projection_distance
             lw = l * w
             uxn, uyn = c * v - s * lw, s * v + c * lw
-            if stats.qp_warm is None:
-                stats.qp_warm = np.zeros((x.shape[0], qp_rows(x.shape[1])), dtype=np.uint8)
             ux, uy, status = _filter(x + l * c, y + l * s, uxn, uyn, k.safety_radius, k.barrier_gain,
-                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method,
-                                     stats.qp_warm)
+                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method, qp_warm)
             if status.any():
                 stats.solver_fallbacks += status == QPStatus.CLARABEL
                 stats.solver_brakes += status == QPStatus.BRAKE

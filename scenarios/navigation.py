@@ -14,6 +14,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
+from .cbf import qp_rows
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
 from .fleet import ROBOTARIUM, FleetSim, IterationStats
 from common import ConfigError
@@ -395,6 +396,9 @@ class NavigationEnv:
             a = np.where(overridden, 0, a)
         wp = self.waypoints_for(a)
         stats = IterationStats.zeros(e)
+        # the barrier QP's warm start spans this step's iterations only: it is not env state, so a
+        # resumed run (which restores the state between steps) repeats the same arithmetic
+        qp_warm = np.zeros((e, qp_rows(self.num_agents)), dtype=np.uint8)
         bat = self._battery
         normals = None
         if bat is not None:
@@ -412,7 +416,7 @@ class NavigationEnv:
         if batch:
             vs, ws = np.empty((sub, e, self.num_agents)), np.empty((sub, e, self.num_agents))
         for k in range(sub):
-            x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held)
+            x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held, qp_warm)
             held = (v, w)
             if batch:
                 vs[k], ws[k] = v, w
