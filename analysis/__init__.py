@@ -4,6 +4,7 @@
     regenerate("runs/quick", "paper_figures")
 """
 
+import sys
 from pathlib import Path
 
 from .figures import make_figures
@@ -18,20 +19,34 @@ DEPLOY_DATA = Path("results") / "deploy.json"
 
 
 def regenerate(runs_dir, out_dir="paper_figures", profile: str | None = None, deploy: str | Path | None = DEPLOY_DATA,
-               strict: bool = False) -> dict:
+               strict: bool = False, finished_only: bool = False) -> dict:
     """Tables, figures and REPORT.md from run directories; the Figure 8 / Table 9 analogues from
     the deployment data file where it exists. Unreadable runs are warned about on stderr and listed
-    in REPORT.md's provenance section (``strict``: an error instead)."""
+    in REPORT.md's provenance section (``strict``: an error instead). ``finished_only``: see
+    :func:`read_runs`.
+
+    REPORT.md lists the figures of this regeneration, not whatever lies in ``out_dir``; output
+    files there that this regeneration did not write (an earlier profile's, say) are named in the
+    result as ``stale``, never deleted."""
     skipped: list = []
-    runs = read_runs(runs_dir, strict=strict, skipped_out=skipped)
+    runs = read_runs(runs_dir, strict=strict, skipped_out=skipped, finished_only=finished_only)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figs = make_figures(runs, out)
-    report = write_report(runs, out, profile, skipped=skipped, root=Path(runs_dir))
+    written = [Path(p).name for p in make_figures(runs, out)]
     deployed = None
     if deploy is not None and Path(deploy).is_file():
         from .deploy import make_deploy_outputs, read_compare
 
         deployed = make_deploy_outputs(read_compare(deploy), out)
-    return {"runs": len(runs), "skipped": len(skipped), "figures": len(figs), "report": str(report), "out": str(out),
-            "deploy": str(deploy) if deployed else None}
+        written += [Path(p).name for p in deployed]
+    files = write_report(runs, out, profile, skipped=skipped, root=Path(runs_dir),
+                         figures=sorted(n for n in written if n.startswith("fig") and n.endswith(".png")))
+    written += [p.name for p in files]
+    report = files[-1]
+    stale = sorted(p.name for p in out.iterdir() if p.is_file() and p.name not in written
+                   and p.name.startswith(("fig", "table")) and p.suffix in (".png", ".pdf", ".md", ".csv"))
+    if stale:
+        print(f"warning: {out} also holds {len(stale)} output file(s) this regeneration did not write "
+              f"(from an earlier run?): {', '.join(stale)}", file=sys.stderr)
+    return {"runs": len(runs), "skipped": len(skipped), "figures": sum(n.endswith(".png") for n in written),
+            "report": str(report), "out": str(out), "deploy": str(deploy) if deployed else None, "stale": stale}

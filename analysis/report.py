@@ -254,12 +254,16 @@ def _steps_reached(vals: list) -> str:
 
 
 def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, skipped: list | None = None,
-                 root: Path | None = None) -> Path:
+                 root: Path | None = None, figures: list[str] | None = None) -> list[Path]:
+    """The tables and REPORT.md; returns every file written, REPORT.md last. ``figures``: the figure
+    files REPORT.md lists (default: the fig*.png files in ``out_dir``)."""
     from common import atomic_write_text
 
     tabs = build_tables(runs)
+    files = []
     for t in tabs.values():
         write_table(t, out_dir)
+        files += [out_dir / f"{t.name}.md", out_dir / f"{t.name}.csv"]
     scen = main_scenario(runs)
     lines = ["# fleetbench reproduction report", ""]
     budgets = sorted({r.env_steps for r in runs})
@@ -273,9 +277,11 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
     lines += answer(runs)
     for name, t in tabs.items():
         lines += [f"## {t.caption.split('.')[0]}", "", "Paper:", "", _paper_md(name), "Ours:", "", t.markdown(), ""]
-    lines += ["Figures: " + ", ".join(f"`{p.name}`" for p in sorted(out_dir.glob("fig*.png"))), ""]
+    if figures is None:
+        figures = sorted(p.name for p in out_dir.glob("fig*.png"))
+    lines += ["Figures: " + ", ".join(f"`{name}`" for name in figures), ""]
     lines += ["Statistics: mean ± std over seeds (sample std); IQM with 95% stratified-bootstrap confidence "
               "intervals over seeds (2000 resamples, fixed random state); curves: mean with a 95% bootstrap band. "
               "With 2 seeds an interval says little; the standard and paper profiles run 5.", ""]
     lines += provenance(runs, skipped or [], root)
-    return atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")
+    return files + [atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")]

@@ -116,11 +116,16 @@ def _stopped_early(d: Path) -> bool:
         return False
 
 
-def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None) -> list[Run]:
+def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None,
+              finished_only: bool = False) -> list[Run]:
     """Every readable run directory under ``root``. A directory that looks like a run but cannot
     be read is never dropped silently: it is reported through ``warn`` (default: one line each on
-    stderr) and appended to ``skipped_out`` as (directory, reason), or with ``strict`` it is an error."""
+    stderr) and appended to ``skipped_out`` as (directory, reason), or with ``strict`` it is an error.
+    ``finished_only``: only runs with DONE, which is what a fresh clone of committed results holds
+    while a matrix is still training in this working tree."""
     runs, skipped = scan_runs(root)
+    if finished_only:
+        runs = [r for r in runs if r.done]
     if skipped_out is not None:
         skipped_out.extend(skipped)
     if skipped:

@@ -126,13 +126,15 @@ def _cmd_reproduce(args) -> int:
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
-    out = args.out
-    if out is None:  # the committed answer's figures are paper_figures/; anything else gets its own folder
-        from .reproduce import PROFILES, default_dirs
+    from .reproduce import PROFILES, default_dirs
 
-        committed = {str(Path(default_dirs(p)[0]).resolve()): default_dirs(p)[1] for p in PROFILES.values() if p.runs_dir}
-        out = committed.get(str(Path(args.runs).resolve()), Path(args.runs) / "figures")
-    print(json.dumps(regenerate(args.runs, out, deploy=args.deploy, strict=args.strict), indent=2))
+    # A profile's own runs folder gets that profile's name and figures folder (so this writes what
+    # `reproduce --profile P` writes: for `standard`, paper_figures/); anything else gets its own.
+    here = Path(args.runs).resolve()
+    prof = next((p for p in PROFILES.values() if default_dirs(p)[0].resolve() == here), None)
+    out = args.out or (default_dirs(prof)[1] if prof else Path(args.runs) / "figures")
+    print(json.dumps(regenerate(args.runs, out, profile=prof.name if prof else None, deploy=args.deploy,
+                                strict=args.strict, finished_only=args.finished_only), indent=2))
     return 0
 
 
@@ -445,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="tables, figures and REPORT.md (default: paper_figures for results/standard, RUNS/figures otherwise)")
     fg.add_argument("--strict", action="store_true", help="refuse (exit 2) if any run directory cannot be read, "
                     "instead of warning and listing it in REPORT.md")
+    fg.add_argument("--finished-only", action="store_true",
+                    help="only runs with DONE: what a fresh clone holds while a matrix still trains here")
     fg.add_argument("--deploy", default="results/deploy.json",
                     help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues, where it exists")
     fg.set_defaults(func=_cmd_figures)

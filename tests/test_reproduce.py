@@ -3,6 +3,7 @@ the Optuna study's resumable storage, bad input."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -382,6 +383,37 @@ def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answe
                        text=True, cwd=Path(__file__).parents[1])
     assert p.returncode == 0, p.stderr
     assert (fixture_runs / "figures" / "REPORT.md").is_file()
+
+
+def test_paper_figures_are_what_the_committed_runs_regenerate_byte_for_byte(tmp_path):
+    """Issue 16: paper_figures/ is exactly what `fleetbench figures --runs results/standard` writes
+    from the finished runs a fresh clone holds: every table, figure and REPORT.md, byte for byte,
+    and no other output of ours lies there (parity_* comes from `bench parity`)."""
+    root = Path(__file__).parents[1]
+    src, runs = root / "results" / "standard", tmp_path / "standard"
+    try:  # the runs git holds (a matrix may be finishing more in this working tree)
+        listed = subprocess.run(["git", "ls-files", "results/standard"], cwd=root, capture_output=True, text=True,
+                                check=True).stdout.split()
+        dones = [root / f for f in listed if f.endswith("/DONE")]
+    except (OSError, subprocess.CalledProcessError):  # not a git checkout: every finished run
+        dones = sorted(src.glob("**/DONE"))
+    for done in dones:  # the committed files of each finished run
+        d = runs / done.parent.relative_to(src)
+        d.mkdir(parents=True)
+        for name in ("config.json", "metrics.jsonl", "DONE"):
+            shutil.copyfile(done.parent / name, d / name)
+    assert len(list(runs.glob("**/DONE"))) >= 14
+    out = tmp_path / "figs"
+    result = regenerate(runs, out, profile="standard", deploy=root / "results" / "deploy.json", strict=True)
+    assert result["stale"] == [] and result["deploy"] is not None
+    committed = root / "paper_figures"
+    written = sorted(p.name for p in out.iterdir())
+    for name in written:
+        assert (committed / name).is_file() and (committed / name).read_bytes() == (out / name).read_bytes(), (
+            f"paper_figures/{name} is not what results/standard regenerates: "
+            "run `fleetbench figures --runs results/standard --finished-only` and commit paper_figures/")
+    others = [p.name for p in committed.iterdir() if p.name not in written]
+    assert all(n == "README.md" or n.startswith("parity_") for n in others), others
 
 
 def test_bad_input(tmp_path):
