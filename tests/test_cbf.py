@@ -86,6 +86,22 @@ def test_pile_ups_are_solved_exactly_without_fallbacks(monkeypatch, n, drive):
     assert np.all(dist2 <= np.maximum(f(ref) - f(u_loop), 0.0) + 1e-12)
 
 
+def test_a_warm_start_changes_the_speed_not_the_answer(rng):
+    """Any warm set, even a wrong one (random rows, rows that are not relevant or dependent), gives
+    the cold solve's answer: the kernel re-checks the warm rows' multipliers and independence."""
+    for n in (4, 7, 14):
+        x = safe_instances(rng, 300, n)
+        u_nom = rng.normal(0.0, 0.2, size=(300, n, 2))
+        args = [np.ascontiguousarray(a) for a in (x[..., 0], x[..., 1], u_nom[..., 0], u_nom[..., 1])]
+        k = (0.17, 100.0, 0.2, True, cbf.ARENA, 0.4)
+        cold = cbf._filter_compiled(*args, *k, None)
+        for density in (0.05, 0.3, 1.0):
+            warm = (rng.random((300, cbf.qp_rows(n))) < density).astype(np.uint8)
+            ux, uy, st = cbf._filter_compiled(*args, *k, warm)
+            assert (st == cold[2]).all()
+            assert np.abs(ux - cold[0]).max() < 1e-9 and np.abs(uy - cold[1]).max() < 1e-9
+
+
 def test_numpy_path_equals_compiled_path(rng):
     for n in (4, 7, 14):
         x = safe_instances(rng, 200, n)
