@@ -27,8 +27,8 @@ TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "
 
 
 def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: list[dict], cum: int, done=True,
-               stopped_early=False):
-    d = root / algo / scenario / f"seed{seed}"
+               stopped_early=False, tag: str = ""):
+    d = root / algo / scenario / (f"seed{seed}-{tag}" if tag else f"seed{seed}")
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"algo": algo, "scenario": scenario, "seed": seed,
                                                "scenario_config": {"num_agents": n}}))
@@ -149,6 +149,39 @@ def test_variants_are_arms_side_studies_are_not_and_pairs_get_a_probability_of_i
     assert poi[("sea-mappo", "sea-mappo/invariant")]["goal_completion"][0] == 0.0  # 0.99 beats every seed
     p, lo, hi = poi[("mappo", "sea-mappo")]["fewer_depletions"]
     assert p == 0.0 and lo <= p <= hi
+
+
+def test_the_standard_layout_answers_every_question_of_the_report(tmp_path):
+    """Every side of the standard profile at once (arms, the invariant scaling arm at N = 4/7/14, the
+    cost-limit sweep, the time-driven contrast): REPORT.md's answer covers fleet sizes and the
+    contrast, says whether the ranking changes, and the sweep stays out of the arms."""
+    from analysis.report import answer
+    from analysis.tables import group, table10
+
+    root = tmp_path / "runs"
+
+    def run(algo, scen, seed, n, goal, cum, tag=""):
+        _write_run(root, algo, scen, seed, n, [(goal * k / 4, 0.01, 0.7) for k in range(1, 5)], cum, tag=tag)
+
+    for s in (0, 1):
+        run("mappo", "navigation-n7", s, 7, 0.99, 2000 + s)
+        run("sea-mappo", "navigation-n7", s, 7, 0.7, 200 + s)
+        run("mappo-lag", "navigation-n7", s, 7, 0.8, 3500 + s)
+        for n, goal in ((4, 0.9), (7, 0.72), (14, 0.6)):
+            run("sea-mappo", f"navigation-n{n}", s, n, goal, 50 * n + s, "invariant")
+        for lim, cum in (("0.005", 1500), ("0.08", 5000)):
+            run("mappo-lag", "navigation-n7", s, 7, 0.75, cum + s, f"limit{lim}")
+        run("sea-mappo", "navigation-n7", s, 7, 0.95, 900 + s, "timedrain")  # time-driven: the ranking flips
+        run("mappo-lag", "navigation-n7", s, 7, 0.9, 100 + s, "timedrain")
+    runs = read_runs(root)
+    assert set(group(runs, "navigation-n7")) == {"mappo", "sea-mappo", "sea-mappo/invariant", "mappo-lag"}
+    text = "\n".join(answer(runs))
+    assert "**Across fleet sizes** (`sea-mappo/invariant`): N = 4" in text and "N = 14" in text
+    assert "**Under the time-driven battery**" in text
+    assert "`mappo-lag` < `sea-mappo` under the time-driven battery" in text and "the answer changes" in text
+    assert [row[0] for row in table10(runs).rows][:1] and table10(runs).data  # the scaling table is filled
+    out = regenerate(root, tmp_path / "figs", deploy=None)
+    assert out["stale"] == [] and (tmp_path / "figs" / "fig_pareto.pdf").is_file()
 
 
 def test_partial_and_killed_runs_are_tolerated(fixture_runs):
