@@ -132,7 +132,7 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
     if p.study_trials:
         study = run_safety_study(runs_dir / "studies", p.main_scenario, p.study_trials, p.study_steps, p.overrides,
                                  seed=0, out_dir=Path(out), echo=echo)
-    result = regenerate(runs_dir, out, profile=name)
+    result = regenerate(runs_dir, out, profile=name, extra=(study or {}).get("figures", []))
     result.update(ran=sum(r["status"] == "ran" for r in records), skipped=sum(r["status"] != "ran" for r in records),
                   study=study)
     return result

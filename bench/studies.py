@@ -90,20 +90,15 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
     bar.close()
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
-    if out_dir is not None:
-        sensitivity_plots(complete, Path(out_dir))
-    return {"trials": len(complete), "best_value": best.value, "best_params": best.params}
+    figures = sensitivity_plots(complete, Path(out_dir)) if out_dir is not None else []
+    return {"trials": len(complete), "best_value": best.value, "best_params": best.params, "figures": figures}
 
 
-def sensitivity_plots(trials, out_dir: Path) -> str:
-    """A.3: objective against each parameter over the completed trials."""
-    import matplotlib
+def sensitivity_plots(trials, out_dir: Path) -> list[str]:
+    """A.3: objective against each parameter over the completed trials (PNG and PDF)."""
+    from analysis.figures import _plt, _save
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from common import atomic_write
-
+    plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, len(SPACE), figsize=(4 * len(SPACE), 3.4), sharey=True)
     vals = [t.value for t in trials]
@@ -114,7 +109,6 @@ def sensitivity_plots(trials, out_dir: Path) -> str:
     axes[0].set_ylabel("objective")
     fig.suptitle(f"A.3 sensitivity: {len(trials)} TPE trials (colour = trial order); objective {OBJECTIVE}",
                  fontsize=9)
-    path = out_dir / "figA3_sensitivity.png"
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png", bbox_inches="tight"))
+    paths = _save(fig, out_dir, "figA3_sensitivity")
     plt.close(fig)
-    return str(path)
+    return paths

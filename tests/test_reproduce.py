@@ -285,8 +285,12 @@ def test_optuna_study_resumes_from_its_storage(tmp_path):
     d = tmp_path / "study"
     r1 = run_safety_study(d, "navigation-n4", 1, 20, TINY, seed=0, echo=lambda s: None)
     assert r1["trials"] == 1
-    r2 = run_safety_study(d, "navigation-n4", 2, 20, TINY, seed=0, echo=lambda s: None)
+    figs = tmp_path / "figs"
+    r2 = run_safety_study(d, "navigation-n4", 2, 20, TINY, seed=0, out_dir=figs, echo=lambda s: None)
     assert r2["trials"] == 2 and len(list(d.glob("trial_*"))) == 2  # one new trial, the first kept
+    assert sorted(Path(p).name for p in r2["figures"]) == ["figA3_sensitivity.pdf", "figA3_sensitivity.png"]
+    out = regenerate(d, figs, deploy=None, extra=r2["figures"])  # as `reproduce` does: A.3 is listed, not stale
+    assert out["stale"] == [] and "`figA3_sensitivity.png`" in (figs / "REPORT.md").read_text()
     with pytest.raises(ConfigError, match="another objective"):
         run_safety_study(d, "navigation-n4", 2, 40, TINY, seed=0, echo=lambda s: None)
 
