@@ -75,8 +75,9 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
     for n in sizes:
         for e in envs:
             name = f"navigation-n{n}"
-            fast = _time_env(name, e, max(steps // max(1, e // 16), 5), seed, battery="off")
-            crowded = _time_env(name, e, min(80, max(steps // max(1, e // 16), 5)), seed, policy="crowded", battery="off")
+            timed = max(steps // max(1, e // 16), 5)
+            fast = _time_env(name, e, timed, seed, battery="off")
+            crowded = _time_env(name, e, min(80, timed), seed, policy="crowded", battery="off")  # within one episode
             slow = _time_env(name, e, clarabel_steps, seed, qp_method="clarabel", battery="off")
             row = {"N": n, "E": e, "fast": fast, "clarabel": slow, "crowded": crowded,
                    "crowded_vs_random": crowded["ms_per_env_step"] / fast["ms_per_env_step"],
