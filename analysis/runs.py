@@ -124,8 +124,9 @@ def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: li
     ``finished_only``: only runs with DONE, which is what a fresh clone of committed results holds
     while a matrix is still training in this working tree."""
     runs, skipped = scan_runs(root)
-    if finished_only:
+    if finished_only:  # an unfinished run that cannot be read yet (just started) is not "left out" either
         runs = [r for r in runs if r.done]
+        skipped = [(d, why) for d, why in skipped if (Path(d) / "DONE").is_file()]
     if skipped_out is not None:
         skipped_out.extend(skipped)
     if skipped:
