@@ -34,6 +34,9 @@ class MAPPOConfig:
     ppo_epochs: int = 10
     num_minibatches: int = 4
     use_valuenorm: bool = True
+    # updates at the start in which only the critics learn: a warm-started actor (train.imitation_iters)
+    # is then not pushed around by a fresh critic's advantages (0: the actor learns from the first update)
+    critic_warmup_updates: int = 0
     # rollout
     num_envs: int = 16
     rollout_steps: int = 100  # RL steps per env per update (one navigation horizon)
@@ -80,6 +83,7 @@ class MAPPOConfig:
         need(self.entropy_coef >= 0, "entropy_coef", ">= 0")
         need(self.value_coef > 0, "value_coef", "> 0")
         need(self.value_clip >= 0, "value_clip", ">= 0")
+        need(self.critic_warmup_updates >= 0, "critic_warmup_updates", ">= 0")
         for name in ("ppo_epochs", "num_minibatches", "num_envs", "rollout_steps", "chunk_length", "hidden"):
             need(getattr(self, name) >= 1, name, ">= 1")
         need(self.rollout_steps % self.chunk_length == 0, "chunk_length", f"a divisor of rollout_steps ({self.rollout_steps})")

@@ -328,6 +328,7 @@ class MAPPO(Algorithm):
         self._starts = np.ones(num_envs, dtype=bool)  # [E] the next observation starts an episode
         self._buf: RolloutBuffer | None = None
         self._step: dict | None = None  # what act() saw and chose, for observe()
+        self.updates_done = 0
 
     def _adam(self, net: nn.Module, lr: float) -> torch.optim.Adam:
         """Adam with the fused kernel (one pass over all parameters: 2.7x faster per step than the
@@ -428,7 +429,9 @@ class MAPPO(Algorithm):
         last_v, last_c = self.values_of(state)
         self.h_critic, self.h_cost = h_c, h_k
         buf, self._buf = self._buf, None
-        return self.ppo_update(buf, last_v, last_c)
+        stats = self.ppo_update(buf, last_v, last_c)
+        self.updates_done += 1
+        return stats
 
     def policy(self, num_envs: int) -> "RecurrentPolicy":
         return RecurrentPolicy(self, num_envs)
@@ -510,6 +513,16 @@ class MAPPO(Algorithm):
     def after_rollout(self, episode_costs: list[float]) -> dict:
         return {}
 
+    def imitation_loss(self, obs: torch.Tensor, mask: torch.Tensor, starts: torch.Tensor, labels: torch.Tensor,
+                       h0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Cross-entropy of the (masked) policy on a teacher's actions, and the argmax accuracy, for
+        sequences ``obs [S, T, obs]``, ``mask [S, T, A]``, ``starts``/``labels [S, T]`` from ``h0 [S, H]``
+        (the warm start of bench/imitation.py)."""
+        logits = self.actor.sequence(obs, h0, starts)
+        logp_all, _ = masked_categorical(logits, mask if self.cfg.use_mask else None)
+        loss = -logp_all.gather(-1, labels.unsqueeze(-1)).mean()
+        return loss, (logp_all.detach().argmax(-1) == labels).float().mean()
+
     # --- the update ----------------------------------------------------------------------------
     def _chunks(self, x: torch.Tensor) -> torch.Tensor:
         """[T, B, ...] -> [C, L, ...] with chunks of one stream's consecutive steps."""
@@ -586,7 +599,7 @@ class MAPPO(Algorithm):
                 for _, opt in nets:
                     opt.zero_grad()
                 total.backward()
-                for net, opt in nets:
+                for net, opt in nets[1:] if self.updates_done < cfg.critic_warmup_updates else nets:
                     nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
                     opt.step()
                 with torch.no_grad():
@@ -608,7 +621,7 @@ class MAPPO(Algorithm):
               "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
               "value_norm": self.value_norm.state_dict(), "gen": self.gen.get_state(),
               "torch_rng": torch.get_rng_state(), "h_actor": self.h_actor, "h_critic": self.h_critic,
-              "starts": self._starts.copy()}
+              "starts": self._starts.copy(), "updates_done": self.updates_done}
         if self.uses_cost:
             sd.update(cost_critic=self.cost_critic.state_dict(), cost_opt=self.cost_opt.state_dict(),
                       cost_norm=self.cost_norm.state_dict(), h_cost=self.h_cost)
@@ -624,6 +637,7 @@ class MAPPO(Algorithm):
         torch.set_rng_state(sd["torch_rng"])
         self.h_actor, self.h_critic = sd["h_actor"], sd["h_critic"]
         self._starts = np.array(sd["starts"], dtype=bool)
+        self.updates_done = int(sd.get("updates_done", 0))  # absent in checkpoints made before it
         if self.uses_cost:
             self.cost_critic.load_state_dict(sd["cost_critic"])
             self.cost_opt.load_state_dict(sd["cost_opt"])

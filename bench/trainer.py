@@ -62,6 +62,13 @@ class TrainerConfig:
     early_stop_patience: int = 0  # > 0: stop after this many consecutive updates above the threshold (paper: 500)
     torch_threads: int = 2
     tensorboard: bool = False
+    # warm start (bench/imitation.py): DAgger iterations of the scenario's scripted policy into the
+    # actor before the RL phase; 0 = none. The teacher's env steps are logged, not counted in the budget.
+    imitation_iters: int = 0
+    imitation_rollouts: int = 4  # rollouts of num_envs x rollout_steps env steps per iteration
+    imitation_minibatches: int = 100  # Adam steps per iteration, on sequences drawn from all data so far
+    imitation_batch: int = 64  # sequences (of rollout_steps steps) per minibatch
+    imitation_lr: float = 1e-3
 
     def validate(self) -> None:
         if not 0 < self.eval_every <= 1:
@@ -71,6 +78,13 @@ class TrainerConfig:
                 raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")
         if self.early_stop_patience < 0:
             raise ConfigError(f"train.early_stop_patience: must be >= 0, got {self.early_stop_patience!r}")
+        if self.imitation_iters < 0:
+            raise ConfigError(f"train.imitation_iters: must be >= 0, got {self.imitation_iters!r}")
+        for k in ("imitation_rollouts", "imitation_minibatches", "imitation_batch"):
+            if getattr(self, k) < 1:
+                raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")
+        if not self.imitation_lr > 0:
+            raise ConfigError(f"train.imitation_lr: must be > 0, got {self.imitation_lr!r}")
 
 
 @dataclass
@@ -536,6 +550,23 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
                    initial=counters["env_steps"], unit="step", enabled=progress)
     log = open(metrics_path, "a")
     t_start = time.perf_counter() - counters["wall"]
+
+    def checkpoint() -> None:
+        log.flush()
+        os.fsync(log.fileno())
+        _write_checkpoint(ckpt_dir, counters["update"], {
+            "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "num_agents": n, "algo_name": spec.algo,
+            "config_hash": h, "algo": algo.state_dict(), "env": env.get_state(), "counters": dict(counters),
+            "ep_return": st["ep_return"].copy(), "last_eval": st["last_eval"],
+            "log_offset": os.path.getsize(metrics_path)})
+
+    if ckpt is None and tc.imitation_iters:  # the warm start, then a checkpoint so that a kill keeps it
+        from bench.imitation import dagger
+
+        done = dagger(spec, algo, eval_env, eval_seeds, lambda row: _log(log, row, tb), echo)
+        counters["imitation_env_steps"] = done["imitation_env_steps"]
+        counters["wall"] = time.perf_counter() - t_start
+        checkpoint()
     stop_at = counters["update"] + stop_after if stop_after else None
     while counters["update"] < num_updates and not counters["stopped_early"]:
         # collect -> update
@@ -573,13 +604,7 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         pause = stop_at is not None and counters["update"] >= stop_at
         if (counters["update"] % tc.checkpoint_every == 0 or counters["update"] == num_updates
                 or counters["stopped_early"] or pause):
-            log.flush()
-            os.fsync(log.fileno())
-            _write_checkpoint(ckpt_dir, counters["update"], {
-                "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "num_agents": n, "algo_name": spec.algo,
-                "config_hash": h, "algo": algo.state_dict(), "env": env.get_state(), "counters": dict(counters),
-                "ep_return": st["ep_return"].copy(), "last_eval": st["last_eval"],
-                "log_offset": os.path.getsize(metrics_path)})
+            checkpoint()
         if pause and counters["update"] < num_updates:
             bar.close()
             log.close()

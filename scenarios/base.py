@@ -22,6 +22,11 @@ Methods
     ``get_state() -> dict`` / ``set_state(dict)``: everything that evolves, RNGs included, so a
     restored environment continues bitwise like the original (exact resume).
 
+Optional
+    ``scripted_policy(seed) -> callable``: a hand-written policy, called as ``policy(env,
+    action_mask) -> [E, N]`` ints once per step; the teacher of ``train.imitation_iters``
+    (bench/imitation.py). A scenario without one cannot be warm-started by imitation.
+
 ``StepResult`` (``scenarios.navigation.StepResult``; fields also readable as ``r["name"]``)
     ``obs [E, N, spec.obs_dim]`` float32 and ``state [E, N, spec.state_dim]`` float32, laid out
     as ``spec.obs_fields`` / ``spec.state_fields`` say (state: an agent-specific global state for

@@ -295,6 +295,12 @@ class NavigationEnv:
         """Battery fraction per robot [E, N] (constant when ``battery="off"``)."""
         return self._battery.level if self._battery is not None else self._const_battery
 
+    def scripted_policy(self, seed: int = 0):
+        """The scripted go-to-goal (scenarios/policies.py): the teacher of an imitation warm start."""
+        from scenarios.policies import GoToGoal
+
+        return GoToGoal(seed=seed)
+
     def candidate_waypoints(self) -> np.ndarray:
         """The waypoint each action would set, [E, N, 5, 2]."""
         return np.clip(self.poses[..., None, :2] + self.config.step_size * ACTIONS, self._wp_lo, self._wp_hi)

@@ -275,6 +275,68 @@ def test_resume_matches_an_uninterrupted_run_exactly(tmp_path):
     assert summary["resumed"] and summary["env_steps"] == 120
 
 
+IMITATE = {"train.imitation_iters": "3", "train.imitation_rollouts": "2", "train.imitation_minibatches": "20",
+           "train.imitation_batch": "8", "train.imitation_lr": "0.01"}
+
+
+def test_an_imitation_warm_start_learns_the_teacher_and_resumes_exactly(tmp_path):
+    _, full = _train(tmp_path, steps=60, name="full", **IMITATE)
+    rows = [r for r in _rows(full) if r["kind"] == "imitation"]
+    assert [r["iteration"] for r in rows] == [1, 2, 3] and [r["beta"] for r in rows] == [1.0, 0.5, 0.25]
+    assert [r["teacher_env_steps"] for r in rows] == [40, 80, 120]  # 2 rollouts x 2 envs x 10 steps each
+    assert rows[-1]["accuracy"] > rows[0]["accuracy"] + 0.05 and rows[-1]["loss"] < rows[0]["loss"]
+    assert [r["kind"] for r in _rows(full)][:3] == ["imitation"] * 3  # before any RL update
+    # the imitation is checkpointed (update 0); a run paused after one RL update continues exactly
+    s1, part = _train(tmp_path, steps=60, name="part", stop_after=1, **IMITATE)
+    assert s1["paused"] and s1["imitation_env_steps"] == 120
+    summary, part = _train(tmp_path, steps=60, name="part", **IMITATE)
+    assert summary["resumed"] and _rows(part) == _rows(full)
+    # and the warm start changes the actor the RL phase starts from
+    _, plain = _train(tmp_path, steps=60, name="plain")
+    first = lambda run: next(r for r in _rows(run) if r["kind"] == "update")  # noqa: E731
+    assert first(plain)["train_goal_completion"] != first(full)["train_goal_completion"] or \
+        first(plain)["policy_loss"] != first(full)["policy_loss"]
+
+
+def test_critic_warmup_holds_the_actor_still_and_only_then(tmp_path):
+    from bench.trainer import build
+
+    spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "critic_warmup_updates": "2"})
+    env, algo = build(spec, "cpu")
+    result = env.reset()
+    algo.begin(result)
+    snap = lambda net: [p.detach().clone() for p in net.parameters()]  # noqa: E731
+    for k in range(3):
+        a0, c0 = snap(algo.actor), snap(algo.critic)
+        for _ in range(algo.rollout_length):
+            actions = algo.act(result)
+            result = env.step(actions)
+            algo.observe(result)
+        algo.update(result)
+        actor_moved = any(not torch.equal(p, q) for p, q in zip(a0, algo.actor.parameters()))
+        critic_moved = any(not torch.equal(p, q) for p, q in zip(c0, algo.critic.parameters()))
+        assert critic_moved and actor_moved == (k >= 2), k
+    assert algo.state_dict()["updates_done"] == 3
+
+
+def test_imitation_needs_a_scripted_teacher():
+    import scenarios
+    from bench.imitation import check_supported
+    from scenarios import NavigationEnv
+
+    class NoTeacher(NavigationEnv):
+        scripted_policy = None
+
+    spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, **IMITATE})
+    env = NoTeacher(scenarios.scenario_config("navigation-n4"), num_envs=1, seed=0, name="no-teacher")
+    with pytest.raises(ConfigError, match=r"^train.imitation_iters: scenario 'navigation-n4' has no scripted_policy"):
+        check_supported(spec, env, object())
+    with pytest.raises(ConfigError, match=r"^train.imitation_iters: algorithm 'sea-mappo' has no imitation_loss"):
+        check_supported(spec, scenarios.make("navigation-n4"), object())
+    with pytest.raises(ConfigError, match=r"^train.imitation_batch: must be >= 1, got 0"):
+        resolve("sea-mappo", "navigation-n4", 0, {"train.imitation_batch": "0"})
+
+
 def _cli(args, env=None):
     return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, cwd=Path(__file__).parents[1])
