@@ -546,8 +546,6 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         (run / "DONE").unlink(missing_ok=True)
     counters = st["counters"]
     tb = _tensorboard(run, echo) if tc.tensorboard else None
-    bar = Progress(f"{spec.algo} {spec.scenario} seed {spec.seed}", num_updates * steps_per_update,
-                   initial=counters["env_steps"], unit="step", enabled=progress)
     log = open(metrics_path, "a")
     t_start = time.perf_counter() - counters["wall"]
 
@@ -567,6 +565,8 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         counters["imitation_env_steps"] = done["imitation_env_steps"]
         counters["wall"] = time.perf_counter() - t_start
         checkpoint()
+    bar = Progress(f"{spec.algo} {spec.scenario} seed {spec.seed}", num_updates * steps_per_update,
+                   initial=counters["env_steps"], unit="step", enabled=progress)  # after it: its rate is RL's
     stop_at = counters["update"] + stop_after if stop_after else None
     while counters["update"] < num_updates and not counters["stopped_early"]:
         # collect -> update

@@ -180,6 +180,19 @@ def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
         export_policy("pretrained:navigation-n99", tmp_path / "x")
 
 
+@pytest.mark.parametrize("scenario", ["navigation-n4", "navigation-n7", "navigation-n14"])
+def test_every_shipped_policy_is_there_and_drives_its_fleet(scenario):
+    """Every fleet size has a shipped policy, made in the model it runs in (its env overrides), and
+    a few greedy episodes reach most goals without a collision (the full check: docs/deploy.md)."""
+    from bench.deploy import DEFAULT_RUNS
+    from bench.policy_io import eval_run
+
+    assert f"pretrained:{scenario}" in DEFAULT_RUNS
+    res = eval_run(f"pretrained:{scenario}", episodes=4, seed=3, write=False)
+    assert res["algo"] == "sea-mappo" and res["scenario"] == scenario
+    assert res["collisions"] == 0 and res["goal_completion"] >= 0.8 and res["depletion_rate"] <= 0.05
+
+
 def _tree(d):
     return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
