@@ -97,7 +97,8 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
         spread = max(means.values()) - min(means.values())
         out.append(("Goal completion stays flat across N = 4/7/14",
                     "inconclusive (untrained at this budget)" if max(means.values()) < 0.5 else
-                    "holds" if spread <= 0.05 else "does not hold",
+                    "inconclusive (not converged: the paper compares converged policies)" if min(means.values()) < 0.9
+                    else "holds" if spread <= 0.05 else "does not hold",
                     ", ".join(f"N = {n}: {100 * m:.1f}%" for n, m in sorted(means.items()))))
     return out
 

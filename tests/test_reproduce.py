@@ -108,6 +108,24 @@ def test_fixed_budget_is_the_budget_not_where_the_first_run_stopped(tmp_path):
     assert verdicts["SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO"].startswith("inconclusive")
 
 
+def test_flat_scaling_is_judged_only_between_converged_policies(tmp_path):
+    """The paper's Table 10 compares converged policies: a spread between policies that are still
+    learning (below 90%) is "inconclusive", not "does not hold"; between converged ones the 5-point
+    rule decides."""
+    from analysis.report import build_tables, claims
+
+    def verdict(goals: dict[int, float], name: str) -> str:
+        root = tmp_path / name
+        for n, g in goals.items():
+            _write_run(root, "sea-mappo", f"navigation-n{n}", 0, n, [(g, 0.0, 0.7)] * 3, 0)
+        runs = read_runs(root)
+        return {c: v for c, v, _ in claims(runs, build_tables(runs))}["Goal completion stays flat across N = 4/7/14"]
+
+    assert verdict({4: 0.62, 7: 0.72, 14: 0.78}, "learning").startswith("inconclusive (not converged")
+    assert verdict({4: 0.99, 7: 0.91, 14: 0.97}, "converged-apart") == "does not hold"
+    assert verdict({4: 0.97, 7: 0.95, 14: 0.96}, "converged-flat") == "holds"
+
+
 def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path):
     out = tmp_path / "figs"
     regenerate(fixture_runs, out)
