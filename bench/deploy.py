@@ -20,8 +20,14 @@ from common import ConfigError, atomic_write_text
 from .export import export_policy, official_rps_available, testbed_run
 from .policy_io import eval_run
 
-#: Every shipped policy (bench/pretrained/<scenario>/policy.pt).
-DEFAULT_RUNS = tuple(f"pretrained:{p.parent.name}" for p in sorted((Path(__file__).with_name("pretrained")).glob("*/policy.pt")))
+def _shipped() -> tuple[str, ...]:
+    """Every shipped policy (bench/pretrained/<scenario>/policy.pt), smallest fleet first."""
+    dirs = [p.parent for p in Path(__file__).with_name("pretrained").glob("*/policy.pt")]
+    size = lambda d: json.loads((d / "config.json").read_text())["scenario_config"]["num_agents"]  # noqa: E731
+    return tuple(f"pretrained:{d.name}" for d in sorted(dirs, key=lambda d: (size(d), d.name)))
+
+
+DEFAULT_RUNS = _shipped()
 
 
 def _summary(res: dict, robots: int) -> dict:
