@@ -14,7 +14,7 @@ import numpy as np
 
 from .runs import Run
 from .stats import bootstrap_mean_ci
-from .tables import _algos, constraint_arm, group, main_scenario, scaling_arm, arm_of
+from .tables import _algos, constraint_arm, group, main_scenario, scaling_arm, arm_of, sweep_points
 
 COLORS = {"mappo": "#d62728", "ea-mappo": "#ff7f0e", "sea-mappo": "#2ca02c", "mappo-lag": "#1f77b4",
           "mappo-pidlag": "#9467bd"}
@@ -199,20 +199,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
         xs = [r.cum_depletions for r in g[a]]
         ys = [converged(r, "goal_completion") for r in g[a]]
         _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seed{'s' if len(xs) != 1 else ''})")
-    sweep = sorted({r.tag for r in runs if r.scenario == scen and r.tag.startswith("limit")})
-    for algo in sorted({r.algo for r in runs if r.tag in sweep}):
-        pts = []
-        limits = {t: float(t[len("limit"):]) for t in sweep}
-        default = g.get(algo, [])
-        if default:
-            lim = default[0].config.get("algo_config", {}).get("cost_limit")
-            if lim is not None:
-                pts.append((float(lim), default))
-        for t, lim in limits.items():
-            rs = [r for r in runs if r.algo == algo and r.tag == t and r.scenario == scen and r.evals]
-            if rs:
-                pts.append((lim, rs))
-        pts.sort(key=lambda p: p[0])
+    for algo, pts in sweep_points(runs, scen).items():
         xy = [(np.mean([r.cum_depletions for r in rs]), np.mean([converged(r, "goal_completion") for r in rs]))
               for _, rs in pts]
         if len(xy) > 1:

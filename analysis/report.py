@@ -157,7 +157,7 @@ def answer(runs: list[Run]) -> list[str]:
     best during training and at the end, at what price, across fleet sizes, and under a
     time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
     from .stats import bootstrap_mean_ci
-    from .tables import _algos, arm_of, constraint_arm, converged, scaling_arm, steps_to
+    from .tables import _algos, arm_of, constraint_arm, converged, scaling_arm, steps_to, sweep_points
 
     scen = main_scenario(runs)
     g = group(runs, scen)
@@ -195,6 +195,21 @@ def answer(runs: list[Run]) -> list[str]:
             f"N = {n}: goal completion {_mci([converged(r, 'goal_completion') for r in rs])}, depletion rate "
             f"{_mci([converged(r, 'depletion_rate') for r in rs])}, cumulative training depletions "
             f"{_mci([r.cum_depletions for r in rs])}" for n, rs in sorted(by_n.items())) + ".")
+    for algo, pts in sweep_points(runs, scen).items():
+        if len(pts) < 2:
+            continue
+        lines.append(f"- **The Lagrangian side as a curve** (`{algo}`, cost limit in depletion events per robot-episode): "
+                     + "; ".join(f"limit {lim:g} ({len(rs)} seed{'s' if len(rs) != 1 else ''}): cumulative training "
+                                 f"depletions {_mci([r.cum_depletions for r in rs])}, goal completion "
+                                 f"{_mci([converged(r, 'goal_completion') for r in rs])}" for lim, rs in pts) + ".")
+        masking = [a for a in con if a.partition("/")[0] == "sea-mappo" or a.endswith("/mask-only")]
+        if masking:
+            least = min(mean([r.cum_depletions for r in rs]) for _, rs in pts)
+            worst = max(masking, key=lambda a: mean(cum[a]))
+            lines.append(f"  At its lowest, the curve pays {least:,.0f} depletions per run, "
+                         + (f"more than every masking arm (the most, `{worst}`, pays {mean(cum[worst]):,.0f})."
+                            if least > mean(cum[worst]) else
+                            f"not more than the masking arm that pays the most (`{worst}`, {mean(cum[worst]):,.0f})."))
     td = group(runs, scen, tag="timedrain")
     if td:
         parts = []

@@ -281,6 +281,26 @@ def table8(runs: list[Run]) -> Table:
     return Table("table8_converged", cap, ["Metric"] + algos, rows, data)
 
 
+def sweep_points(runs: list[Run], scen: str) -> dict[str, list[tuple[float, list[Run]]]]:
+    """The cost-limit sweep per algorithm: (limit per robot-episode, runs), the untagged arm at its
+    configured limit included, in increasing limit; only algorithms with a ``limit...`` run."""
+    sweep = sorted({r.tag for r in runs if r.scenario == scen and r.tag.startswith("limit")})
+    main = group(runs, scen)
+    out = {}
+    for algo in sorted({r.algo for r in runs if r.tag in sweep}):
+        pts = []
+        default = main.get(algo, [])
+        lim = default[0].config.get("algo_config", {}).get("cost_limit") if default else None
+        if lim is not None:
+            pts.append((float(lim), default))
+        for t in sweep:
+            rs = [r for r in runs if r.algo == algo and r.tag == t and r.scenario == scen and r.evals]
+            if rs:
+                pts.append((float(t[len("limit"):]), rs))
+        out[algo] = sorted(pts, key=lambda p: p[0])
+    return out
+
+
 def scaling_arm(runs: list[Run]) -> str:
     """The SEA-MAPPO arm run at the most fleet sizes (the untagged one on a tie): the scaling study's."""
     sizes = defaultdict(set)

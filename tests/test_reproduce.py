@@ -195,6 +195,9 @@ def test_the_standard_layout_answers_every_question_of_the_report(tmp_path):
     assert set(group(runs, "navigation-n7")) == {"mappo", "sea-mappo", "sea-mappo/invariant", "mappo-lag"}
     text = "\n".join(answer(runs))
     assert "**Across fleet sizes** (`sea-mappo/invariant`): N = 4" in text and "N = 14" in text
+    assert "**The Lagrangian side as a curve** (`mappo-lag`" in text and "limit 0.005 (2 seeds)" in text
+    assert "limit 0.08 (2 seeds)" in text and "limit 0.005 (2 seeds): cumulative training depletions 1,500" in text
+    assert "the curve pays 1,500 depletions per run, more than every masking arm (the most, `sea-mappo/invariant`, pays 350)" in text
     assert "**Under the time-driven battery**" in text
     assert "`mappo-lag` < `sea-mappo` under the time-driven battery" in text and "the answer changes" in text
     assert [row[0] for row in table10(runs).rows][:1] and table10(runs).data  # the scaling table is filled
