@@ -157,7 +157,7 @@ def answer(runs: list[Run]) -> list[str]:
     best during training and at the end, at what price, across fleet sizes, and under a
     time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
     from .stats import bootstrap_mean_ci
-    from .tables import _algos, arm_of, constraint_arm, converged, scaling_arm, steps_to, sweep_points
+    from .tables import _algos, arm_of, constraint_arm, converged, masking_arm, scaling_arm, steps_to, sweep_points
 
     scen = main_scenario(runs)
     g = group(runs, scen)
@@ -202,7 +202,7 @@ def answer(runs: list[Run]) -> list[str]:
                      + "; ".join(f"limit {lim:g} ({len(rs)} seed{'s' if len(rs) != 1 else ''}): cumulative training "
                                  f"depletions {_mci([r.cum_depletions for r in rs])}, goal completion "
                                  f"{_mci([converged(r, 'goal_completion') for r in rs])}" for lim, rs in pts) + ".")
-        masking = [a for a in con if a.partition("/")[0] == "sea-mappo" or a.endswith("/mask-only")]
+        masking = [a for a in con if masking_arm(a)]
         if masking:
             least = min(mean([r.cum_depletions for r in rs]) for _, rs in pts)
             worst = max(masking, key=lambda a: mean(cum[a]))

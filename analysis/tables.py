@@ -19,17 +19,21 @@ from .stats import fmt_ci, fmt_mean_std, mean_std, stratified_bootstrap_ci
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "constraint_arm", "scaling_arm"]
+           "Table", "arm_of", "constraint_arm", "masking_arm", "scaling_arm", "sweep_points"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
 LAGRANGE_SET = ["sea-mappo", "mappo-lag", "mappo-pidlag"]
 
 
-def constraint_arm(arm: str) -> bool:
-    """An arm that handles the battery constraint: by masking (SEA-MAPPO, any mask; masking alone)
-    or by a Lagrange multiplier."""
+def masking_arm(arm: str) -> bool:
+    """An arm that handles the battery constraint by masking: SEA-MAPPO (any mask) or masking alone."""
     algo, _, tag = arm.partition("/")
-    return algo in LAGRANGE_SET or tag == "mask-only"
+    return algo == "sea-mappo" or tag == "mask-only"
+
+
+def constraint_arm(arm: str) -> bool:
+    """An arm that handles the battery constraint: by masking or by a Lagrange multiplier."""
+    return masking_arm(arm) or arm.partition("/")[0] in LAGRANGE_SET
 
 
 class Table:

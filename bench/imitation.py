@@ -45,9 +45,9 @@ def check_supported(spec, env, algo) -> None:
                               f"MAPPO's actor interface)")
 
 
-def dagger(spec, algo, eval_env, eval_seeds: list[int], log, echo) -> dict:
+def dagger(spec, algo, eval_env, eval_seeds: list[int], log, echo) -> int:
     """Run ``spec.trainer_cfg.imitation_iters`` DAgger iterations on ``algo``'s actor in place.
-    ``log(row)`` writes a metrics row. Returns a summary (env steps, wall time, the last evaluation)."""
+    ``log(row)`` writes a metrics row. Returns the teacher's env steps."""
     from bench.trainer import evaluate_policy  # the trainer imports this module
 
     tc, cfg = spec.trainer_cfg, spec.algo_cfg
@@ -65,7 +65,7 @@ def dagger(spec, algo, eval_env, eval_seeds: list[int], log, echo) -> dict:
     result = env.reset()
     starts = np.ones(e, dtype=bool)
     algo.reset_hidden(e * n)
-    t0, env_steps, last = time.perf_counter(), 0, None
+    t0, env_steps = time.perf_counter(), 0
     for it in range(tc.imitation_iters):
         beta = 0.5**it
         for _ in range(tc.imitation_rollouts):
@@ -111,4 +111,4 @@ def dagger(spec, algo, eval_env, eval_seeds: list[int], log, echo) -> dict:
         headline = env.spec.headline_metrics[0]
         echo(f"imitation {it + 1}/{tc.imitation_iters}: accuracy {row['accuracy']:.3f}, "
              f"greedy {headline} {last[headline]:.3f}")
-    return {"imitation_env_steps": env_steps, "imitation_wall_s": time.perf_counter() - t0, "last_eval": last}
+    return env_steps

@@ -561,8 +561,7 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
     if ckpt is None and tc.imitation_iters:  # the warm start, then a checkpoint so that a kill keeps it
         from bench.imitation import dagger
 
-        done = dagger(spec, algo, eval_env, eval_seeds, lambda row: _log(log, row, tb), echo)
-        counters["imitation_env_steps"] = done["imitation_env_steps"]
+        counters["imitation_env_steps"] = dagger(spec, algo, eval_env, eval_seeds, lambda row: _log(log, row, tb), echo)
         counters["wall"] = time.perf_counter() - t_start
         checkpoint()
     bar = Progress(f"{spec.algo} {spec.scenario} seed {spec.seed}", num_updates * steps_per_update,
