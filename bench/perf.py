@@ -51,7 +51,8 @@ def bench_energy(num_envs: int = 16, n: int = 7, steps: int = 200, seed: int = 0
     Two whole 100-step episodes per variant: the masks' predictive rollouts only run for robots
     near the limit, which a random policy reaches late in an episode."""
     variants = {"simulator only (battery off)": dict(battery="off"),
-                "+ predictor battery (numpy path)": dict(energy_method="numpy"), "+ predictor battery": dict(),
+                "+ predictor battery (numpy path)": dict(energy_method="numpy"),
+                "+ predictor battery (BLAS kernel)": dict(energy_method="blas"), "+ predictor battery": dict(),
                 "+ paper mask": dict(mask="paper"), "+ invariant mask": dict(mask="invariant")}
     best = {}
     for _ in range(repeats):  # interleaved repeats, best of each: robust to background load

@@ -15,6 +15,7 @@ import numpy as np
 
 from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
 from .cbf import qp_rows
+from .energy.predictor import ENERGY_METHODS
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
 from .fleet import ROBOTARIUM, FleetSim, IterationStats
 from common import ConfigError
@@ -78,7 +79,7 @@ class NavigationConfig:
     b_mask: float = 0.155  # threshold fallback: no movement below this
     mask: str = "off"  # safety mask: "off" | "threshold" | "paper" | "invariant"
     predictor_weights: str = ""  # path to predictor weights (.npz); empty = the shipped GTernal predictor
-    energy_method: str = "auto"  # predictor rollout: "auto" (compiled kernel) | "numpy" (reference path)
+    energy_method: str = "auto"  # predictor: "auto"/"kernel" (compiled, batch-invariant) | "blas" | "numpy" (reference)
     term_units: str = "normalised"  # energy/balance reward terms: "normalised" (docs/energy.md 5) | "raw" (battery fraction)
 
     capacity: float = field(init=False)  # resolved: capacity_J, or the calibrated value for battery_drain
@@ -105,7 +106,7 @@ class NavigationConfig:
         need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
         need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
-        need(self.energy_method in ("auto", "numpy"), "energy_method", "'auto' or 'numpy'")
+        need(self.energy_method in ENERGY_METHODS, "energy_method", f"one of {', '.join(ENERGY_METHODS)}")
         need(self.term_units in ("normalised", "raw"), "term_units", "'normalised' or 'raw'")
         need(self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
         need(self.battery_drain in BATTERY_DRAINS, "battery_drain", f"one of {', '.join(BATTERY_DRAINS)}")

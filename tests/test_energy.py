@@ -71,14 +71,52 @@ def test_compiled_rollout_matches_the_numpy_reference():
     v, w = rng.uniform(-0.2, 0.2, (s, m)), rng.uniform(-3.0, 3.0, (s, m))
     k = rng.uniform(1e-7, 2e-7, m)
     out = {}
-    for method in ("kernel", "numpy"):
+    for method in ("kernel", "blas", "numpy"):
         feat, level, use = feat0.copy(), np.ones(m), np.zeros(m)
         pred.rollout(feat, v, w, k, level, use, np.full(m, 1500.0), method=method)
         out[method] = feat, level, use
     np.testing.assert_allclose(out["kernel"][0], out["numpy"][0], rtol=1e-5, atol=0.05)  # mW lags, features
     np.testing.assert_allclose(out["kernel"][2], out["numpy"][2], rtol=1e-5)
+    np.testing.assert_allclose(out["blas"][0], out["numpy"][0], rtol=1e-5, atol=0.05)
     np.testing.assert_allclose(out["kernel"][1] + out["kernel"][2], 1.0, rtol=1e-12)  # use is what left level
     assert np.all(out["kernel"][2] > 0)
+
+
+@pytest.mark.parametrize("m", [1, 7, 112, 113, 1000])
+def test_compiled_predictor_is_row_invariant(m):
+    """A row's power does not depend on how many other rows share the call, nor on where it sits:
+    the promise behind "batched environments equal separate runs" (docs/scenarios.md, "What is
+    bitwise"). BLAS cannot make it (its blocking depends on the shape and the CPU), so the compiled
+    kernels sum in a fixed order. Rows are checked inside an oddly sized larger block at an odd
+    offset, and alone."""
+    pred = load_numpy_predictor()
+    rng = np.random.default_rng(m)
+    big = 1000 + 37
+    feat0 = np.zeros((big, 11), np.float32)
+    feat0[:, :2] = rng.uniform(-0.2, 0.2, (big, 2))
+    feat0[:, 2:6] = rng.uniform(-0.2, 0.2, (big, 4))
+    feat0[:, 6:] = rng.uniform(1000, 8000, (big, 5))
+    s = 30
+    v, w = rng.uniform(-0.2, 0.2, (s, big)), rng.uniform(-3.0, 3.0, (s, big))
+    k, off = rng.uniform(1e-7, 2e-7, big), np.full(big, 1500.0)
+    at = 13  # the rows [at, at + m) of the big block
+    rows = slice(at, at + m)
+
+    def roll(sel):
+        feat, level, use = feat0[sel].copy(), np.ones(len(k[sel])), np.zeros(len(k[sel]))
+        pred.rollout(feat, np.ascontiguousarray(v[:, sel]), np.ascontiguousarray(w[:, sel]), k[sel], level, use,
+                     off[sel], method="auto")
+        return feat, level, use
+
+    whole, part = roll(slice(None)), roll(rows)
+    for a, b in zip(whole, part):
+        np.testing.assert_array_equal(a[rows], b)
+    alone = [roll(slice(i, i + 1)) for i in (at, at + m - 1)]  # first and last row, one at a time
+    for (a_feat, a_level, a_use), i in zip(alone, (0, m - 1)):
+        np.testing.assert_array_equal(a_feat[0], part[0][i])
+        np.testing.assert_array_equal(a_use[0], part[2][i])
+    one_pass_whole = pred.fast(feat0).copy()
+    np.testing.assert_array_equal(pred.fast(np.ascontiguousarray(feat0[rows])), one_pass_whole[rows])
 
 
 def test_scenario_energy_paths_agree():

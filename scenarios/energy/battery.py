@@ -97,7 +97,7 @@ class Battery:
         f = self.feat
         vf, wf = v.reshape(-1), w.reshape(-1)
         set_command(f, vf, wf)
-        p = self.pred.fast(f)  # [E*N] mW (a reused buffer)
+        p = self.pred.fast(f, self.cfg.energy_method)  # [E*N] mW (a reused buffer)
         if self.cfg.battery == "measured":
             meas = self.physics.step(vf, wf, normals=normals)
             y = meas
@@ -212,7 +212,7 @@ def clf_commands(fleet, pose: np.ndarray, wp: np.ndarray, substeps: int, filter_
     rolled out kinematically (wheel-clipped, no barrier). "kernel"/"auto": one compiled call;
     "numpy": the fleet's own controller, clipping and integration per iteration (the reference)."""
     vs, ws = np.empty((substeps, len(pose))), np.empty((substeps, len(pose)))
-    if method in ("auto", "kernel") and _clf_kernel is not None:
+    if method in ("auto", "kernel", "blas") and _clf_kernel is not None:
         c = fleet.c
         _clf_kernel(np.ascontiguousarray(pose, dtype=np.float64), wp, c.clf_linear_gain, c.clf_angular_gain,
                     c.wheel_radius, c.base_length, c.max_wheel_speed, c.time_step, filter_every, vs, ws)

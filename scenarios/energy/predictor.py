@@ -19,11 +19,17 @@ from pathlib import Path
 import numpy as np
 
 try:
-    from ._mlp_kernel import rollout as _rollout_kernel
+    from ._mlp_kernel import forward as _forward_kernel, rollout as _rollout_kernel
 except ImportError:  # pragma: no cover - numba not installed
-    _rollout_kernel = None
+    _forward_kernel = _rollout_kernel = None
 
-__all__ = ["FEATURES", "LAGS", "features_from_telemetry", "EnergyPredictor", "NumpyPredictor", "TrainConfig",
+#: ``energy_method`` choices: "auto" = "kernel" when numba is importable, else "numpy"; "kernel" =
+#: compiled, a fixed summation order per row (batch-invariant, bitwise on every CPU); "blas" =
+#: compiled with BLAS matmuls (batched runs then equal separate runs only to float32 rounding, CPU
+#: dependent; kept for the side-by-side benchmark); "numpy" = the reference path (BLAS as well).
+ENERGY_METHODS = ("auto", "kernel", "blas", "numpy")
+
+__all__ = ["ENERGY_METHODS", "FEATURES", "LAGS", "features_from_telemetry", "EnergyPredictor", "NumpyPredictor", "TrainConfig",
            "train_predictor", "evaluate", "save_predictor", "load_predictor", "load_numpy_predictor",
            "SHIPPED_WEIGHTS", "r2_score"]
 
@@ -176,16 +182,28 @@ class NumpyPredictor:
         self._kernel_args = None
         self._idle: dict[int, float] = {}
 
-    def fast(self, x: np.ndarray) -> np.ndarray:
+    def _kernel(self) -> tuple:
+        if self._kernel_args is None:
+            self._kernel_args = (*[np.ascontiguousarray(a) for pair in zip(self.w32[:-1], self.b32[:-1]) for a in pair],
+                                 np.ascontiguousarray(self.w32[-1][:, 0]), np.float32(self.b32[-1][0]),
+                                 np.float32(self.p_min), np.float32(self.p_max))
+        return self._kernel_args
+
+    def fast(self, x: np.ndarray, method: str = "auto") -> np.ndarray:
         """float32 forward for the simulator's hot loop (``x`` float32 [M, 11]), into cached buffers.
 
-        At M = E x N = 112 the three matmuls are most of the cost; bias adds and ReLUs run in place.
-        The returned array is reused by the next call of the same batch size: copy it to keep it.
+        "auto"/"kernel": the compiled forward, a function of each row alone (batch-invariant);
+        "numpy"/"blas": numpy matmuls, bias adds and ReLUs in place (the reference). The returned
+        array is reused by the next call of the same batch size: copy it to keep it.
         """
         m = x.shape[0]
         bufs = self._bufs.get(m)
         if bufs is None:
             bufs = self._bufs[m] = [np.empty((m, wk.shape[1]), np.float32) for wk in self.w32]
+        if method in ("auto", "kernel") and _forward_kernel is not None:
+            out = bufs[-1][:, 0]
+            _forward_kernel(np.ascontiguousarray(x, dtype=np.float32), *self._kernel(), out)
+            return out
         h = x
         for wk, bk, buf in zip(self.w32[:-1], self.b32[:-1], bufs):
             np.matmul(h, wk, out=buf)
@@ -206,23 +224,18 @@ class NumpyPredictor:
         ``feat`` [M, 11] float32 is the lag state (advanced), ``v, w`` [S, M] the commands,
         ``k`` [M] the drain per mW and ``off`` [M] the power (mW) that does not drain the battery;
         ``u = k * max(P - off, 0)`` is taken from ``level`` and added to ``use`` each iteration.
-        ``method``: "kernel" (numba, one call), "numpy" (the reference: ``fast`` per iteration) or
-        "auto" (the kernel when numba is importable).
+        ``method``: one of ``ENERGY_METHODS`` ("numpy" is the reference: ``fast`` per iteration).
         """
         if method == "auto":
             method = "kernel" if _rollout_kernel is not None else "numpy"
-        if method == "kernel":
-            if self._kernel_args is None:
-                self._kernel_args = (*[np.ascontiguousarray(a) for pair in zip(self.w32[:-1], self.b32[:-1]) for a in pair],
-                                     np.ascontiguousarray(self.w32[-1][:, 0]), np.float32(self.b32[-1][0]),
-                                     np.float32(self.p_min), np.float32(self.p_max))
-            _rollout_kernel(feat, v, w, *self._kernel_args, off, k, level, use)
+        if method in ("kernel", "blas"):
+            _rollout_kernel(feat, v, w, *self._kernel(), off, k, level, use, method == "blas")
             return
         if method != "numpy":
-            raise ValueError(f"method: must be 'auto', 'kernel' or 'numpy', got {method!r}")
+            raise ValueError(f"method: must be one of {', '.join(ENERGY_METHODS)}, got {method!r}")
         for s in range(v.shape[0]):
             set_command(feat, v[s], w[s])
-            p = self.fast(feat)
+            p = self.fast(feat, "numpy")
             feat[:, 7:] = feat[:, 6:-1].copy()
             feat[:, 6] = p
             u = k * np.maximum(p - off, 0.0)
