@@ -137,11 +137,17 @@ def _drop(k, na, rows, lam, chol, ri, rj, gx, gy, w, y):
 
 @njit(cache=True)
 def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bgain, boundary,
-                 out_x, out_y, status, warm):
+                 out_x, out_y, status, warm, fixed):
     """Filter every environment of the batch. Arrays [B, N]; writes out_x, out_y, status [B].
 
     ``warm`` [B, M] (uint8, M = rows per env) holds the active rows of the previous call and is
-    overwritten with this call's; it only changes how fast the exact answer is found."""
+    overwritten with this call's; it only changes how fast the exact answer is found.
+
+    ``fixed`` [B, N] (bool) marks robots held still: their velocity is 0 (an infinite weight on
+    their deviation), so a pair row with one fixed robot acts on the other alone
+    (``g . (u_i - 0)``, a wall-like row) and their own wall rows and fixed-fixed pair rows are
+    empty (0 <= b). The QP is then the projection onto the same polyhedron with u_fixed = 0:
+    teammates go around a held robot instead of pushing it (docs/energy.md 6)."""
     bsz, n = px.shape
     p_cnt = n * (n - 1) // 2
     m = p_cnt + (4 * n if boundary else 0)
@@ -172,8 +178,8 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
             a, b = ux[e, i], uy[e, i]
             nn = np.sqrt(a * a + b * b)
             sc = lim / nn if nn > lim else 1.0
-            vx[i] = a * sc
-            vy[i] = b * sc
+            vx[i] = 0.0 if fixed[e, i] else a * sc
+            vy[i] = 0.0 if fixed[e, i] else b * sc
         # 2. rows and the screen
         k = 0
         viol = False
@@ -183,8 +189,14 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
                 ex, ey = px[e, i] - px[e, j], py[e, i] - py[e, j]
                 h = ex * ex + ey * ey - r_s * r_s
                 ri[k], rj[k], gx[k], gy[k] = i, j, -2.0 * ex, -2.0 * ey
+                if fixed[e, i] and fixed[e, j]:
+                    gx[k], gy[k], rj[k] = 0.0, 0.0, -1
+                elif fixed[e, j]:
+                    rj[k] = -1
+                elif fixed[e, i]:  # g . (0 - u_j) = (-g) . u_j
+                    ri[k], rj[k], gx[k], gy[k] = j, -1, 2.0 * ex, 2.0 * ey
                 bb[k] = gamma * h * h * h
-                cc[k] = gx[k] * (vx[i] - vx[j]) + gy[k] * (vy[i] - vy[j]) - bb[k]
+                cc[k] = _row_dot(k, vx, vy, ri, rj, gx, gy) - bb[k]
                 k += 1
         if boundary:
             for i in range(n):
@@ -195,6 +207,8 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
                     ri[k], rj[k] = i, -1
                     gx[k] = 1.0 if wall == 2 else (-1.0 if wall == 3 else 0.0)
                     gy[k] = 1.0 if wall == 0 else (-1.0 if wall == 1 else 0.0)
+                    if fixed[e, i]:
+                        gx[k] = gy[k] = 0.0
                     bb[k] = gw * d * d * d
                     cc[k] = gx[k] * vx[i] + gy[k] * vy[i] - bb[k]
                     k += 1

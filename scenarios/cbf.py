@@ -144,8 +144,20 @@ def barrier_constraints(
     return a.reshape(bsz, a.shape[1], 2 * n), b
 
 
-def _clarabel_solve(a: np.ndarray, b: np.ndarray, u_hat: np.ndarray, tight: bool = False):
-    """Solve one QP (a [M, D], b [M], u_hat [D]) with Clarabel. Returns u [D] or None."""
+def _fixed_rows(a: np.ndarray, b: np.ndarray, fixed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Prepend the equalities u_i = 0 of the fixed robots (``fixed`` [N] bool) to one env's rows
+    (robot-major variables): the reference form of a held robot, for Clarabel. Returns (a, b, eq)."""
+    if fixed is None or not np.any(fixed):
+        return a, b, 0
+    cols = (2 * np.flatnonzero(fixed)[:, None] + np.arange(2)).ravel()
+    eq = np.zeros((cols.size, a.shape[1]))
+    eq[np.arange(cols.size), cols] = 1.0
+    return np.concatenate([eq, a]), np.concatenate([np.zeros(cols.size), b]), cols.size
+
+
+def _clarabel_solve(a: np.ndarray, b: np.ndarray, u_hat: np.ndarray, tight: bool = False, eq: int = 0):
+    """Solve one QP (a [M, D], b [M], u_hat [D]) with Clarabel; the first ``eq`` rows are
+    equalities, the rest ``<=``. Returns u [D] or None."""
     import clarabel
 
     d = u_hat.shape[0]
@@ -158,20 +170,22 @@ def _clarabel_solve(a: np.ndarray, b: np.ndarray, u_hat: np.ndarray, tight: bool
         settings.tol_ktratio = 1e-10
         settings.static_regularization_enable = False
         settings.max_iter = 500
-    solver = clarabel.DefaultSolver(p, q, sp.csc_matrix(a), b, [clarabel.NonnegativeConeT(a.shape[0])], settings)
+    cones = ([clarabel.ZeroConeT(eq)] if eq else []) + [clarabel.NonnegativeConeT(a.shape[0] - eq)]
+    solver = clarabel.DefaultSolver(p, q, sp.csc_matrix(a), b, cones, settings)
     sol = solver.solve()
     if sol.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
-        return _clarabel_solve(a, b, u_hat) if tight else None
+        return _clarabel_solve(a, b, u_hat, eq=eq) if tight else None
     u = np.asarray(sol.x, dtype=np.float64)
     return u if np.all(np.isfinite(u)) else None
 
 
 def clarabel_reference(x, u_nom, *, safety_radius=0.17, barrier_gain=100.0, magnitude_limit=0.2,
-                       boundary=True, boundary_points=ARENA, boundary_gain=0.4, tight=True):
+                       boundary=True, boundary_points=ARENA, boundary_gain=0.4, tight=True, fixed=None):
     """Reference answer: one Clarabel solve per environment (NaN rows where Clarabel fails).
 
     This is the exact reference the fast path is tested against and the "one Clarabel solve per
-    env per iteration" baseline of ``fleetbench bench env``.
+    env per iteration" baseline of ``fleetbench bench env``. ``fixed`` [B, N] (bool): robots held
+    still, as equality constraints u_i = 0 (the fast path's row rewrite is tested against this).
     """
     x = np.asarray(x, dtype=np.float64)
     u_hat = _rescale(np.asarray(u_nom, dtype=np.float64), magnitude_limit)
@@ -179,7 +193,8 @@ def clarabel_reference(x, u_nom, *, safety_radius=0.17, barrier_gain=100.0, magn
                                boundary_points=boundary_points, boundary_gain=boundary_gain)
     out = np.full_like(u_hat, np.nan)
     for k in range(x.shape[0]):
-        u = _clarabel_solve(a[k], b[k], u_hat[k].reshape(-1), tight=tight)
+        ak, bk, eq = _fixed_rows(a[k], b[k], None if fixed is None else fixed[k])
+        u = _clarabel_solve(ak, bk, u_hat[k].reshape(-1), tight=tight, eq=eq)
         if u is not None:
             out[k] = u.reshape(-1, 2)
     return out
@@ -249,13 +264,22 @@ FAST_PATH_SOLVER = ("compiled Goldfarb-Idnani dual active set, warm-started" if 
                     else "numpy primal-dual active set (Hintermueller-Ito-Kunisch)")
 
 
-def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm=None):
+def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm=None, fixed=None):
     """Core of :func:`solve_barrier_qp` on split components, each ``[B, N]`` (the env hot path).
 
     ``warm`` ([B, M] uint8, M rows per env, or None) carries the compiled path's active rows from
-    one call to the next; consecutive simulator iterations pass the same array."""
+    one call to the next; consecutive simulator iterations pass the same array. ``fixed`` ([B, N]
+    bool or None): robots held still (velocity 0; the others keep clear of them)."""
     if method == "auto" and FAST_PATH == "kernel":
-        return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm)
+        return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm, fixed)
+    if fixed is not None and fixed.any():  # the portable path hands envs with held robots to Clarabel
+        held = np.flatnonzero(fixed.any(axis=1))
+        out_x, out_y, status = _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain,
+                                             "auto" if method == "numpy" else method)
+        hx, hy, hs = _filter_numpy(px[held], py[held], ux[held], uy[held], r_s, gamma, lim, boundary, bpts, bgain,
+                                   "clarabel", fixed[held])
+        out_x[held], out_y[held], status[held] = hx, hy, hs
+        return out_x, out_y, status
     return _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, "auto" if method == "numpy" else method)
 
 
@@ -264,24 +288,32 @@ def qp_rows(n: int, boundary: bool = True) -> int:
     return n * (n - 1) // 2 + (4 * n if boundary else 0)
 
 
-def _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm=None):
+def _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm=None, fixed=None):
     out_x, out_y = np.empty_like(px), np.empty_like(px)
     status = np.empty(px.shape[0], dtype=np.uint8)
     if warm is None:
         warm = np.zeros((px.shape[0], qp_rows(px.shape[1], boundary)), dtype=np.uint8)
+    if fixed is None:
+        fixed = _no_fixed(px.shape)
     _filter_kernel(px, py, ux, uy, r_s, gamma, lim, bpts[0], bpts[1], bpts[2], bpts[3], bgain, boundary,
-                   out_x, out_y, status, warm)
+                   out_x, out_y, status, warm, fixed)
     failed = np.flatnonzero(status == _KERNEL_FAILED)
     status = status.astype(np.int8)
     if failed.size:  # rare: Clarabel answers these envs (and brakes them if it cannot)
         fx, fy, fs = _filter_numpy(px[failed], py[failed], ux[failed], uy[failed], r_s, gamma, lim, boundary,
-                                   bpts, bgain, "clarabel")
+                                   bpts, bgain, "clarabel", fixed[failed])
         out_x[failed], out_y[failed], status[failed] = fx, fy, fs
     return out_x, out_y, status
 
 
-def _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method):
-    """Vectorised numpy fast path (and, with ``method="clarabel"``, the per-env Clarabel path).
+@lru_cache(maxsize=16)
+def _no_fixed(shape: tuple[int, int]) -> np.ndarray:
+    return np.zeros(shape, dtype=np.bool_)
+
+
+def _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, fixed=None):
+    """Vectorised numpy fast path (and, with ``method="clarabel"``, the per-env Clarabel path;
+    only that path takes ``fixed`` [B, N], as equality rows).
 
     Returns ``(ux, uy, status [B])``. Written for few numpy calls: the screen is about 30 small
     array operations for the whole batch; the solve touches only environments that need it, and
@@ -368,11 +400,15 @@ def _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method
                                        boundary_gain=bgain)  # robot-major variables
         uh_rm = np.swapaxes(un[fidx], 1, 2).reshape(fidx.size, 2 * n)
         for q, sidx in enumerate(fidx):
+            fx = None if fixed is None else fixed[need[sidx]]
+            a_q, b_q, eq = _fixed_rows(a_f[q], b_f[q], fx)
             try:
-                cand = _clarabel_solve(a_f[q], b_f[q], uh_rm[q], tight=True)
+                cand = _clarabel_solve(a_q, b_q, uh_rm[q], tight=True, eq=eq)
             except Exception:  # noqa: BLE001 - any solver error means: no verified answer
                 cand = None
-            if cand is not None and np.all(a_f[q] @ cand - b_f[q] <= 1e-7):
+            if eq:  # exactly 0 where held (Clarabel's equalities hold to its tolerance)
+                cand = None if cand is None else np.where(np.repeat(fx, 2), 0.0, cand)
+            if cand is not None and np.all(a_q[eq:] @ cand - b_q[eq:] <= 1e-7):
                 sol[sidx] = cand.reshape(n, 2).T
                 status[need[sidx]] = QPStatus.CLARABEL
             else:
@@ -393,6 +429,7 @@ def solve_barrier_qp(
     boundary_points: tuple[float, float, float, float] = ARENA,
     boundary_gain: float = 0.4,
     method: str = "auto",
+    fixed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Filter nominal SI velocities through the barrier certificate, for a batch of environments.
 
@@ -401,6 +438,8 @@ def solve_barrier_qp(
         method: ``"auto"`` (screen + prune + active set, Clarabel fallback; compiled when numba is
             available), ``"numpy"`` (the same method, vectorised numpy) or ``"clarabel"`` (one
             Clarabel solve per environment; the slow reference used by the benchmark).
+        fixed: ``[B, N]`` bool or None: robots held still (their velocity is 0, the others keep
+            clear of them; the battery-aware barrier of docs/energy.md 6).
 
     Returns:
         ``(u [B, N, 2], status [B])`` with ``status`` values of :class:`QPStatus`.
@@ -414,5 +453,5 @@ def solve_barrier_qp(
     ux, uy, status = _filter(np.ascontiguousarray(x[..., 0]), np.ascontiguousarray(x[..., 1]),
                              np.ascontiguousarray(u_nom[..., 0]), np.ascontiguousarray(u_nom[..., 1]),
                              safety_radius, barrier_gain, magnitude_limit, boundary, boundary_points,
-                             boundary_gain, method)
+                             boundary_gain, method, None, None if fixed is None else np.asarray(fixed, dtype=np.bool_))
     return np.stack([ux, uy], axis=-1), status

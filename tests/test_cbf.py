@@ -180,7 +180,7 @@ def test_injected_solver_failures_brake(monkeypatch, rng):
     real_kernel = cbf._filter_kernel
 
     def failing_kernel(*args):  # the real kernel, then every env that needed a solve "fails"
-        status = args[-2]  # (..., out_x, out_y, status, warm)
+        status = args[-3]  # (..., out_x, out_y, status, warm, fixed)
         real_kernel(*args)
         status[status != 0] = cbf._KERNEL_FAILED
 
@@ -203,3 +203,30 @@ def test_bad_shapes_are_rejected():
         solve_barrier_qp(np.zeros((2, 3)), np.zeros((2, 3)))
     with pytest.raises(ValueError, match="method"):
         solve_barrier_qp(np.zeros((1, 2, 2)), np.zeros((1, 2, 2)), method="cvxopt")
+
+
+@pytest.mark.parametrize("n", [4, 7, 14])
+def test_held_robots_stay_still_and_match_clarabel(n, rng):
+    """The battery-aware barrier: a held robot's velocity is exactly 0 and the others keep clear of
+    it. The compiled path rewrites its rows (a pair row with one held robot acts on the other alone);
+    the reference is Clarabel with equality rows u_i = 0, an independent formulation."""
+    count = 400
+    x = safe_instances(rng, count, n)
+    u_nom = rng.normal(0.0, 0.2, size=(count, n, 2))
+    fixed = rng.random((count, n)) < 0.3
+    fixed[:8] = True  # all held
+    fixed[8:16] = False  # none held
+    u, status = solve_barrier_qp(x, u_nom, fixed=fixed)
+    ref = clarabel_reference(x, u_nom, fixed=fixed)
+    assert not np.isnan(ref).any()
+    assert np.abs(u - ref).max() < 1e-6
+    assert np.all(u[fixed] == 0.0)
+    assert (status == QPStatus.ACTIVE_SET).mean() > 0.3  # the instances need real solves
+    a, b = barrier_constraints(x)
+    assert (np.einsum("bmd,bd->bm", a, u.reshape(count, -1)) - b).max() <= 1e-9
+    # the portable path hands held environments to Clarabel: the same answers
+    u_np, _ = solve_barrier_qp(x, u_nom, fixed=fixed, method="numpy")
+    assert np.abs(u_np - ref).max() < 1e-6 and np.all(u_np[fixed] == 0.0)
+    # nothing held is the plain QP
+    u_none, _ = solve_barrier_qp(x[8:16], u_nom[8:16])
+    np.testing.assert_array_equal(u_none, u[8:16])
