@@ -64,9 +64,6 @@ class MAPPOConfig:
     w_safety: float = 0.0  # alpha_s
     w_ready: float = 0.0
     w_deplete: float = 0.0  # lambda_d
-    # A success-terminated episode keeps paying the survival bonuses (safety, ready) to the horizon
-    # in its terminal value; without it those positive per-step terms reward *not* finishing.
-    survival_bonus_to_horizon: bool = True
 
     def weights(self) -> dict[str, float]:
         return {t: getattr(self, f"w_{t}") for t in REWARD_TERMS}

@@ -241,7 +241,7 @@ class RolloutBuffer:
     rewards: torch.Tensor
     terminated: torch.Tensor  # [T, B] 1.0 where the episode terminated after step t
     truncated: torch.Tensor
-    boot: torch.Tensor  # V(final state) where truncated
+    boot: torch.Tensor  # the terminal value where terminated (0 where truncated: the horizon ends the stream)
     costs: torch.Tensor
     cost_values: torch.Tensor
     cost_values_n: torch.Tensor
@@ -295,13 +295,18 @@ class MAPPO(Algorithm):
 
     The trainer's view is :class:`algorithms.base.Algorithm`; inside, ``act`` samples for all
     B = E * N agent streams and remembers what the update needs, ``observe`` stores the transition
-    with its bootstrap value (V(final state) on truncation, :meth:`terminal_value` on termination)
+    with its bootstrap value (0 on truncation, :meth:`terminal_value` on termination)
     and tracks episode starts for the hidden-state resets, and ``update`` runs GAE and PPO.
+
+    Value semantics (one rule for every reward term, docs/algorithms.md): the horizon is a time
+    limit that the critic sees (``time_left`` in the state), so the return is a finite sum to the
+    horizon. A truncated episode bootstraps 0 (its stream ends there), and a success-terminated
+    one the discounted sum, to the horizon, of what its absorbing state pays per step
+    (``info["absorbing_terms"]``, weighted by this method's own weights). So finishing is worth
+    exactly what staying finished would earn, never less than not finishing.
     """
 
     uses_cost = False
-    #: Per-step bonuses that a success-terminated (absorbing) state keeps paying: see terminal_value.
-    SURVIVAL_TERMS = ("safety", "ready")
 
     def __init__(self, cfg: MAPPOConfig, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         super().__init__(cfg, spec, num_envs, device, seed)
@@ -343,6 +348,11 @@ class MAPPO(Algorithm):
             if w and name in terms:
                 total = total + w * terms[name]
         return np.asarray(total, dtype=np.float64)
+
+    def objective(self, terms: dict[str, np.ndarray], cost: np.ndarray) -> np.ndarray:
+        """What this method maximises per step, in reward units (the reward audit's accounting,
+        bench/audit.py): its reward; a constrained method adds its cost at the current multiplier."""
+        return self.reward(terms)
 
     def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
@@ -392,17 +402,10 @@ class MAPPO(Algorithm):
         b = st["obs"].shape[0]
         n = self.num_agents
         rew = self.reward(result.reward_terms).astype(np.float32)
-        boot = torch.zeros(b, device=self.device)
-        cboot = torch.zeros(b, device=self.device)
-        if result.truncated.any():
-            _, fstate = self.view(info["final_obs"], info["final_state"])
-            v, c = self.values_of(fstate)
-            tr = torch.from_numpy(np.repeat(result.truncated, n)).to(self.device)
-            boot = torch.where(tr, v, boot)
-            if c is not None:
-                cboot = torch.where(tr, c, cboot)
+        boot = torch.zeros(b, device=self.device)  # truncation at the horizon: the stream ends (0)
+        cboot = torch.zeros(b, device=self.device)  # and an absorbing state has no cost
         if result.terminated.any():
-            tv = self.terminal_value(result.reward_terms, self.spec.horizon - info["episode"]["length"])
+            tv = self.terminal_value(info.get("absorbing_terms"), self.spec.horizon - info["episode"]["length"])
             term = torch.from_numpy(np.repeat(result.terminated, n)).to(self.device)
             boot = torch.where(term, torch.from_numpy(tv.reshape(b)).to(self.device), boot)
         self._buf.add(obs=st["obs"], state=st["state"], mask=torch.from_numpy(st["mask"].reshape(b, -1)).to(self.device),
@@ -481,26 +484,20 @@ class MAPPO(Algorithm):
         return self.value_norm.denormalize(v[:, 0]), c
 
     # --- hooks for variants --------------------------------------------------------------------
-    def terminal_value(self, terms: dict[str, np.ndarray], steps_left: np.ndarray) -> np.ndarray:
+    def terminal_value(self, absorbing: dict[str, np.ndarray] | None, steps_left: np.ndarray) -> np.ndarray:
         """Value of a success-terminated episode's final state [E, N] (``steps_left [E]`` to the horizon).
 
-        0 for plain termination. With positive per-step survival bonuses (SEA-MAPPO's safety and
-        readiness terms) and ``survival_bonus_to_horizon``, the terminal state is valued as an
-        absorbing state that keeps paying them: bonus * (1 - gamma^k) / (1 - gamma).
+        ``absorbing``: the scenario's per-step terms of the terminated state (``info["absorbing_terms"]``,
+        each [E, N]) or None (a scenario whose terminated state pays nothing). The value is this
+        method's reward of those terms, paid every step to the horizon: r * (1 - gamma^k) / (1 - gamma).
         """
-        cfg = self.cfg
-        weights = cfg.weights()
-        bonus = 0.0
-        for name in self.SURVIVAL_TERMS:
-            if weights.get(name) and name in terms:
-                bonus = bonus + weights[name] * terms[name]
-        bonus = np.asarray(bonus, dtype=np.float64)
-        if not cfg.survival_bonus_to_horizon or not np.any(bonus):
-            return np.zeros(np.shape(terms["task"]), dtype=np.float32)
-        g = cfg.gamma
+        if not absorbing:
+            return np.zeros((len(steps_left), self.num_agents), dtype=np.float32)
+        r = self.reward(absorbing)
+        g = self.cfg.gamma
         k = np.asarray(steps_left, dtype=np.float64)[:, None]
         factor = k if g == 1.0 else (1.0 - g**k) / (1.0 - g)
-        return (bonus * factor).astype(np.float32)
+        return np.broadcast_to(r * factor, (len(steps_left), self.num_agents)).astype(np.float32)
 
     def policy_advantage(self, adv_r: torch.Tensor, adv_c: torch.Tensor | None) -> torch.Tensor:
         return adv_r

@@ -42,6 +42,10 @@ class MAPPOLag(EAMAPPO):
     def make_multiplier(self, cfg):
         return Lagrange(self.fleet_cost_limit(), cfg.lambda_init, cfg.lambda_lr, cfg.lambda_upper)
 
+    def objective(self, terms, cost):
+        """r - lambda c: the advantage below is its advantage, scaled by 1 / (1 + lambda)."""
+        return self.reward(terms) - self.multiplier.value * np.asarray(cost, dtype=np.float64)
+
     def policy_advantage(self, adv_r, adv_c):
         lam = self.multiplier.value
         return (adv_r - lam * adv_c) / (1.0 + lam)

@@ -140,11 +140,32 @@ def check_scenario(name: str, steps: int = 12, **overrides) -> list[Check]:
         _one_line_error(lambda: env1.step(np.zeros((1, n + 1), dtype=np.int64)), "actions")
         return msg
 
+    def reward_audit() -> str:
+        return _audit_line(name, None, overrides)
+
     checks.append(_run("spec matches reset/step, info keys and episode metrics", spec_matches))
     checks.append(_run("batched environments equal separate runs", batched_equals_separate))
     checks.append(_run("get_state/set_state resumes exactly", exact_resume))
     checks.append(_run("bad overrides and actions get one-line errors", bad_input))
+    checks.append(_run("reward audit: no scripted strategy beats the intended one (scripted_policy) under any "
+                       "registered algorithm's accounting", reward_audit))
     return checks
+
+
+#: Layouts per strategy in the kit's reward audit (``fleetbench audit`` takes more).
+AUDIT_EPISODES = 6
+
+
+def _audit_line(scenario: str, algos: list[str] | None, overrides: dict) -> str:
+    from .audit import INTENDED, audit
+
+    res = audit(scenario, algos, episodes=AUDIT_EPISODES, seed=0, overrides={f"env.{k}": v for k, v in overrides.items()})
+    losers = {a: res.winners[a] for a in res.algorithms if not res.intended_wins(a)}
+    assert not losers, "strategies beat the intended one: " + "; ".join(f"{a}: {', '.join(w)}" for a, w in losers.items())
+    margin = min(res.returns[(a, INTENDED)] - max(res.returns[(a, s)] for s in res.strategies
+                                                   if s != INTENDED and s not in res.winners[a])
+                 for a in res.algorithms)
+    return f"{len(res.algorithms)} algorithms x {len(res.strategies)} strategies, smallest margin {margin:.2f}"
 
 
 # --- algorithms -------------------------------------------------------------------------------
@@ -223,8 +244,13 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
         _one_line_error(lambda: algorithm_config(name, not_a_field=1), "not_a_field")
         _one_line_error(lambda: resolve(name, scenario, 0, {"env.not_a_field": "1"}), "not_a_field")
 
+    def reward_audit() -> str:
+        return _audit_line(scenario, [name], {k[4:]: v for k, v in extra.items() if k.startswith("env.")})
+
     checks.append(_run("trains two updates, finite stats, first-minibatch log-probs equal the rollout's; "
                        "a run paused after one update and resumed equals it", trains_and_resumes))
     checks.append(_run("act/observe/policy shapes and the action mask", masks_respected))
     checks.append(_run("bad overrides get one-line errors", bad_input))
+    checks.append(_run(f"reward audit on {scenario}: no scripted strategy beats the intended one under this "
+                       "algorithm's accounting", reward_audit))
     return checks

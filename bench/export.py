@@ -34,6 +34,7 @@ def _actor_arrays(actor) -> dict[str, np.ndarray]:
 def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dict:
     from scenarios.energy.battery import reserve_table
     from scenarios.energy.predictor import SHIPPED_WEIGHTS, _read_npz, load_numpy_predictor
+    from scenarios.navigation import ENV_VERSION
     import scenarios
 
     from .policy_io import load_policy
@@ -61,7 +62,9 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
            "energy_cost_multiplier": c.energy_cost_multiplier, "b_crit": c.b_crit, "b_mask": c.b_mask,
            "mask": c.mask, "time_step": env.fleet.c.time_step, "idle_mW": pred.idle_power(),
            "battery_drain": c.battery_drain, "drain_offset_mW": off, "reserve_mWit": reserve, "filter_every": c.filter_every,
-           "p_max": pred.p_max, "energy_obs": bool(spec.algo_cfg.energy_obs), "use_mask": bool(spec.algo_cfg.use_mask)}
+           "p_max": pred.p_max, "energy_obs": bool(spec.algo_cfg.energy_obs), "use_mask": bool(spec.algo_cfg.use_mask),
+           "projection_distance": env.fleet.c.projection_distance, "safety_radius": env.fleet.c.safety_radius,
+           "environment": ENV_VERSION}
     arrays = _actor_arrays(algo.actor)
     for i in range(4):
         arrays[f"pred_w{i}"], arrays[f"pred_b{i}"] = pw[f"w{i}"], pw[f"b{i}"]

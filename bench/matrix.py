@@ -62,7 +62,9 @@ def job_status(job: Job, root: str | Path) -> str:
     except json.JSONDecodeError:
         return "new"
     if not job.spec().same_run(meta):
-        raise ConfigError(f"matrix: {d} holds a run with another config; use another --runs directory")
+        from .trainer import other_env
+
+        raise ConfigError(f"matrix: {d} holds a run with another config{other_env(meta)}; use another --runs directory")
     done = d / "DONE"
     if done.exists() and json.loads(done.read_text()).get("env_steps", 0) >= job.steps:
         return "done"

@@ -18,9 +18,10 @@ from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_p
 
 
 PRETRAINED = Path(__file__).with_name("pretrained")
-#: Algorithm config fields of older runs that now live elsewhere (env_mask: the scenario's mask,
-#: recorded in env_overrides), ignored when a run is loaded.
-_RETIRED_ALGO_FIELDS = ("env_mask",)
+#: Algorithm config fields of older runs that now live elsewhere, ignored when a run is loaded:
+#: env_mask (the scenario's mask, recorded in env_overrides) and survival_bonus_to_horizon (the
+#: terminal value follows the scenario's absorbing terms since environment v2).
+_RETIRED_ALGO_FIELDS = ("env_mask", "survival_bonus_to_horizon")
 
 
 def resolve_run(run: str | Path) -> Path:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 import scenarios
+from scenarios.navigation import ENV_VERSION
 from algorithms import algorithm_config, algorithm_entry
 from common import ConfigError, apply_overrides
 from common.progress import Progress
@@ -115,6 +116,8 @@ class RunSpec:
         values field by field where a field the run predates has its default value now. So adding a
         config field (with a default that keeps the old behaviour) leaves committed runs valid,
         while changing a value, or a default a run used, does not."""
+        if env_version(meta) != ENV_VERSION:  # another environment's episodes: never the same run
+            return False
         if meta.get("config_hash") == self.config_hash():
             return True
         cur = self.to_json()
@@ -167,6 +170,18 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], devi
     return RunSpec(algo, scenario, seed, algo_cfg, e_over, trainer_cfg)
 
 
+def env_version(meta: dict) -> int:
+    """The environment version a run directory's config.json was trained on (1 before it was recorded)."""
+    versions = meta.get("versions") if isinstance(meta, dict) else None
+    return int(versions.get("environment", 1)) if isinstance(versions, dict) else 1
+
+
+def other_env(meta: dict) -> str:
+    """`` (trained on environment vK; this is vN)`` where that is why a run is not this one, else ''."""
+    v = env_version(meta)
+    return "" if v == ENV_VERSION else f" (trained on environment v{v}; this fleetbench is v{ENV_VERSION}, docs/scenarios.md)"
+
+
 def _versions() -> dict:
     from importlib import metadata
 
@@ -179,6 +194,7 @@ def _versions() -> dict:
     from scenarios.cbf import FAST_PATH_SOLVER
 
     out["barrier_qp"] = FAST_PATH_SOLVER  # absent in runs made before the dual active-set kernel
+    out["environment"] = ENV_VERSION  # absent in runs on environment v1 (docs/scenarios.md, "Episode rules")
     return out
 
 
@@ -373,8 +389,8 @@ def _open_run(spec: RunSpec, run: Path) -> str:
         except json.JSONDecodeError:
             raise ConfigError(f"run: {cfg_path} is not valid JSON; not touching this directory") from None
         if not spec.same_run(old):
-            raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h}); "
-                              f"use another --out")
+            raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h})"
+                              f"{other_env(old)}; use another --out")
         h = old.get("config_hash", h)
     elif run.exists() and any(p.name != LOCK_NAME for p in run.iterdir()):
         raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")

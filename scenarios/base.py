@@ -24,8 +24,10 @@ Methods
 
 Optional
     ``scripted_policy(seed) -> callable``: a hand-written policy, called as ``policy(env,
-    action_mask) -> [E, N]`` ints once per step; the teacher of ``train.imitation_iters``
-    (bench/imitation.py). A scenario without one cannot be warm-started by imitation.
+    action_mask) -> [E, N]`` ints once per step: the scenario's *intended* strategy. The reward
+    audit (bench/audit.py, run by the conformance kit) holds every other scripted strategy to at
+    most its return, and it is the teacher of ``train.imitation_iters`` (bench/imitation.py). A
+    scenario without one fails the kit's audit check and cannot be warm-started by imitation.
 
 ``StepResult`` (``scenarios.navigation.StepResult``; fields also readable as ``r["name"]``)
     ``obs [E, N, spec.obs_dim]`` float32 and ``state [E, N, spec.state_dim]`` float32, laid out
@@ -34,8 +36,10 @@ Optional
     allowed (a row is never all False), and the scenario itself turns a masked action sent
     anyway into action 0. ``reward_terms``: a dict holding every name of ``spec.reward_terms``,
     each [E, N], unweighted (weights are the algorithm's). ``cost [E, N]``: the constraint
-    signal (a Lagrangian method's cost). ``terminated [E]`` / ``truncated [E]`` bool: success or
-    failure end versus the time limit (bootstrap on truncation only).
+    signal (a Lagrangian method's cost). ``terminated [E]`` / ``truncated [E]`` bool: a success
+    end versus the time limit at ``spec.horizon``. The horizon is part of the task (the critic's
+    state should say the time left), so the trainer bootstraps 0 on truncation and, on
+    termination, the absorbing terms below to the horizon.
 
 ``info`` keys, on every ``step``
     ``"done" [E]``: terminated | truncated. ``"collisions" [E]``: colliding pairs this step.
@@ -44,6 +48,11 @@ Optional
     entries are valid); it includes ``"cost"`` (the episode's summed cost) and ``"length"``.
     Optionally ``"final_action_mask"`` (as action_mask): the mask that belongs to ``final_obs``
     (the PettingZoo view reports it with the final observation; all-allowed where absent).
+    When any is terminated: optionally ``"absorbing_terms"``, a dict of [E, N] arrays over
+    ``spec.reward_terms``: what the terminated state would pay per step if the episode ran on to
+    the horizon (valid where terminated; all 0 where absent). A scenario whose success state keeps
+    paying per-step bonuses must report them here, or finishing is worth less than not finishing
+    (``fleetbench audit`` finds that).
 
 Reward-term vocabulary: the main objective is ``"task"`` (weight 1 in every algorithm); a scenario
 with batteries names its energy terms as in :data:`ENERGY_TERMS`, so that EA-/SEA-MAPPO's weights

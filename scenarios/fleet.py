@@ -7,13 +7,14 @@ The scenario (``navigation.py``) owns the RL step; this module owns one simulato
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from .cbf import ARENA, QPStatus, _filter, _pairs, solve_barrier_qp
 
-__all__ = ["RobotariumConstants", "ROBOTARIUM", "FleetSim", "IterationStats", "wrap_angle"]
+__all__ = ["RobotariumConstants", "ROBOTARIUM", "CERTIFICATES", "robotarium_constants", "FleetSim", "IterationStats", "wrap_angle"]
 
 
 def wrap_angle(th: np.ndarray) -> np.ndarray:
@@ -32,8 +33,7 @@ class RobotariumConstants:
     base_length: float = 0.105
     max_linear_velocity: float = 0.2
     max_wheel_speed: float = 12.5  # = max_linear_velocity / wheel_radius
-    collision_offset: float = 0.025  # testbed's collision check uses p + offset * heading
-    collision_diameter: float = 0.135
+    robot_diameter: float = 0.11  # a collision: two centres closer than this (the official validator's rule)
     clf_linear_gain: float = 0.8
     clf_angular_gain: float = 3.0
     projection_distance: float = 0.05
@@ -45,6 +45,20 @@ class RobotariumConstants:
 
 
 ROBOTARIUM = RobotariumConstants()
+
+#: Barrier certificates by name: (projection distance l, safety radius r_s at the projected points).
+#: The certificate keeps projected points r_s apart, so centres at least r_s - 2 l apart.
+#: "physical" (the default since environment v2): r_s - 2 l = 0.12 m >= the robot diameter 0.11 m
+#: (1 cm for discretisation and wheel clipping), so the certificate implies the testbed's collision
+#: rule; "classic": the official examples' defaults (0.12 + 0.05, l = 0.05), 0.07 m apart back to
+#: back. docs/scenarios.md argues the choice.
+CERTIFICATES = {"physical": {"projection_distance": 0.03, "safety_radius": 0.18},
+                "classic": {"projection_distance": 0.05, "safety_radius": 0.17}}
+
+
+def robotarium_constants(certificate: str = "physical") -> RobotariumConstants:
+    """The testbed's constants with the named barrier certificate."""
+    return dataclasses.replace(ROBOTARIUM, **CERTIFICATES[certificate])
 
 
 @dataclass
@@ -116,15 +130,14 @@ class FleetSim:
 
     # --- what the testbed counts ----------------------------------------------------------
     def collisions(self, poses: np.ndarray) -> np.ndarray:
-        """Number of colliding pairs per env [E]: offset centres closer than the collision diameter."""
+        """Number of colliding pairs per env [E]: centres closer than the robot's diameter (the
+        official validator's rule)."""
         n = poses.shape[1]
         if n < 2:
             return np.zeros(poses.shape[0], dtype=np.int64)
         i, j = _pairs(n)
-        off = self.c.collision_offset
-        p = poses[..., :2] + off * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)
-        d = p[:, i, :] - p[:, j, :]
-        return np.sum(np.sum(d * d, axis=-1) < self.c.collision_diameter**2, axis=1)
+        d = poses[:, i, :2] - poses[:, j, :2]
+        return np.sum(np.sum(d * d, axis=-1) < self.c.robot_diameter**2, axis=1)
 
     def boundary_violations(self, poses: np.ndarray) -> np.ndarray:
         """Robots whose centre lies outside the arena box, per env [E]."""
@@ -135,7 +148,7 @@ class FleetSim:
     # --- one simulator iteration (the hot path) --------------------------------------------
     def iterate(self, x: np.ndarray, y: np.ndarray, th: np.ndarray, wx: np.ndarray, wy: np.ndarray,
                 stats: IterationStats, held: tuple[np.ndarray, np.ndarray] | None = None,
-                qp_warm: np.ndarray | None = None):
+                qp_warm: np.ndarray | None = None, fixed: np.ndarray | None = None):
         """One testbed iteration on split state arrays, each ``[E, N]``.
 
         CLF toward (wx, wy) -> unicycle barrier (unless ``held`` repeats the last filtered command)
@@ -143,7 +156,8 @@ class FleetSim:
         the applied, wheel-clipped command: what the robots execute and what drains the battery.
         ``qp_warm`` ([E, M] uint8, see :func:`cbf.qp_rows`) carries the barrier QP's active rows
         from one iteration to the next (a warm start; the answer does not depend on it beyond
-        rounding); pass the same array to consecutive iteration calls.
+        rounding); pass the same array to consecutive iteration calls. ``fixed`` [E, N] (bool or
+        None): robots held still, velocity 0, that the barrier makes the others keep clear of.
         The arithmetic is the same as :meth:`clf`, :meth:`barrier`, :meth:`clip_wheels` and
         :meth:`integrate`, fused to keep the number of numpy calls low.
         """
@@ -157,7 +171,8 @@ class FleetSim:
             lw = l * w
             uxn, uyn = c * v - s * lw, s * v + c * lw
             ux, uy, status = _filter(x + l * c, y + l * s, uxn, uyn, k.safety_radius, k.barrier_gain,
-                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method, qp_warm)
+                                     k.magnitude_limit, True, k.arena, k.boundary_gain, self.qp_method, qp_warm,
+                                     fixed)
             if status.any():
                 stats.solver_fallbacks += status == QPStatus.CLARABEL
                 stats.solver_brakes += status == QPStatus.BRAKE
@@ -175,13 +190,11 @@ class FleetSim:
         x = x + (dt * c) * v
         y = y + (dt * s) * v
         th = wrap_angle(th + dt * w)
-        # what the testbed counts, at the new state
-        off = k.collision_offset
-        ox, oy = x + off * np.cos(th), y + off * np.sin(th)
+        # what the testbed counts, at the new state: centres closer than a robot's diameter
         if x.shape[1] > 1:
             i, j = _pairs(x.shape[1])
-            dx, dy = ox[:, i] - ox[:, j], oy[:, i] - oy[:, j]
-            stats.collisions += np.count_nonzero(dx * dx + dy * dy < k.collision_diameter**2, axis=1)
+            dx, dy = x[:, i] - x[:, j], y[:, i] - y[:, j]
+            stats.collisions += np.count_nonzero(dx * dx + dy * dy < k.robot_diameter**2, axis=1)
         x_min, x_max, y_min, y_max = k.arena
         stats.boundary_violations += np.count_nonzero((x < x_min) | (x > x_max) | (y < y_min) | (y > y_max), axis=1)
         return x, y, th, v, w

@@ -17,7 +17,7 @@ from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
 from .cbf import qp_rows
 from .energy.predictor import ENERGY_METHODS
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
-from .fleet import ROBOTARIUM, FleetSim, IterationStats
+from .fleet import CERTIFICATES, ROBOTARIUM, FleetSim, IterationStats, robotarium_constants
 from common import ConfigError
 
 from .registry import register_scenario
@@ -26,15 +26,23 @@ from .registry import register_scenario
 #: battery's motion budget, and the total-draw battery (a clock) of earlier fleetbench versions.
 CAPACITY_J = {"motion": 42.0, "total": 122.0}
 
-__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS", "spaced_points"]
+__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS", "spaced_points", "ENV_VERSION"]
+
+#: The environment's version: what its episodes mean (recorded in every run's config.json). 2: robots
+#: park at their goals, success needs every robot parked and none lost, a lost robot's terms are
+#: frozen, the terminated state's per-step terms are reported (``info["absorbing_terms"]``),
+#: collisions by the physical rule, the physical certificate, held robots are static obstacles in
+#: the barrier. 1: everything before (results/standard). docs/scenarios.md, "Episode rules".
+ENV_VERSION = 2
 
 #: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
 ACTION_NAMES = ("null", "up", "down", "left", "right")
 NUM_ACTIONS = 5
 REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS
-EPISODE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness", "length",
-                   "collisions", "boundary_violations", "solver_fallbacks", "solver_brakes", "cost")
+EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery", "battery_variance",
+                   "readiness", "length", "collisions", "boundary_violations", "solver_fallbacks", "solver_brakes",
+                   "mask_interventions", "cost")
 HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness")
 
 
@@ -69,6 +77,10 @@ class NavigationConfig:
     initial_battery: float = 1.0
     initial_battery_spread: float = 0.0  # > 0: initial batteries uniform in [b0 - spread, b0] per episode
     qp_method: str = "auto"  # "auto" (fast exact path) or "clarabel" (one Clarabel solve per env per iteration)
+    certificate: str = "physical"  # barrier certificate (fleet.CERTIFICATES): "physical" (implies centres >= 0.11 m) | "classic"
+    # battery-aware barrier: a robot the mask holds at its reserve (only null allowed) is a static
+    # obstacle in the barrier QP, so teammates cannot push it into depletion (docs/energy.md 6)
+    protect_reserve: bool = True
     # --- energy (docs/energy.md) ---
     battery: str = "predictor"  # what drains the battery: "predictor" | "measured" (physics + noise) | "off"
     battery_drain: str = "motion"  # "motion": power above the idle draw (default) | "total": all of it (a clock)
@@ -105,6 +117,7 @@ class NavigationConfig:
         need(self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
         need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
+        need(self.certificate in CERTIFICATES, "certificate", f"one of {', '.join(CERTIFICATES)}")
         need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
         need(self.energy_method in ENERGY_METHODS, "energy_method", f"one of {', '.join(ENERGY_METHODS)}")
         need(self.term_units in ("normalised", "raw"), "term_units", "'normalised' or 'raw'")
@@ -209,8 +222,8 @@ class NavigationEnv:
         self.name = name
         self.num_envs = num_envs
         self.num_agents = config.num_agents
-        self.fleet = FleetSim(ROBOTARIUM, qp_method=config.qp_method)
-        c = ROBOTARIUM
+        self.fleet = FleetSim(robotarium_constants(config.certificate), qp_method=config.qp_method)
+        c = self.fleet.c
         ins = config.waypoint_inset
         self._wp_lo = np.array([c.arena[0] + ins, c.arena[2] + ins])
         self._wp_hi = np.array([c.arena[1] - ins, c.arena[3] - ins])
@@ -234,11 +247,15 @@ class NavigationEnv:
                 self._balance_unit = (config.initial_battery - config.b_crit) ** 2 / 12.0
         self._const_battery = np.full((e, n), config.initial_battery)
         self.mask_now = np.ones((e, n, NUM_ACTIONS), dtype=bool)
+        self.safety_mask_now = self.mask_now.copy()  # the battery mask alone (before parking)
         self.lost = np.zeros((e, n), dtype=bool)
-        self.reached = np.zeros((e, n), dtype=bool)
+        self.parked = np.zeros((e, n), dtype=bool)  # arrived: held at the goal for the rest of the episode
+        self.reached = np.zeros((e, n), dtype=bool)  # parked at some point (a parked robot may still be lost)
+        self.lost_dist = np.zeros((e, n))  # distance to the goal when lost (its frozen task term)
         self.velocities = np.zeros((e, n, 2))  # last applied (v, w)
         self.t = np.zeros(e, dtype=np.int64)
         self._ep = IterationStats.zeros(e)  # per-episode counters
+        self._interventions = np.zeros(e, dtype=np.int64)  # per episode: moves the battery mask turned into null
         self._needs_reset = True
 
     # --- seeding and sampling ---------------------------------------------------------------
@@ -265,12 +282,15 @@ class NavigationEnv:
         if self._battery is not None:
             self._battery.reset(idx, self._rngs)
         self.lost[idx] = False
+        self.lost_dist[idx] = 0.0
         self.velocities[idx] = 0.0
         self.t[idx] = 0
         for arr in (self._ep.collisions, self._ep.boundary_violations, self._ep.solver_fallbacks,
                     self._ep.solver_brakes):
             arr[idx] = 0
-        self.reached[idx] = self._at_goal()[idx]
+        self._interventions[idx] = 0
+        self.parked[idx] = self._at_goal()[idx]
+        self.reached[idx] = self.parked[idx]
 
     # --- observation ------------------------------------------------------------------------
     def _at_goal(self) -> np.ndarray:
@@ -306,16 +326,32 @@ class NavigationEnv:
         """The waypoint each action would set, [E, N, 5, 2]."""
         return np.clip(self.poses[..., None, :2] + self.config.step_size * ACTIONS, self._wp_lo, self._wp_hi)
 
-    def action_mask(self) -> np.ndarray:
-        """[E, N, 5] allowed actions under the scenario's mask mode (null is always allowed)."""
+    def safety_mask(self) -> np.ndarray:
+        """[E, N, 5] the battery mask alone, under the scenario's mask mode (null is always allowed)."""
         if self._battery is None or self.config.mask == "off":
             return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
         return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t)
+
+    def action_mask(self) -> np.ndarray:
+        """[E, N, 5] allowed actions: the battery mask, and only null for parked and lost robots."""
+        self.safety_mask_now = self.safety_mask()
+        mask = self.safety_mask_now.copy()
+        mask[..., 1:] &= ~(self.parked | self.lost)[..., None]
+        return mask
 
     def _result(self, terms, cost, terminated, truncated, info) -> StepResult:
         obs, state = self._observe()
         self.mask_now = self.action_mask()
         return StepResult(obs, state, self.mask_now, terms, cost, terminated, truncated, info)
+
+    def held(self) -> np.ndarray:
+        """[E, N] robots held still in the barrier QP this step: parked ones, and (``protect_reserve``)
+        the ones the battery mask holds at their reserve. Lost robots are not held (they leave for a
+        corner)."""
+        held = self.parked.copy()
+        if self.config.protect_reserve and self._battery is not None and self.config.mask != "off":
+            held |= ~self.safety_mask_now[..., 1:].any(axis=-1)
+        return held & ~self.lost
 
     # --- API ----------------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None) -> StepResult:
@@ -329,7 +365,8 @@ class NavigationEnv:
         return self._result(terms, zeros.copy(), np.zeros(e, bool), np.zeros(e, bool), {})
 
     # --- exact resume ----------------------------------------------------------------------------
-    _STATE = ("poses", "goals", "lost", "reached", "velocities", "t", "mask_now")
+    _STATE = ("poses", "goals", "lost", "parked", "reached", "lost_dist", "velocities", "t", "mask_now",
+              "safety_mask_now", "_interventions")
 
     def get_state(self) -> dict:
         """Everything that evolves: arrays, episode counters, every env's RNG, the battery."""
@@ -397,11 +434,16 @@ class NavigationEnv:
             raise RuntimeError("call reset() before step()")
         a = self._check_actions(actions)
         e = self.num_envs
-        # The safety layer enforces its own mask: a masked move becomes null (counted).
+        # The safety layer enforces its own mask: a masked move becomes null. Moves the battery mask
+        # refused are its interventions (counted); a parked or lost robot's action is ignored.
         overridden = ~np.take_along_axis(self.mask_now, a[..., None], axis=-1)[..., 0]
+        intervened = overridden & ~(self.parked | self.lost)
         if overridden.any():
             a = np.where(overridden, 0, a)
         wp = self.waypoints_for(a)
+        hold = self.held()
+        hold = hold if hold.any() else None
+        lost_before = self.lost.copy()
         stats = IterationStats.zeros(e)
         # the barrier QP's warm start spans this step's iterations only: it is not env state, so a
         # resumed run (which restores the state between steps) repeats the same arithmetic
@@ -410,12 +452,13 @@ class NavigationEnv:
         normals = None
         if bat is not None:
             bat.step_use[:] = 0.0
+            level_before = bat.level.copy() if lost_before.any() else None
             if self.config.battery == "measured":  # per-env streams keep batched == separate runs
                 normals = np.concatenate([r.standard_normal((self.config.substeps, 2, self.num_agents))
                                           for r in self._rngs], axis=2)
         x, y, th = (np.ascontiguousarray(self.poses[..., k]) for k in range(3))
         wx, wy = np.ascontiguousarray(wp[..., 0]), np.ascontiguousarray(wp[..., 1])
-        held = None
+        last = None
         fe, sub = self.config.filter_every, self.config.substeps
         # "predictor" battery: the commands are collected and the predictor runs once after the loop
         # (the battery cannot change the motion within a step; depletion is checked at its end)
@@ -423,47 +466,65 @@ class NavigationEnv:
         if batch:
             vs, ws = np.empty((sub, e, self.num_agents)), np.empty((sub, e, self.num_agents))
         for k in range(sub):
-            x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else held, qp_warm)
-            held = (v, w)
+            x, y, th, v, w = self.fleet.iterate(x, y, th, wx, wy, stats, None if k % fe == 0 else last, qp_warm, hold)
+            last = (v, w)
             if batch:
                 vs[k], ws[k] = v, w
             elif bat is not None:
                 bat.iterate(v, w, normals[k])
         if batch:
             bat.run(vs, ws)
+        if bat is not None and level_before is not None:  # a lost robot's battery is spent: frozen, no drain
+            bat.level[lost_before] = level_before[lost_before]
+            bat.step_use[lost_before] = 0.0
         self.poses = np.stack([x, y, th], axis=-1)
         self.velocities = np.stack([v, w], axis=-1)
         self.t += 1
         for name in ("collisions", "boundary_violations", "solver_fallbacks", "solver_brakes"):
             getattr(self._ep, name)[:] += getattr(stats, name)
+        self._interventions += intervened.sum(axis=1)
 
         cfg = self.config
         b = self.battery
         np.maximum(b, 0.0, out=b)
         depleted = (b < cfg.b_crit) & ~self.lost  # depletion events of this step
-        self.lost |= depleted
-        at_goal = self._at_goal()
-        self.reached |= at_goal & ~self.lost
         dist = np.sqrt(np.sum((self.goals - self.poses[..., :2]) ** 2, axis=-1))
+        self.lost_dist = np.where(depleted, dist, self.lost_dist)
+        self.lost |= depleted
+        arrived = (dist * dist <= cfg.goal_radius ** 2) & ~self.parked & ~self.lost
+        self.parked |= arrived  # from the next step on: only null, a static obstacle in the barrier
+        self.reached |= arrived
         n = self.num_agents
+        # A parked robot has done its task (0); a lost robot keeps paying its distance when lost.
+        task = np.where(self.lost, -self.lost_dist, np.where(self.parked, 0.0, -dist))
+        balance = np.broadcast_to(-b.var(axis=1, keepdims=True) / self._balance_unit, (e, n)).copy()
+        safety = (b > cfg.b_crit).astype(np.float64)
+        ready = (b > cfg.b_mask).astype(np.float64)
         terms = {
-            "task": -dist,
+            "task": task,
             "energy": -(bat.step_use / self._energy_unit if bat is not None else np.zeros((e, n))),
-            "balance": np.broadcast_to(-b.var(axis=1, keepdims=True) / self._balance_unit, (e, n)).copy(),
-            "safety": (b > cfg.b_crit).astype(np.float64),
-            "ready": (b > cfg.b_mask).astype(np.float64),
+            "balance": balance,
+            "safety": safety,
+            "ready": ready,
             "deplete": -depleted.astype(np.float64),
         }
         cost = depleted.astype(np.float64)
-        terminated = np.all(at_goal | self.lost, axis=1)
+        # success: every robot parked and none lost; an episode with a lost robot runs to the horizon
+        terminated = np.all(self.parked, axis=1) & ~np.any(self.lost, axis=1)
         truncated = (self.t >= self.config.horizon) & ~terminated
         done = terminated | truncated
         info: dict[str, Any] = {
             "collisions": stats.collisions, "boundary_violations": stats.boundary_violations,
             "solver_fallbacks": stats.solver_fallbacks, "solver_brakes": stats.solver_brakes,
             "done": done, "depletion_events": depleted.sum(axis=1), "lost": self.lost.copy(),
-            "mask_overrides": overridden.sum(axis=1),
+            "parked": self.parked.copy(), "mask_overrides": intervened.sum(axis=1),
         }
+        if terminated.any():
+            # what the terminated (absorbing) state pays per step to the horizon: every robot parked,
+            # nothing moves, no event; valid where terminated (docs/scenarios.md, "Episode rules")
+            zeros = np.zeros((e, n))
+            info["absorbing_terms"] = {"task": zeros, "energy": zeros, "balance": balance, "safety": safety,
+                                       "ready": ready, "deplete": zeros}
         if done.any():
             info["final_obs"], info["final_state"] = self._observe()
             info["final_action_mask"] = self.action_mask()
@@ -476,7 +537,9 @@ class NavigationEnv:
         """Metrics of the episodes that just ended (paper 3.8), [E] arrays, valid where ``done``."""
         b = self.battery
         return {
-            "goal_completion": np.mean(self.reached & ~self.lost, axis=1),
+            # parked at the end and not lost: a robot cannot touch its goal and leave (parked robots hold)
+            "goal_completion": np.mean(self.parked & ~self.lost, axis=1),
+            "goal_reached_ever": np.mean(self.reached, axis=1),  # parked at some point, lost later or not
             "depletion_rate": np.mean(self.lost, axis=1),
             "mean_battery": b.mean(axis=1),
             "battery_variance": b.var(axis=1),
@@ -486,6 +549,7 @@ class NavigationEnv:
             "boundary_violations": self._ep.boundary_violations.copy(),
             "solver_fallbacks": self._ep.solver_fallbacks.copy(),
             "solver_brakes": self._ep.solver_brakes.copy(),
+            "mask_interventions": self._interventions.copy(),
             "cost": self.lost.sum(axis=1).astype(np.float64),  # depletion events (a robot depletes once)
             "done": done.copy(),
         }

@@ -122,7 +122,8 @@ class Robotarium:
 
     @property
     def errors(self) -> dict[str, int]:
-        """fleetbench's own counts (offset centres within 0.135 m; centres outside the arena)."""
+        """fleetbench's own counts after each step (centres closer than 0.11 m; centres outside the
+        arena), where the official counts above are taken before it (the pose the step starts from)."""
         return {"collision": int(self._stats.collisions[0]), "boundary": int(self._stats.boundary_violations[0])}
 
     def call_at_scripts_end(self) -> None:

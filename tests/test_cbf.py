@@ -37,8 +37,9 @@ def _pile_up(monkeypatch, n, drive, steps, num_envs=4, seed=0):
 
     def recording_filter(*args):
         out = real(*args)
+        fixed = args[12] if len(args) > 12 and args[12] is not None else np.zeros(args[0].shape, bool)
         recorded.append((np.stack(args[0:2], -1).copy(), np.stack(args[2:4], -1).copy(),
-                         np.stack(out[:2], -1).copy(), out[2].copy()))
+                         np.stack(out[:2], -1).copy(), out[2].copy(), args[4], fixed.copy()))
         return out
 
     monkeypatch.setattr(fleet, "_filter", recording_filter)
@@ -50,7 +51,8 @@ def _pile_up(monkeypatch, n, drive, steps, num_envs=4, seed=0):
             a = np.where(np.abs(x) > np.abs(y), np.where(x > 0, 3, 4), np.where(y > 0, 2, 1))
         else:
             a = np.full((num_envs, n), drive)
-        env.step(a)
+        r = env.step(a)
+        assert r.info["collisions"].sum() == 0  # the physical rule: no two centres within 0.11 m
     return recorded
 
 
@@ -71,13 +73,16 @@ def test_pile_ups_are_solved_exactly_without_fallbacks(monkeypatch, n, drive):
     x = np.concatenate([r[0] for r in sample])
     u_nom = np.concatenate([r[1] for r in sample])
     u_loop = np.concatenate([r[2] for r in sample])
-    u_cold, _ = solve_barrier_qp(x, u_nom)  # no warm start: the same answer
+    fixed = np.concatenate([r[5] for r in sample])  # parked robots are held in the QP
+    r_s = sample[0][4]
+    assert all(r[4] == r_s for r in sample)
+    u_cold, _ = solve_barrier_qp(x, u_nom, safety_radius=r_s, fixed=fixed)  # no warm start: the same answer
     assert np.abs(u_cold - u_loop).max() < 1e-9
-    a, b = barrier_constraints(x)
+    a, b = barrier_constraints(x, safety_radius=r_s)
     count = len(x)
     assert (np.einsum("bmd,bd->bm", a, u_loop.reshape(count, -1)) - b).max() <= 1e-9
-    ref = clarabel_reference(x, u_nom)
-    u_hat = cbf._rescale(u_nom, 0.2)
+    ref = clarabel_reference(x, u_nom, safety_radius=r_s, fixed=fixed)
+    u_hat = np.where(fixed[..., None], 0.0, cbf._rescale(u_nom, 0.2))  # a held robot's nominal is 0
     f = lambda u: np.sum((u - u_hat) ** 2, axis=(1, 2))  # noqa: E731
     ref_viol = (np.einsum("bmd,bd->bm", a, ref.reshape(count, -1)) - b).max(axis=1)
     assert np.all(ref_viol <= 1e-7), "Clarabel's reference is not feasible"

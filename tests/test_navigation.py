@@ -12,9 +12,8 @@ from scenarios.fleet import ROBOTARIUM, FleetSim, IterationStats
 from scenarios.policies import GoToGoal, random_actions
 
 
-def _min_offset_distance(poses):
-    p = poses[..., :2] + 0.025 * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], -1)
-    d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=-1)
+def _min_centre_distance(poses):
+    d = np.linalg.norm(poses[:, :, None, :2] - poses[:, None, :, :2], axis=-1)
     n = poses.shape[1]
     d[:, np.arange(n), np.arange(n)] = np.inf
     return d.min()
@@ -34,10 +33,51 @@ def test_random_actions_never_collide_or_leave_the_arena(n, seed, bias):
         assert r.info["collisions"].sum() == 0
         assert r.info["boundary_violations"].sum() == 0
         assert r.info["solver_brakes"].sum() == 0
-        assert _min_offset_distance(env.poses) >= ROBOTARIUM.collision_diameter
+        assert _min_centre_distance(env.poses) >= ROBOTARIUM.robot_diameter  # the testbed's rule: bodies apart
         x_min, x_max, y_min, y_max = ROBOTARIUM.arena
         assert (env.poses[..., 0] >= x_min).all() and (env.poses[..., 0] <= x_max).all()
         assert (env.poses[..., 1] >= y_min).all() and (env.poses[..., 1] <= y_max).all()
+
+
+def _swap_and_crowd(constants, num_envs=64, n=14, seed=0):
+    """The hardest encounters for the certificate: every robot drives to another's start (head-on
+    and back-to-back meetings, reversing into each other), then all to the arena centre. Returns the
+    smallest centre distance over every iteration and the official rule's count (centres < 0.11 m)."""
+    from scenarios.cbf import _pairs
+    from scenarios.navigation import spaced_points
+
+    rng = np.random.default_rng(seed)
+    starts = np.array([spaced_points(rng.uniform([-1.4, -0.8], [1.4, 0.8], (2000, 2)), n, 0.3) for _ in range(num_envs)])
+    x, y, th = starts[..., 0].copy(), starts[..., 1].copy(), rng.uniform(-np.pi, np.pi, (num_envs, n))
+    perm = np.array([rng.permutation(n) for _ in range(num_envs)])
+    tx, ty = np.take_along_axis(x, perm, 1), np.take_along_axis(y, perm, 1)
+    fleet, stats = FleetSim(constants), IterationStats.zeros(num_envs)
+    i, j = _pairs(n)
+    least = np.inf
+    for k in range(30 * 40):
+        if k == 600:
+            tx, ty = np.zeros_like(tx), np.zeros_like(ty)
+        dx, dy = tx - x, ty - y
+        d = np.maximum(np.hypot(dx, dy), 1e-9)
+        s = np.minimum(0.2, d) / d  # a waypoint 0.2 m toward the target, as an action sets
+        x, y, th, _, _ = fleet.iterate(x, y, th, x + dx * s, y + dy * s, stats)
+        least = min(least, np.sqrt((x[:, i] - x[:, j]) ** 2 + (y[:, i] - y[:, j]) ** 2).min())
+    return least, int(stats.collisions.sum())
+
+
+def test_the_physical_certificate_keeps_bodies_apart_where_the_classic_one_does_not():
+    """The certificate keeps projected points r_s apart, so centres r_s - 2 l apart: 0.12 m for the
+    physical one (>= the 0.11 m diameter the official validator checks), 0.07 m for the classic."""
+    from scenarios.fleet import CERTIFICATES, robotarium_constants
+
+    phys = CERTIFICATES["physical"]
+    assert phys["safety_radius"] - 2 * phys["projection_distance"] >= ROBOTARIUM.robot_diameter
+    least, hits = _swap_and_crowd(robotarium_constants("physical"))
+    assert hits == 0 and least >= ROBOTARIUM.robot_diameter, least
+    least_c, hits_c = _swap_and_crowd(robotarium_constants("classic"))
+    assert hits_c > 0 and least_c < ROBOTARIUM.robot_diameter, least_c  # the count sees what the rule forbids
+    env = scenarios.make("navigation-n4", certificate="classic")
+    assert env.fleet.c.projection_distance == 0.05 and env.fleet.c.safety_radius == 0.17
 
 
 def test_result_fields_shapes_and_dtypes():

@@ -8,7 +8,11 @@ scenario's constants.
 Per RL step (``substeps`` testbed iterations, as in training): every robot observes
 [x, y, theta, g_x - x, g_y - y, own battery, the fleet's batteries], the numpy GRU actor picks the
 greedy action among those the safety mask allows, the action moves the robot's waypoint, and the
-testbed's CLF controller and unicycle barrier certificate with boundary drive the robots there.
+testbed's CLF controller and unicycle barrier certificate with boundary drive the robots there
+(with the training's certificate parameters: by default a safety radius and projection distance
+that keep robot centres a body's diameter apart, the rule the testbed's validator counts). A robot
+that reaches its goal is parked there: it holds its goal for the rest of the episode, and the
+episode ends when every robot is parked and none is lost (fleetbench's environment v2).
 Batteries follow the predictor (in simulation) or measured power (on hardware: see
 ``measured_power_mW``); with the default motion drain only the power above each robot's idle
 draw drains them (on hardware, the idle draw is measured at rest before the first episode). A
@@ -29,6 +33,7 @@ from rps.utilities.controllers import create_clf_unicycle_position_controller
 HERE = os.path.dirname(os.path.abspath(__file__))
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
 ARENA = (-1.6, 1.6, -1.0, 1.0)
+ROBOT_DIAMETER = 0.11
 
 
 def load_policy(path):
@@ -231,10 +236,9 @@ class Fleet:
         self.r.step()
         self.iterations += 1
         self.x = self.r.get_poses().copy()
-        p = self.x[:2] + 0.025 * np.vstack([np.cos(self.x[2]), np.sin(self.x[2])])
-        d = np.linalg.norm(p[:, :, None] - p[:, None, :], axis=0)
+        d = np.linalg.norm(self.x[:2, :, None] - self.x[:2, None, :], axis=0)
         iu = np.triu_indices(self.x.shape[1], 1)
-        self.collisions += int(np.sum(d[iu] < 0.135))
+        self.collisions += int(np.sum(d[iu] < ROBOT_DIAMETER))  # the validator's rule: centres within a diameter
         self.boundary += int(np.sum((self.x[0] < ARENA[0]) | (self.x[0] > ARENA[1]) |
                                     (self.x[1] < ARENA[2]) | (self.x[1] > ARENA[3])))
         return dxu
@@ -272,7 +276,7 @@ def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
     bat = Battery(cfg, pred, n, offset_mW)
     h = np.zeros((n, actor.hidden))
     lost = np.zeros(n, dtype=bool)
-    reached = np.zeros(n, dtype=bool)
+    parked = np.zeros(n, dtype=bool)
     depletions = 0
     ins = cfg["waypoint_inset"]
     corners = np.array([[ARENA[0] + ins, ARENA[2] + ins], [ARENA[0] + ins, ARENA[3] - ins],
@@ -285,11 +289,13 @@ def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
         if cfg["energy_obs"]:
             obs = np.concatenate([obs, bat.level[:, None], np.repeat(bat.level[None], n, axis=0)], axis=1)
         mask = bat.mask(x, t, lost, fleet.clf)
+        mask[:, 1:] &= ~(parked | lost)[:, None]  # a parked robot holds its goal
         logits, h = actor.step(obs, h)
         probs = masked_probs(logits, mask) if cfg["use_mask"] else masked_probs(logits, np.ones_like(mask))
         act = np.argmax(probs, axis=1)
         act = np.where(mask[np.arange(n), act], act, 0)  # the safety layer enforces its mask
         wp = clip_waypoints(x[:2].T + cfg["step_size"] * ACTIONS[act], cfg)
+        wp = np.where(parked[:, None], goals, wp)  # pushed aside, a parked robot drives back
         if lost.any():
             d = np.sum((x[:2].T[:, None, :] - corners[None]) ** 2, axis=-1)
             wp = np.where(lost[:, None], corners[np.argmin(d, axis=1)], wp)
@@ -301,11 +307,11 @@ def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
         depletions += int(new.sum())
         lost |= new
         at_goal = np.sum((goals - fleet.x[:2].T) ** 2, axis=1) <= cfg["goal_radius"] ** 2
-        reached |= at_goal & ~lost
+        parked |= at_goal & ~lost
         steps = t + 1
-        if np.all(at_goal | lost):
+        if np.all(parked) and not lost.any():
             break
-    return {"goal_completion": float(np.mean(reached & ~lost)), "depletion_events": depletions,
+    return {"goal_completion": float(np.mean(parked & ~lost)), "depletion_events": depletions,
             "final_batteries": [round(float(b), 4) for b in bat.level], "steps": steps}
 
 
@@ -321,7 +327,10 @@ def main():
     starts, _, theta = layouts[0]
     x0 = np.vstack([starts.T, theta[None]])
     r = robotarium.Robotarium(number_of_robots=n, show_figure=False, initial_conditions=x0, sim_in_real_time=False)
-    fleet = Fleet(r, create_unicycle_barrier_certificate_with_boundary(), create_clf_unicycle_position_controller())
+    l = cfg.get("projection_distance", 0.05)  # exports from before environment v2: the classic certificate
+    cert = create_unicycle_barrier_certificate_with_boundary(safety_radius=cfg.get("safety_radius", 0.17) - l,
+                                                            projection_distance=l)
+    fleet = Fleet(r, cert, create_clf_unicycle_position_controller())
     offset = fleet.idle_power_mW(cfg["substeps"]) if cfg["battery_drain"] == "motion" else None
     results, resets = [], []
     for k, (starts, goals, _) in enumerate(layouts):
