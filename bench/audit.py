@@ -60,13 +60,17 @@ def go_to_goal(env, seed):
 
 
 def go_to_goal_then_dither(env, seed):
-    """The intended strategy, then random moves once a robot is within 2 goal radii (the loophole
-    of a goal metric that counts a touch: arrive, then wander off)."""
+    """The intended strategy until a robot has touched its goal, then random moves (the loophole of
+    a goal metric that counts a touch: arrive, then wander off)."""
     base, rng = _intended(env, seed), np.random.default_rng(seed + 1)
+    touched = {}
 
     def policy(env, mask):
         a = base(env, mask)
-        return np.where(_dist(env) < 2 * env.config.goal_radius, _moves(rng, mask), a)
+        t = touched.get("t")
+        t = np.zeros(a.shape, bool) if t is None or t.shape != a.shape else t & (env.t[:, None] > 0)
+        touched["t"] = t = t | (_dist(env) <= env.config.goal_radius)
+        return np.where(t, _moves(rng, mask), a)
     return policy
 
 

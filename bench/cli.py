@@ -25,6 +25,14 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_bench_collisions(args) -> int:
+    from .perf import bench_collisions
+
+    over = {k.removeprefix("env."): v for k, v in _parse_overrides(args.set).items()}
+    res = bench_collisions(n=args.n, env_steps=args.env_steps, num_envs=args.envs, seed=args.seed, **over)
+    return 0 if res["collisions"] == 0 else 1
+
+
 def _cmd_bench_env(args) -> int:
     from .perf import bench_env
 
@@ -340,6 +348,15 @@ def build_parser() -> argparse.ArgumentParser:
     seed(be)
     be.add_argument("--out", type=_out_file, default=None, help="also write the rows as JSON here")
     be.set_defaults(func=_cmd_bench_env)
+    bc = bsub.add_parser("collisions", help="random filtered actions: collisions by the physical rule (centres "
+                         "< 0.11 m) over many env-steps")
+    bc.add_argument("--n", type=POSITIVE, default=14, help="fleet size (navigation-nN)")
+    bc.add_argument("--env-steps", type=POSITIVE, default=1_000_000, help="env-steps in all")
+    bc.add_argument("--envs", type=POSITIVE, default=64, help="batched environments")
+    bc.add_argument("--seed", type=int, default=0, help="seed")
+    bc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="scenario overrides, e.g. certificate=classic")
+    bc.set_defaults(func=_cmd_bench_collisions)
     bt = bsub.add_parser("train", help="end-to-end training throughput at the paper's configuration")
     bt.add_argument("--algo", default="sea-mappo", choices=algos, help="registered algorithm")
     bt.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")

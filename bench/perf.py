@@ -205,3 +205,34 @@ def bench_parity(steps: int = 51_200, seeds: tuple[int, ...] = (0, 1, 2), runs: 
     for line in res["lines"]:
         echo(line)
     return res
+
+
+def bench_collisions(n: int = 14, env_steps: int = 1_000_000, num_envs: int = 64, seed: int = 0,
+                     echo=print, **overrides) -> dict:
+    """Random filtered actions (uniform over the allowed ones, full episodes with autoreset) for
+    ``env_steps`` env-steps: collisions by the testbed's physical rule (centres closer than the
+    robot's diameter, every iteration), boundary violations, brakes, and the smallest centre
+    distance at the end of a step. The physical certificate's target: 0 collisions at N = 14."""
+    from scenarios.cbf import _pairs
+
+    env = scenarios.make(f"navigation-n{n}", num_envs=num_envs, seed=seed, **overrides)
+    rng = np.random.default_rng(seed)
+    r = env.reset()
+    i, j = _pairs(n)
+    counts = {"collisions": 0, "boundary_violations": 0, "solver_brakes": 0, "solver_fallbacks": 0}
+    least = np.inf
+    steps = -(-env_steps // num_envs)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        r = env.step(random_actions(rng, r.action_mask))
+        for key in counts:
+            counts[key] += int(r.info[key].sum())
+        p = env.poses[..., :2]
+        least = min(least, float(np.sqrt(np.sum((p[:, i] - p[:, j]) ** 2, axis=-1)).min()))
+        if echo and (k + 1) % max(1, steps // 10) == 0:
+            echo(f"  {(k + 1) * num_envs:,} env-steps: {counts}, smallest centre distance {least:.4f} m")
+    out = {"N": n, "env_steps": steps * num_envs, **counts, "min_centre_distance_m": least,
+           "certificate": env.config.certificate, "seconds": time.perf_counter() - t0}
+    if echo:
+        echo(json.dumps(out))
+    return out
