@@ -8,7 +8,7 @@ import torch
 
 import scenarios
 from algorithms import algorithm_entry, algorithm_names
-from bench.audit import STRATEGIES, rollout
+from bench.audit import rollout
 from bench.trainer import resolve
 from scenarios.policies import random_actions
 
@@ -26,35 +26,21 @@ def test_a_robot_that_reaches_its_goal_is_parked_and_cannot_leave():
     assert env.parked[0, 0] and r.reward_terms["task"][0, 0] == 0.0
     assert not r.action_mask[0, 0, 1:].any() and r.action_mask[0, 0, 0]
     pose = env.poses[0, 0].copy()
-    for a in (1, 2, 3, 4):  # every move is ignored: a parked robot holds
+    for a in (1, 2, 3, 4):  # every move is ignored: a parked robot holds, a static obstacle
         r = env.step(np.full((1, 4), a))
         np.testing.assert_array_equal(env.poses[0, 0], pose)
         assert r.info["mask_overrides"][0] == 0  # ignoring a parked robot's move is not a safety intervention
 
 
-def test_goal_completion_is_where_robots_end_not_what_they_touched():
-    """Under "arrive, then dither", v1 counted every touch; v2's completion is the share parked at
-    the end, which is the share inside their goal circles when the episode ends."""
-    ep_steps = []
-    env = scenarios.make("navigation-n7", num_envs=8, seed=3)
-    policy = STRATEGIES["go-to-goal-then-dither"](env, 3)
-    r = env.reset()
-    for _ in range(env.spec.horizon):
-        r = env.step(policy(env, r.action_mask))
-        done = r.info["done"]
-        if done.any():
-            d = np.linalg.norm(r.info["final_poses"][..., :2] - _goals_before(env, r), axis=-1)
-            inside = np.mean(d <= env.config.goal_radius + 1e-12, axis=1)
-            np.testing.assert_allclose(r.info["episode"]["goal_completion"][done], inside[done])
-            ep_steps.append(int(done.sum()))
-    assert sum(ep_steps) >= 8
-
-
-def _goals_before(env, r):
-    """The finished episodes' goals: the final state's goal offsets added to the final poses."""
-    spec = env.spec
-    off = r.info["final_obs"][..., spec.field_slice("obs", "goal_offset")]
-    return r.info["final_poses"][..., :2] + off
+def test_dithering_after_arrival_changes_nothing():
+    """v1 counted a touch as completion and let the robot leave; under v2 arrive-then-dither is
+    the intended strategy, step for step (its moves after arrival are ignored)."""
+    a = rollout("navigation-n7", {}, "go-to-goal", 8, 3)
+    b = rollout("navigation-n7", {}, "go-to-goal-then-dither", 8, 3)
+    for k in a.terms:
+        np.testing.assert_array_equal(a.terms[k], b.terms[k])
+    np.testing.assert_array_equal(a.metrics["goal_completion"], b.metrics["goal_completion"])
+    assert a.metrics["goal_completion"].mean() > 0.8
 
 
 def test_an_episode_with_a_lost_robot_runs_to_the_horizon_and_its_terms_freeze():

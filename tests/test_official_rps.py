@@ -173,6 +173,8 @@ def test_exported_policy_runs_unchanged_on_the_official_simulator(exports, n, ep
         assert off[key] == ours[key] == 0, key
     assert abs(off["goal_completion"] - ours["goal_completion"]) <= 0.25
     assert off["testbed"]["errors"] == {"boundary": 0, "collision": 0, "actuator": 0}
+    # the validator's own verdict (centres within 0.11 m count as collisions), resets included
+    assert any("No errors in your simulation!" in ln for ln in off["testbed_output"]), off["testbed_output"]
     assert off["testbed"]["estimate_s"] == int(np.ceil(off["iterations"] * 0.033))
     # between episodes the robots are brought to the next start and the script stops there
     assert all(0 < k < 3000 for k in off["reset_iterations"])
