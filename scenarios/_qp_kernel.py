@@ -146,7 +146,7 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
     ``fixed`` [B, N] (bool) marks robots held still: their velocity is 0 (an infinite weight on
     their deviation), so a pair row with one fixed robot acts on the other alone
     (``g . (u_i - 0)``, a wall-like row) and their own wall rows and fixed-fixed pair rows are
-    empty (0 <= b). The QP is then the projection onto the same polyhedron with u_fixed = 0:
+    empty (0 <= 0: neither robot can act on them). The QP is then the projection onto the same polyhedron with u_fixed = 0:
     teammates go around a held robot instead of pushing it (docs/energy.md 6)."""
     bsz, n = px.shape
     p_cnt = n * (n - 1) // 2
@@ -189,13 +189,13 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
                 ex, ey = px[e, i] - px[e, j], py[e, i] - py[e, j]
                 h = ex * ex + ey * ey - r_s * r_s
                 ri[k], rj[k], gx[k], gy[k] = i, j, -2.0 * ex, -2.0 * ey
-                if fixed[e, i] and fixed[e, j]:
-                    gx[k], gy[k], rj[k] = 0.0, 0.0, -1
+                bb[k] = gamma * h * h * h
+                if fixed[e, i] and fixed[e, j]:  # nothing either can do: an empty row, 0 <= 0
+                    gx[k], gy[k], rj[k], bb[k] = 0.0, 0.0, -1, 0.0
                 elif fixed[e, j]:
                     rj[k] = -1
                 elif fixed[e, i]:  # g . (0 - u_j) = (-g) . u_j
                     ri[k], rj[k], gx[k], gy[k] = j, -1, 2.0 * ex, 2.0 * ey
-                bb[k] = gamma * h * h * h
                 cc[k] = _row_dot(k, vx, vy, ri, rj, gx, gy) - bb[k]
                 k += 1
         if boundary:
@@ -207,9 +207,9 @@ def filter_batch(px, py, ux, uy, r_s, gamma, lim, x_min, x_max, y_min, y_max, bg
                     ri[k], rj[k] = i, -1
                     gx[k] = 1.0 if wall == 2 else (-1.0 if wall == 3 else 0.0)
                     gy[k] = 1.0 if wall == 0 else (-1.0 if wall == 1 else 0.0)
-                    if fixed[e, i]:
+                    if fixed[e, i]:  # a held robot's own walls: empty rows
                         gx[k] = gy[k] = 0.0
-                    bb[k] = gw * d * d * d
+                    bb[k] = 0.0 if fixed[e, i] else gw * d * d * d
                     cc[k] = gx[k] * vx[i] + gy[k] * vy[i] - bb[k]
                     k += 1
         for q in range(m):

@@ -146,10 +146,15 @@ def barrier_constraints(
 
 def _fixed_rows(a: np.ndarray, b: np.ndarray, fixed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, int]:
     """Prepend the equalities u_i = 0 of the fixed robots (``fixed`` [N] bool) to one env's rows
-    (robot-major variables): the reference form of a held robot, for Clarabel. Returns (a, b, eq)."""
+    (robot-major variables) and drop the rows that act on fixed robots alone (as the kernel empties
+    them): the reference form of a held robot, for Clarabel. Returns (a, b, eq)."""
     if fixed is None or not np.any(fixed):
         return a, b, 0
     cols = (2 * np.flatnonzero(fixed)[:, None] + np.arange(2)).ravel()
+    free = np.ones(a.shape[1], dtype=bool)
+    free[cols] = False
+    keep = np.any(a[:, free] != 0.0, axis=1)  # rows on held robots alone: nobody can act on them
+    a, b = a[keep], b[keep]
     eq = np.zeros((cols.size, a.shape[1]))
     eq[np.arange(cols.size), cols] = 1.0
     return np.concatenate([eq, a]), np.concatenate([np.zeros(cols.size), b]), cols.size

@@ -227,8 +227,6 @@ class NavigationEnv:
         ins = config.waypoint_inset
         self._wp_lo = np.array([c.arena[0] + ins, c.arena[2] + ins])
         self._wp_hi = np.array([c.arena[1] - ins, c.arena[3] - ins])
-        self._corners = np.array([[self._wp_lo[0], self._wp_lo[1]], [self._wp_lo[0], self._wp_hi[1]],
-                                  [self._wp_hi[0], self._wp_lo[1]], [self._wp_hi[0], self._wp_hi[1]]])
         self.spec = navigation_spec(config)
         self.obs_dim, self.state_dim = self.spec.obs_dim, self.spec.state_dim
         self._seed_all(seed)
@@ -345,13 +343,13 @@ class NavigationEnv:
         return StepResult(obs, state, self.mask_now, terms, cost, terminated, truncated, info)
 
     def held(self) -> np.ndarray:
-        """[E, N] robots held still in the barrier QP this step: parked ones, and (``protect_reserve``)
-        the ones the battery mask holds at their reserve. Lost robots are not held (they leave for a
-        corner)."""
-        held = self.parked.copy()
+        """[E, N] robots held still in the barrier QP this step: parked robots, lost ones (a spent
+        battery stops the robot where it is) and (``protect_reserve``) the ones the battery mask
+        holds at their reserve."""
+        held = self.parked | self.lost
         if self.config.protect_reserve and self._battery is not None and self.config.mask != "off":
-            held |= ~self.safety_mask_now[..., 1:].any(axis=-1)
-        return held & ~self.lost
+            held = held | ~self.safety_mask_now[..., 1:].any(axis=-1)
+        return held
 
     # --- API ----------------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None) -> StepResult:
@@ -421,13 +419,9 @@ class NavigationEnv:
     def waypoints_for(self, actions: np.ndarray) -> np.ndarray:
         """Waypoint per robot [E, N, 2]: position + step * direction, clipped inside the arena.
 
-        Lost (depleted) robots ignore their action and head to the nearest arena corner.
+        Parked and lost robots only get null (``action_mask``): they hold where they are.
         """
-        wp = np.clip(self.poses[..., :2] + self.config.step_size * ACTIONS[actions], self._wp_lo, self._wp_hi)
-        if self.lost.any():
-            d = np.sum((self.poses[..., None, :2] - self._corners) ** 2, axis=-1)  # [E, N, 4]
-            wp = np.where(self.lost[..., None], self._corners[np.argmin(d, axis=-1)], wp)
-        return wp
+        return np.clip(self.poses[..., :2] + self.config.step_size * ACTIONS[actions], self._wp_lo, self._wp_hi)
 
     def step(self, actions: Any) -> StepResult:
         if self._needs_reset:

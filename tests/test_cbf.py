@@ -235,3 +235,16 @@ def test_held_robots_stay_still_and_match_clarabel(n, rng):
     # nothing held is the plain QP
     u_none, _ = solve_barrier_qp(x[8:16], u_nom[8:16])
     np.testing.assert_array_equal(u_none, u[8:16])
+
+
+def test_overlapping_held_robots_are_left_alone():
+    """Two held robots closer than the safety radius (a spent robot stopped next to a parked one):
+    neither can act on their pair row, so it is empty, and the free robots are still filtered
+    exactly (the reference drops the same rows)."""
+    x = np.array([[[0.0, 0.0], [0.1, 0.0], [0.6, 0.0], [0.3, 0.6]]])
+    u_nom = np.array([[[0.1, 0.0], [0.0, 0.1], [-0.2, 0.0], [0.0, -0.2]]])
+    fixed = np.array([[True, True, False, False]])
+    u, status = solve_barrier_qp(x, u_nom, fixed=fixed)
+    ref = clarabel_reference(x, u_nom, fixed=fixed)
+    assert status[0] != QPStatus.BRAKE and np.all(u[0, :2] == 0.0)
+    assert np.abs(u - ref).max() < 1e-6

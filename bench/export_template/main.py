@@ -16,7 +16,7 @@ episode ends when every robot is parked and none is lost (fleetbench's environme
 Batteries follow the predictor (in simulation) or measured power (on hardware: see
 ``measured_power_mW``); with the default motion drain only the power above each robot's idle
 draw drains them (on hardware, the idle draw is measured at rest before the first episode). A
-robot below b_crit is depleted and drives to the nearest corner.
+robot below b_crit is depleted and stops where it is.
 
 Environment variables: FLEETBENCH_SEED (default 0), FLEETBENCH_EPISODES (default 1).
 At the end one JSON line reports what the script observed.
@@ -278,9 +278,6 @@ def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
     lost = np.zeros(n, dtype=bool)
     parked = np.zeros(n, dtype=bool)
     depletions = 0
-    ins = cfg["waypoint_inset"]
-    corners = np.array([[ARENA[0] + ins, ARENA[2] + ins], [ARENA[0] + ins, ARENA[3] - ins],
-                        [ARENA[1] - ins, ARENA[2] + ins], [ARENA[1] - ins, ARENA[3] - ins]])
     steps = 0
     for t in range(cfg["horizon"]):
         x = fleet.x
@@ -296,9 +293,7 @@ def run_episode(fleet, cfg, actor, pred, goals, offset_mW=None):
         act = np.where(mask[np.arange(n), act], act, 0)  # the safety layer enforces its mask
         wp = clip_waypoints(x[:2].T + cfg["step_size"] * ACTIONS[act], cfg)
         wp = np.where(parked[:, None], goals, wp)  # pushed aside, a parked robot drives back
-        if lost.any():
-            d = np.sum((x[:2].T[:, None, :] - corners[None]) ** 2, axis=-1)
-            wp = np.where(lost[:, None], corners[np.argmin(d, axis=1)], wp)
+        wp = np.where(lost[:, None], x[:2].T, wp)  # a spent battery stops the robot where it is
         for _ in range(cfg["substeps"]):
             dxu = fleet.iterate(wp.T)
             bat.drain(dxu[0], dxu[1], measured_power_mW(fleet.r))
