@@ -34,7 +34,7 @@ def deploy_table(data: dict) -> Table:
                          m["collisions"], official_rule, m["boundary_violations"], f"{m['mean_final_battery']:.3f}",
                          m["robot_trials"]])
     return Table("fig8_deploy", f"Deployment side by side ({data['episodes']} episodes per run, seed {data['seed']}); "
-                 "collisions and boundary violations as the exported script counts them (offset centres < 0.135 m)",
+                 "collisions and boundary violations as the exported script counts them (centres < 0.11 m, the validator's rule)",
                  ["fleet", "where", "goal completion", "depletion events", "collisions",
                   "official-rule collision iterations (centres < 0.11 m)", "boundary violations",
                   "mean final battery", "robot-trials"], rows, data)

@@ -283,10 +283,11 @@ def test_depletion_makes_a_robot_lost_and_costs_one():
     assert r.cost[0].tolist() == [0.0, 0.0, 1.0, 0.0]
     assert r.reward_terms["deplete"][0, 2] == -1.0 and r.info["depletion_events"][0] == 1
     assert env.lost[0, 2]
-    corner = env.waypoints_for(np.array([[1, 1, 1, 1]]))[0, 2]
-    assert np.allclose(np.abs(corner), [1.5, 0.9])  # heads for the nearest corner, ignores its action
-    r = env.step(np.array([[0, 0, 0, 0]]))
+    assert not r.action_mask[0, 2, 1:].any()  # a spent robot only gets null
+    pose = env.poses[0, 2].copy()
+    r = env.step(np.array([[0, 1, 1, 1]]))
     assert r.cost[0, 2] == 0.0  # the event is counted once
+    np.testing.assert_array_equal(env.poses[0, 2], pose)  # and it stops where it is, held in the barrier
 
 
 def test_reward_terms_come_from_the_battery():

@@ -191,6 +191,14 @@ def test_every_shipped_policy_is_there_and_drives_its_fleet(scenario):
     res = eval_run(f"pretrained:{scenario}", episodes=4, seed=3, write=False)
     assert res["algo"] == "sea-mappo" and res["scenario"] == scenario
     assert res["collisions"] == 0 and res["goal_completion"] >= 0.8 and res["depletion_rate"] <= 0.05
+    import json
+
+    from bench.policy_io import resolve_run
+    from bench.trainer import env_version
+    from scenarios.navigation import ENV_VERSION
+
+    meta = json.loads((resolve_run(f"pretrained:{scenario}") / "config.json").read_text())
+    assert env_version(meta) == ENV_VERSION  # trained on this environment's episodes, not v1's
 
 
 def _tree(d):
