@@ -349,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--out", type=_out_file, default=None, help="also write the rows as JSON here")
     be.set_defaults(func=_cmd_bench_env)
     bc = bsub.add_parser("collisions", help="random filtered actions: collisions by the physical rule (centres "
-                         "< 0.11 m) over many env-steps")
+                         "< 0.11 m) and depletions over many env-steps")
     bc.add_argument("--n", type=POSITIVE, default=14, help="fleet size (navigation-nN)")
     bc.add_argument("--env-steps", type=POSITIVE, default=1_000_000, help="env-steps in all")
     bc.add_argument("--envs", type=POSITIVE, default=64, help="batched environments")

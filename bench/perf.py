@@ -211,15 +211,17 @@ def bench_collisions(n: int = 14, env_steps: int = 1_000_000, num_envs: int = 64
                      echo=print, **overrides) -> dict:
     """Random filtered actions (uniform over the allowed ones, full episodes with autoreset) for
     ``env_steps`` env-steps: collisions by the testbed's physical rule (centres closer than the
-    robot's diameter, every iteration), boundary violations, brakes, and the smallest centre
-    distance at the end of a step. The physical certificate's target: 0 collisions at N = 14."""
+    robot's diameter, every iteration), boundary violations, brakes, depletions, and the smallest
+    centre distance at the end of a step. The physical certificate's target: 0 collisions at N = 14;
+    with ``mask="invariant"``, the battery-aware barrier's: 0 depletions (docs/energy.md 6)."""
     from scenarios.cbf import _pairs
 
     env = scenarios.make(f"navigation-n{n}", num_envs=num_envs, seed=seed, **overrides)
     rng = np.random.default_rng(seed)
     r = env.reset()
     i, j = _pairs(n)
-    counts = {"collisions": 0, "boundary_violations": 0, "solver_brakes": 0, "solver_fallbacks": 0}
+    counts = {"collisions": 0, "boundary_violations": 0, "solver_brakes": 0, "solver_fallbacks": 0,
+              "depletion_events": 0}
     least = np.inf
     steps = -(-env_steps // num_envs)
     t0 = time.perf_counter()

@@ -30,9 +30,10 @@ __all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_AC
 
 #: The environment's version: what its episodes mean (recorded in every run's config.json). 2: robots
 #: park at their goals, success needs every robot parked and none lost, a lost robot's terms are
-#: frozen, the terminated state's per-step terms are reported (``info["absorbing_terms"]``),
-#: collisions by the physical rule, the physical certificate, held robots are static obstacles in
-#: the barrier. 1: everything before (results/standard). docs/scenarios.md, "Episode rules".
+#: frozen and it stops where it is, the terminated state's per-step terms are reported
+#: (``info["absorbing_terms"]``), collisions by the physical rule, the physical certificate, and
+#: parked, lost and reserve-held robots are static obstacles in the barrier. 1: everything before
+#: (results/standard). docs/scenarios.md, "Episode rules".
 ENV_VERSION = 2
 
 #: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
