@@ -665,6 +665,7 @@ def _log(f, row: dict, tb) -> None:
         f.flush()
         os._exit(18)
     f.write(line)
+    f.flush()  # readable at once (tail -f, the matrix's progress); fsync stays at checkpoints
     if tb is not None:
         step = row["env_steps"]
         for k, v in row.items():

@@ -623,3 +623,15 @@ def test_cuda_training_runs_and_its_checkpoint_evaluates_on_the_cpu(tmp_path):
     assert len(rows) == 2 and all(np.isfinite(r["value_loss"]) and np.isfinite(r["policy_loss"]) for r in rows)
     res = eval_run(tmp_path / "gpu", episodes=2, write=False)
     assert 0.0 <= res["goal_completion"] <= 1.0
+
+
+def test_a_metrics_row_is_on_disk_as_soon_as_it_is_logged(tmp_path):
+    """Logs you can watch: a second reader (tail -f, the matrix's progress) sees every row the
+    moment it is logged, not at the next checkpoint."""
+    from bench.trainer import _log
+
+    path = tmp_path / "metrics.jsonl"
+    with open(path, "a") as log, open(path) as reader:
+        for k in range(3):
+            _log(log, {"kind": "update", "update": k, "env_steps": 10 * k}, None)
+            assert json.loads(reader.readline())["update"] == k
