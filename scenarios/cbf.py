@@ -277,15 +277,13 @@ def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm
     bool or None): robots held still (velocity 0; the others keep clear of them)."""
     if method == "auto" and FAST_PATH == "kernel":
         return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm, fixed)
+    out = _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, "auto" if method == "numpy" else method)
     if fixed is not None and fixed.any():  # the portable path hands envs with held robots to Clarabel
         held = np.flatnonzero(fixed.any(axis=1))
-        out_x, out_y, status = _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain,
-                                             "auto" if method == "numpy" else method)
-        hx, hy, hs = _filter_numpy(px[held], py[held], ux[held], uy[held], r_s, gamma, lim, boundary, bpts, bgain,
-                                   "clarabel", fixed[held])
-        out_x[held], out_y[held], status[held] = hx, hy, hs
-        return out_x, out_y, status
-    return _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, "auto" if method == "numpy" else method)
+        for o, h in zip(out, _filter_numpy(px[held], py[held], ux[held], uy[held], r_s, gamma, lim, boundary, bpts,
+                                           bgain, "clarabel", fixed[held])):
+            o[held] = h
+    return out
 
 
 def qp_rows(n: int, boundary: bool = True) -> int:
