@@ -17,7 +17,7 @@ from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
 from .cbf import qp_rows
 from .energy.predictor import ENERGY_METHODS
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
-from .fleet import CERTIFICATES, ROBOTARIUM, FleetSim, IterationStats, robotarium_constants
+from .fleet import CERTIFICATES, FleetSim, IterationStats, robotarium_constants
 from common import ConfigError
 
 from .registry import register_scenario

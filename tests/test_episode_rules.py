@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import scenarios
-from algorithms import algorithm_entry, algorithm_names
+from algorithms import algorithm_entry
 from bench.audit import rollout
 from bench.trainer import resolve
 from scenarios.policies import random_actions
