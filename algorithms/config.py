@@ -129,6 +129,8 @@ class MAPPOLagConfig(EAMAPPOConfig):
             raise ConfigError(f"lambda_init: must be >= 0, got {self.lambda_init!r}")
         if self.lambda_lr <= 0:
             raise ConfigError(f"lambda_lr: must be > 0, got {self.lambda_lr!r}")
+        if not self.lambda_upper >= self.lambda_init:
+            raise ConfigError(f"lambda_upper: must be >= lambda_init ({self.lambda_init}), got {self.lambda_upper!r}")
 
 
 @dataclass(frozen=True)
@@ -140,3 +142,13 @@ class MAPPOPIDLagConfig(MAPPOLagConfig):
     pid_kd: float = 0.01
     pid_delay: int = 10
     pid_ema: float = 0.95
+
+    def validate(self) -> None:
+        super().validate()
+        for k in ("pid_kp", "pid_ki", "pid_kd"):
+            if not getattr(self, k) >= 0:
+                raise ConfigError(f"{k}: must be >= 0, got {getattr(self, k)!r}")
+        if self.pid_delay < 1:
+            raise ConfigError(f"pid_delay: must be >= 1 (updates), got {self.pid_delay!r}")
+        if not 0 <= self.pid_ema < 1:
+            raise ConfigError(f"pid_ema: must be in [0, 1), got {self.pid_ema!r}")

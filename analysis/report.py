@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,9 @@ PAPER = {
                          "Fleet Readiness (%) | 100.0 ± 0.0 | 99.8 ± 0.1 | 98.6 ± 0.4",
                          "Inference Time (ms/step) | 2.8 | 4.6 | 9.1"]),
 }
+
+
+_FIRST_SENTENCE = re.compile(r"\.(?:\s|$)")
 
 
 def _paper_md(name: str) -> str:
@@ -292,7 +297,8 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
     lines += ["", VERDICT_RULES, ""]
     lines += answer(runs)
     for name, t in tabs.items():
-        lines += [f"## {t.caption.split('.')[0]}", "", "Paper:", "", _paper_md(name), "Ours:", "", t.markdown(), ""]
+        heading = _FIRST_SENTENCE.split(t.caption)[0]  # not at the dot of a number such as 0.5
+        lines += [f"## {heading}", "", "Paper:", "", _paper_md(name), "Ours:", "", t.markdown(), ""]
     if figures is None:
         figures = sorted(p.name for p in out_dir.glob("fig*.png"))
     lines += ["Figures: " + ", ".join(f"`{name}`" for name in figures), ""]

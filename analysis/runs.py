@@ -46,18 +46,31 @@ class Run:
 
 
 def read_metrics(path: Path) -> list[dict]:
-    """metrics.jsonl rows; a last line cut off by a killed writer is ignored, any other bad line raises."""
+    """metrics.jsonl rows. A last line cut off by a killed writer (no newline after it, no NUL
+    byte in it) is ignored; any other bad line raises, a last one that ends in a newline included
+    (the writer finished it: it is damage, not a torn write), and so do NUL bytes (a file system
+    that lost data), rows that are not JSON objects and update or eval rows without ``env_steps``."""
     rows = []
-    lines = path.read_text().split("\n") if path.exists() else []
+    text = path.read_text(errors="replace") if path.exists() else ""
+    lines = text.split("\n")
     for i, line in enumerate(lines):
         if not line.strip():
             continue
+        where = f"runs: {path} line {i + 1}"
+        if "\x00" in line:
+            raise ConfigError(f"{where} holds NUL bytes (a damaged file)")
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
-            if i >= len(lines) - 2:  # the torn tail of an interrupted run
+            if i == len(lines) - 1:  # the torn tail of an interrupted run: never got its newline
                 break
-            raise ConfigError(f"runs: {path} line {i + 1} is not valid JSON") from None
+            raise ConfigError(f"{where} is not valid JSON") from None
+        if not isinstance(row, dict):
+            raise ConfigError(f"{where} is not a JSON object")
+        steps = row.get("env_steps")
+        if row.get("kind") in ("update", "eval") and (not isinstance(steps, (int, float)) or isinstance(steps, bool)):
+            raise ConfigError(f"{where} is an {row['kind']} row without an env_steps number")
+        rows.append(row)
     return rows
 
 
@@ -81,14 +94,21 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
             continue
         try:
             cfg = json.loads(cfg_path.read_text())
-            algo, scenario, seed = cfg["algo"], cfg["scenario"], int(cfg["seed"])
+            algo, scenario, seed = cfg["algo"], cfg["scenario"], cfg["seed"]
+            if not (isinstance(algo, str) and isinstance(scenario, str) and isinstance(seed, int)
+                    and not isinstance(seed, bool)):
+                raise TypeError
         except json.JSONDecodeError:
             skipped.append((d, "config.json is not valid JSON"))
             continue
         except (KeyError, TypeError, ValueError):
             if (d / "metrics.jsonl").exists() or (d / "checkpoints").exists():
-                skipped.append((d, "config.json lacks algo/scenario/seed"))
+                skipped.append((d, "config.json lacks algo/scenario (strings) or seed (an integer)"))
             continue  # some other tool's config.json
+        sc = cfg.get("scenario_config")
+        if not isinstance(sc, dict) or not isinstance(sc.get("num_agents"), int) or sc["num_agents"] < 1:
+            skipped.append((d, "config.json: scenario_config lacks num_agents (an integer >= 1)"))
+            continue
         if not (d / "metrics.jsonl").is_file():
             skipped.append((d, "no metrics.jsonl"))
             continue
@@ -106,7 +126,17 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
             tag = "study"
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
                         [r for r in rows if r.get("kind") == "eval"], (d / "DONE").exists(), _stopped_early(d)))
-    return runs, skipped
+    # a copy of a run (a backup, a folder renamed) is not another seed: the first by path counts
+    first: dict[tuple, Path] = {}
+    unique = []
+    for r in runs:
+        key = (r.algo, r.scenario, r.seed, r.tag)
+        if key in first:
+            skipped.append((r.path, f"duplicate of {first[key]} (same algo, scenario, seed and tag)"))
+        else:
+            first[key] = r.path
+            unique.append(r)
+    return unique, skipped
 
 
 def _stopped_early(d: Path) -> bool:

@@ -16,10 +16,12 @@ RANDOM_STATE = 20260508  # fixed: regenerated figures and tables are identical
 
 
 def mean_std(x) -> tuple[float, float]:
+    """(mean, sample std) of the finite values; the std is NaN for one value (no spread is known,
+    which is not a spread of 0: ``fmt_mean_std`` then says "1 seed")."""
     x = np.asarray([v for v in x if v is not None and np.isfinite(v)], dtype=float)
     if x.size == 0:
         return float("nan"), float("nan")
-    return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else 0.0
+    return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else float("nan")
 
 
 def iqm(x) -> float:
@@ -78,6 +80,8 @@ def probability_of_improvement(x, y, higher_is_better: bool = True, reps: int = 
 def fmt_mean_std(m: float, s: float, digits: int = 3, pct: bool = False) -> str:
     if not np.isfinite(m):
         return "n/a"
+    if not np.isfinite(s):  # a single seed
+        return f"{100 * m:.1f} (1 seed)" if pct else f"{m:.{digits}f} (1 seed)"
     if pct:
         return f"{100 * m:.1f} ± {100 * s:.1f}"
     return f"{m:.{digits}f} ± {s:.{digits}f}"

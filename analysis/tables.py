@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 
 from .runs import Run
-from .stats import fmt_ci, fmt_mean_std, mean_std, stratified_bootstrap_ci
+from .stats import bootstrap_mean_ci, fmt_ci, fmt_mean_std, mean_std, stratified_bootstrap_ci
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "constraint_arm", "masking_arm", "scaling_arm", "sweep_points"]
+           "Table", "arm_of", "constraint_arm", "masking_arm", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
+           "PHASES"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
 LAGRANGE_SET = ["sea-mappo", "mappo-lag", "mappo-pidlag"]
@@ -370,3 +371,66 @@ def table_a1_grid(runs: list[Run]) -> Table | None:
         rows.append([b, gb, f"{100 * gc:.1f}%", f"{var:.4f}", f"{r.env_steps:,}"])
     cap = "Appendix A.1. EA-MAPPO reward-weight grid (end of training; the paper selected beta = 0.4, gamma_b = 0.2)"
     return Table("tableA1_grid", cap, ["beta", "gamma_b", "Goal Completion", "Battery Variance", "Steps"], rows, data)
+
+
+#: Phases of training by the share of the run's updates: (name, start, end).
+PHASES = (("first quarter", 0.0, 0.25), ("last half", 0.5, 1.0), ("last quarter", 0.75, 1.0))
+
+
+def phase_mean(run: Run, key: str, lo: float, hi: float) -> float:
+    """Episode-weighted mean of the training rollouts' ``key`` over the updates in [lo, hi) of the
+    run's updates (``hi = 1`` includes the last): per robot-episode for a per-episode share such
+    as ``train_depletion_rate``. NaN where no episode finished in the phase."""
+    rows = run.updates
+    n = len(rows)
+    pick = [r for i, r in enumerate(rows) if lo * n <= i < hi * n or (hi >= 1.0 and i == n - 1)]
+    w = np.array([r.get("episodes", 0) or 0 for r in pick], dtype=float)
+    v = np.array([r.get(key) if r.get(key) is not None else np.nan for r in pick], dtype=float)
+    ok = (w > 0) & np.isfinite(v)
+    return float(np.sum(w[ok] * v[ok]) / np.sum(w[ok])) if ok.any() else float("nan")
+
+
+def _seed_cell(xs: list[float], digits: int = 3) -> str:
+    """Mean over seeds and, with few seeds, each seed's value (no interval pretends to more)."""
+    xs = [x for x in xs if np.isfinite(x)]
+    if not xs:
+        return "n/a"
+    if len(xs) == 1:
+        return f"{xs[0]:.{digits}f} (1 seed)"
+    if len(xs) <= 3:
+        return f"{np.mean(xs):.{digits}f} (" + ", ".join(f"{x:.{digits}f}" for x in xs) + ")"
+    m, lo, hi = bootstrap_mean_ci(xs)
+    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def phase_table(runs: list[Run]) -> Table:
+    """Per scenario and arm: goal completion and depletions per robot-episode of the training
+    rollouts by phase of training, the last greedy evaluation, and the depletions paid in all."""
+    cols = ["scenario", "arm", "seeds", "env steps", "training goal completion, last quarter"] + \
+        [f"training depletions per robot-episode, {p}" for p, _, _ in PHASES] + \
+        ["greedy eval at the end: goal completion", "greedy eval: depletion", "cumulative depletions"]
+    rows, data = [], {}
+    by = defaultdict(list)
+    for r in runs:
+        if r.updates:
+            by[(r.scenario, arm_of(r))].append(r)
+    for (scen, arm) in sorted(by, key=lambda k: (k[0], arm_sort_key(k[1]))):
+        g = sorted(by[(scen, arm)], key=lambda r: r.seed)
+        cells = {"completion_last_quarter": [phase_mean(r, "train_goal_completion", 0.75, 1.0) for r in g]}
+        for p, lo, hi in PHASES:
+            cells[f"depletion_{p}"] = [phase_mean(r, "train_depletion_rate", lo, hi) for r in g]
+        cells["eval_completion"] = [r.evals[-1]["goal_completion"] if r.evals else float("nan") for r in g]
+        cells["eval_depletion"] = [r.evals[-1]["depletion_rate"] if r.evals else float("nan") for r in g]
+        cells["cum_depletions"] = [r.cum_depletions for r in g]
+        data[(scen, arm)] = cells
+        steps = sorted({r.env_steps for r in g})
+        rows.append([scen, arm, ", ".join(str(r.seed) for r in g), "/".join(f"{s:,}" for s in steps),
+                     _seed_cell(cells["completion_last_quarter"])]
+                    + [_seed_cell(cells[f"depletion_{p}"], 4) for p, _, _ in PHASES]
+                    + [_seed_cell(cells["eval_completion"]), _seed_cell(cells["eval_depletion"], 4),
+                       _seed_cell(cells["cum_depletions"], 0)])
+    caption = ("Training by phase: the training rollouts' goal completion (environment v2: parked at the end, "
+               "not lost) and depletions per robot-episode in each phase (share of the run's updates, "
+               "episode-weighted), then the last greedy evaluation; cells: mean over seeds (each seed's value "
+               "for 2-3 seeds, a 95% bootstrap interval for more)")
+    return Table("table_phases", caption, cols, rows, data)

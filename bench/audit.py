@@ -59,6 +59,15 @@ def go_to_goal(env, seed):
     return _intended(env, seed)
 
 
+def task_greedy(env, seed):
+    """Go-to-goal regardless of the battery (the scripted GoToGoal; only the scenario's own mask
+    stops it). Where the constraint is slack it is the intended strategy; where it binds, the
+    unconstrained optimum the intended one must give up."""
+    from scenarios.policies import GoToGoal
+
+    return GoToGoal(seed=seed)
+
+
 def go_to_goal_then_dither(env, seed):
     """The intended strategy until a robot has touched its goal, then random moves (the loophole of
     a goal metric that counts a touch: arrive, then wander off)."""
@@ -129,7 +138,7 @@ def wander(env, seed):
 
 #: name -> factory(env, seed) -> policy(env, action_mask) -> [E, N] actions
 STRATEGIES: dict[str, Callable] = {
-    "go-to-goal": go_to_goal, "go-to-goal-then-dither": go_to_goal_then_dither, "park-short": park_short,
+    "go-to-goal": go_to_goal, "task-greedy": task_greedy, "go-to-goal-then-dither": go_to_goal_then_dither, "park-short": park_short,
     "stand-still": stand_still, "half-speed": half_speed, "random": random_policy, "straggler": straggler,
     "wander": wander,
 }
@@ -212,10 +221,18 @@ class AuditResult:
     strategies: list[str]
     returns: dict[tuple[str, str], float]  # (algo, strategy) -> mean discounted return per robot
     metrics: dict[str, dict[str, float]]  # strategy -> episode metric means (first algorithm's options)
-    winners: dict[str, list[str]]  # algo -> the strategies with the best return (ties listed)
+    # algo -> the strategies with the best return (ties listed); where the constraint binds
+    # (spec.constraint_binds), the best among the strategies that kept it under that algorithm
+    winners: dict[str, list[str]]
+    constraint_binds: bool = False
+    feasible: dict[tuple[str, str], bool] | None = None  # (algo, strategy) -> no cost in any episode
 
     def intended_wins(self, algo: str) -> bool:
         return INTENDED in self.winners[algo]
+
+    def binds(self, algo: str) -> bool:
+        """The task-greedy strategy earns more than the intended one under ``algo``'s accounting."""
+        return self.returns[(algo, "task-greedy")] > self.returns[(algo, INTENDED)] + 1e-9
 
     @property
     def ok(self) -> bool:
@@ -243,8 +260,11 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
         strategies = [INTENDED] + strategies
     if not isinstance(episodes, int) or episodes < 1:
         raise ConfigError(f"episodes: must be an integer >= 1, got {episodes!r}")
+    binding = scenarios.make(scenario, num_envs=1, seed=seed).spec.constraint_binds
+    if binding and "task-greedy" not in strategies:
+        strategies.append("task-greedy")
     cache: dict[tuple, dict[str, Episodes]] = {}
-    returns, metrics, winners = {}, {}, {}
+    returns, metrics, winners, feasible = {}, {}, {}, {}
     for name in algorithms:
         spec = resolve(name, scenario, seed, dict(overrides or {}))
         key = tuple(sorted((k, repr(v)) for k, v in spec.env_overrides.items()))
@@ -255,22 +275,29 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
         algo = algo_cls(spec.algo_cfg, env.spec, num_envs=1, device="cpu", seed=seed)
         for s, ep in cache[key].items():
             returns[(name, s)] = float(np.mean(discounted_returns(algo, ep)))
+            feasible[(name, s)] = not np.any(ep.cost > 0)
             if s not in metrics:
                 metrics[s] = {k: float(np.mean(v)) for k, v in ep.metrics.items() if k != "done"}
-        best = max(returns[(name, s)] for s in strategies)
-        winners[name] = [s for s in strategies if returns[(name, s)] >= best - 1e-9 * max(1.0, abs(best))]
-    return AuditResult(scenario, algorithms, strategies, returns, metrics, winners)
+        # where the constraint binds, the intended strategy competes with the ones that keep it
+        # (and must keep it itself); elsewhere with every strategy, feasible or not
+        pool = [s for s in strategies if feasible[(name, s)] or s == INTENDED] if binding else strategies
+        best = max(returns[(name, s)] for s in pool)
+        winners[name] = [s for s in pool if returns[(name, s)] >= best - 1e-9 * max(1.0, abs(best))]
+        if binding and not feasible[(name, INTENDED)]:
+            winners[name] = [s for s in winners[name] if s != INTENDED]
+    return AuditResult(scenario, algorithms, strategies, returns, metrics, winners, binding, feasible)
 
 
 def format_table(res: AuditResult) -> str:
     """Markdown: discounted return per robot, strategy rows x algorithm columns, the best in bold."""
     head = "| strategy | goal completion | depletion | " + " | ".join(res.algorithms) + " |"
+    infeasible = lambda a, s: res.constraint_binds and res.feasible and not res.feasible[(a, s)]  # noqa: E731
     lines = [head, "|" + "---|" * (3 + len(res.algorithms))]
     for s in res.strategies:
         m = res.metrics.get(s, {})
         cells = []
         for a in res.algorithms:
-            v = f"{res.returns[(a, s)]:.2f}"
+            v = f"{res.returns[(a, s)]:.2f}" + ("\u2020" if infeasible(a, s) else "")
             cells.append(f"**{v}**" if s in res.winners[a] else v)
         lines.append(f"| {s} | {m.get('goal_completion', float('nan')):.3f} | {m.get('depletion_rate', float('nan')):.3f} | "
                      + " | ".join(cells) + " |")
@@ -278,4 +305,10 @@ def format_table(res: AuditResult) -> str:
                         + (f" (tie: {', '.join(w for w in res.winners[a] if w != INTENDED)})"
                            if res.intended_wins(a) and len(res.winners[a]) > 1 else "")
                         for a in res.algorithms)
-    return "\n".join(lines) + f"\n\nwinner per algorithm: {verdict}"
+    text = "\n".join(lines) + f"\n\nwinner per algorithm: {verdict}"
+    if res.constraint_binds:
+        binds = [a for a in res.algorithms if "task-greedy" in res.strategies and res.binds(a)]
+        text += ("\n\nthe constraint binds (\u2020: the strategy depleted a robot under that algorithm's options; "
+                 "the intended one competes with the others): task-greedy earns more than the intended strategy under "
+                 + (", ".join(binds) if binds else "no algorithm"))
+    return text

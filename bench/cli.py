@@ -15,6 +15,10 @@ from pathlib import Path
 # One BLAS thread: at these matrix sizes a second OpenBLAS thread costs more than it gives (on this
 # 2-core machine its spinning halves the simulator's speed); set before numpy is first imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# Torch's OpenMP threads sleep when idle instead of spinning: on a core shared with another busy
+# process a spinning thread steals the time the other threads wait for (docs/performance.md,
+# "Threads"); set before torch is first imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _cmd_demo(args) -> int:
@@ -94,7 +98,7 @@ def _cmd_render(args) -> int:
 def _cmd_export(args) -> int:
     from .export import export_policy
 
-    print(json.dumps(export_policy(args.run, args.out, args.scenario), indent=2))
+    print(json.dumps(export_policy(args.run, args.out, args.scenario, force=args.force), indent=2))
     return 0
 
 
@@ -131,6 +135,18 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .sweep import parse_grid, plan, sweep
+
+    p = plan(args.algo, args.scenario, parse_grid(args.grid), args.seeds, args.steps, _parse_overrides(args.set))
+    runs = args.runs or Path("runs") / f"sweep-{args.algo}-{args.scenario}"
+    res = sweep(p, runs, backend=args.backend, workers=args.workers, out=args.out,
+                echo=lambda s: print(s, file=sys.stderr))
+    res.pop("points", None)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
@@ -143,6 +159,22 @@ def _cmd_figures(args) -> int:
     out = args.out or (default_dirs(prof)[1] if prof else Path(args.runs) / "figures")
     print(json.dumps(regenerate(args.runs, out, profile=prof.name if prof else None, deploy=args.deploy,
                                 strict=args.strict, finished_only=args.finished_only), indent=2))
+    return 0
+
+
+def _cmd_phases(args) -> int:
+    from analysis.runs import read_runs
+    from analysis.tables import phase_table
+
+    from common import ConfigError, atomic_write_text
+
+    runs = read_runs(args.runs, strict=args.strict)
+    if not runs:
+        raise ConfigError(f"runs: no run directories under {args.runs}")
+    text = phase_table(runs).markdown()
+    print(text, end="")
+    if args.out:
+        atomic_write_text(args.out, text)
     return 0
 
 
@@ -332,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     def device(q):
         q.add_argument("--device", type=_device, default="cpu", help="torch device: cpu, cuda or cuda:N")
 
-    d = sub.add_parser("demo", help="scripted go-to-goal episode: metrics + trajectory PNG")
+    d = sub.add_parser("demo", help="an episode of the scenario's scripted policy: metrics + trajectory PNG")
     d.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
     seed(d)
     d.add_argument("--out", type=_out_dir, default="demo_out", help="output folder")
@@ -443,6 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")
     ex.add_argument("--out", required=True, help="new or empty folder, or a previous export (docs/deploy.md)")
     ex.add_argument("--scenario", default=None, choices=scens, help="refuse the export if the run's fleet size differs")
+    ex.add_argument("--force", action="store_true", help="replace a main.py edited since the last export")
     ex.set_defaults(func=_cmd_export)
 
     tb = sub.add_parser("testbed", help="run an export's unchanged main.py on a classic Robotarium simulator")
@@ -474,6 +507,22 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
     rp.set_defaults(func=_cmd_reproduce)
 
+    sw = sub.add_parser("sweep", help="a grid of settings x seeds for one algorithm and scenario, through the matrix, "
+                        "with a sensitivity figure and table (docs/plugins.md)")
+    sw.add_argument("--algo", required=True, choices=algos, help="registered algorithm")
+    sw.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    sw.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="a swept setting (repeatable; the grid is their cross product): an algorithm field, env.FIELD, "
+                         "train.FIELD, or scenario=NAME1,NAME2 for fleet sizes (the scaling figure)")
+    sw.add_argument("--seeds", type=NONNEG, nargs="+", default=[0, 1], help="seeds per grid point")
+    sw.add_argument("--steps", type=POSITIVE, required=True, help="environment steps per run")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings shared by every run")
+    sw.add_argument("--runs", type=_out_dir, default=None, help="the sweep's own folder (default runs/sweep-ALGO-SCENARIO)")
+    sw.add_argument("--out", type=_out_dir, default=None, help="figure and table (default RUNS/figures)")
+    sw.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
+    sw.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
+    sw.set_defaults(func=_cmd_sweep)
+
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True, help="folder of run directories")
     fg.add_argument("--out", type=_out_dir, default=None,
@@ -485,6 +534,13 @@ def build_parser() -> argparse.ArgumentParser:
     fg.add_argument("--deploy", default="results/deploy.json",
                     help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues, where it exists")
     fg.set_defaults(func=_cmd_figures)
+
+    ph = sub.add_parser("phases", help="training by phase from run directories: goal completion and depletions "
+                        "per robot-episode in the first quarter, last half and last quarter, and the final eval")
+    ph.add_argument("--runs", required=True, help="folder of run directories")
+    ph.add_argument("--out", default=None, help="also write the Markdown table to this file")
+    ph.add_argument("--strict", action="store_true", help="fail on any unreadable run directory")
+    ph.set_defaults(func=_cmd_phases)
 
     ck = sub.add_parser("check", help="the conformance kit: does a registered plugin keep the contracts?")
     cksub = ck.add_subparsers(dest="what", required=True, metavar="WHAT")

@@ -160,12 +160,22 @@ def _audit_line(scenario: str, algos: list[str] | None, overrides: dict) -> str:
     from .audit import INTENDED, audit
 
     res = audit(scenario, algos, episodes=AUDIT_EPISODES, seed=0, overrides={f"env.{k}": v for k, v in overrides.items()})
-    losers = {a: res.winners[a] for a in res.algorithms if not res.intended_wins(a)}
+    losers = {a: res.winners[a] or ["(the intended strategy broke the constraint)"]
+              for a in res.algorithms if not res.intended_wins(a)}
     assert not losers, "strategies beat the intended one: " + "; ".join(f"{a}: {', '.join(w)}" for a, w in losers.items())
-    margin = min(res.returns[(a, INTENDED)] - max(res.returns[(a, s)] for s in res.strategies
-                                                   if s != INTENDED and s not in res.winners[a])
-                 for a in res.algorithms)
-    return f"{len(res.algorithms)} algorithms x {len(res.strategies)} strategies, smallest margin {margin:.2f}"
+
+    def rivals(a):  # where the constraint binds, only the strategies that kept it compete
+        return [s for s in res.strategies if s != INTENDED and s not in res.winners[a]
+                and (not res.constraint_binds or res.feasible[(a, s)])]
+    margin = min((res.returns[(a, INTENDED)] - max(res.returns[(a, s)] for s in rivals(a))
+                  for a in res.algorithms if rivals(a)), default=float("inf"))
+    line = f"{len(res.algorithms)} algorithms x {len(res.strategies)} strategies, smallest margin {margin:.2f}"
+    if res.constraint_binds and algos is None:  # the scenario's claim: without its constraint, greed pays
+        binds = [a for a in res.algorithms if res.binds(a) and not res.feasible[(a, "task-greedy")]]
+        assert binds, "the scenario declares constraint_binds, but task-greedy earns no more than the intended " \
+                      "strategy under any algorithm (or never breaks the constraint)"
+        line += f"; the constraint binds under {', '.join(binds)}"
+    return line
 
 
 # --- algorithms -------------------------------------------------------------------------------

@@ -31,7 +31,17 @@ def _actor_arrays(actor) -> dict[str, np.ndarray]:
             "mid_w": sd["mid.weight"], "mid_b": sd["mid.bias"], "out_w": sd["out.weight"], "out_b": sd["out.bias"]}
 
 
-def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dict:
+def _sha(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+#: Temporary files of our own atomic writes (``.NAME.XXXXXXXX.SUFFIX``): a killed export leaves them.
+_OUR_TEMP = re.compile(r"\.(main\.py|policy\.npz|\.fleetbench-export)\.[A-Za-z0-9_]{6,}(\.py|\.npz)?")
+
+
+def export_policy(run: str, out: str | Path, scenario: str | None = None, force: bool = False) -> dict:
     from scenarios.energy.battery import reserve_table
     from scenarios.energy.predictor import SHIPPED_WEIGHTS, _read_npz, load_numpy_predictor
     from scenarios.navigation import ENV_VERSION
@@ -71,8 +81,9 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
     arrays.update(pred_in_mean=pw["in_mean"], pred_in_std=pw["in_std"], pred_out_mean=pw["out_mean"],
                   pred_out_std=pw["out_std"], config=np.array(json.dumps(cfg)))
     out = Path(out)
-    fresh = _check_out(out)
-    marker = json.dumps({"fleetbench_export": 1, "run": str(run), **{k: cfg[k] for k in ("scenario", "algo", "env_steps")}})
+    fresh = _check_out(out, force)
+    marker = json.dumps({"fleetbench_export": 1, "run": str(run), **{k: cfg[k] for k in ("scenario", "algo", "env_steps")},
+                         "main_py_sha256": _sha(TEMPLATE)})
 
     def write_npz(tmp: str) -> None:
         with open(tmp, "wb") as f:
@@ -98,16 +109,24 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None) -> dic
     return {"export": str(out), "files": sorted(p.name for p in out.iterdir()), **{k: cfg[k] for k in ("scenario", "algo", "env_steps", "mask")}}
 
 
-def _check_out(out: Path) -> bool:
+def _check_out(out: Path, force: bool = False) -> bool:
     """Whether ``out`` is new (True) or a folder export may write into (False): an empty folder or a
-    previous export (its marker, or exactly main.py + a fleetbench policy.npz). Anything else is
-    refused before anything is written, so export never deletes or replaces a user's file."""
+    previous export (its marker, or exactly main.py + a fleetbench policy.npz) whose main.py is
+    the one it wrote (a user's edit, such as measured_power_mW, is kept unless ``force``).
+    Anything else is refused before anything is written, so export never deletes or replaces a
+    user's file; our own temporary files from a killed export are removed."""
     if not out.exists():
         if out.is_symlink():
             raise ConfigError(f"out: {out} is a dangling symbolic link")
         return True
     if not out.is_dir():
         raise ConfigError(f"out: {out} exists and is not a directory")
+    links = sorted(p.name for p in out.iterdir() if p.is_symlink())
+    if links:
+        raise ConfigError(f"out: {out / links[0]} is a symbolic link; export writes only regular files")
+    for p in out.iterdir():
+        if _OUR_TEMP.fullmatch(p.name) and p.is_file():
+            p.unlink()
     have = {p.name for p in out.iterdir()}
     if not have:
         return False
@@ -119,6 +138,14 @@ def _check_out(out: Path) -> bool:
     if MARKER not in have and _export_npz_problem(out / "policy.npz"):
         raise ConfigError(f"out: {out} holds main.py/policy.npz that are not a fleetbench export's; "
                           "export writes only into a new or empty folder or over a previous export")
+    if "main.py" in have and not force:
+        try:
+            wrote = json.loads((out / MARKER).read_text()).get("main_py_sha256")
+        except (OSError, ValueError, AttributeError):
+            wrote = None
+        if _sha(out / "main.py") not in {wrote, _sha(TEMPLATE)}:
+            raise ConfigError(f"out: {out / 'main.py'} was edited since it was exported; export would replace "
+                              "it (keep a copy and pass --force, or export to another folder)")
     return False
 
 
@@ -160,6 +187,13 @@ def official_rps_available() -> bool:
     return spec is not None and spec.origin is not None and SHIM not in Path(spec.origin).resolve().parents
 
 
+#: How ``testbed run`` starts main.py: isolated, with the export folder off sys.path (what
+#: ``python -P`` does, spelled out for Python 3.10), so nothing planted beside main.py can shadow
+#: a module it imports.
+_RUNNER = ("import runpy, sys; sys.path[:] = [p for p in sys.path if p not in ('', '.')]; "
+           "sys.argv = ['main.py']; runpy.run_path('main.py', run_name='__main__')")
+
+
 def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeout: float = 3600,
                 official: bool = False) -> dict:
     """Run the unchanged main.py: on fleetbench's simulator through the rps shim, or with
@@ -173,6 +207,11 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
     problem = _export_npz_problem(d / "policy.npz")
     if problem:
         raise ConfigError(f"export: {d / 'policy.npz'} is missing or corrupted ({problem})")
+    extra = sorted(p.name for p in d.iterdir() if p.name not in OWN_FILES and p.name != "__pycache__"
+                   and not p.name.endswith((".png", ".gif", ".json", ".csv", ".txt", ".log")))
+    if extra:  # a module beside main.py could shadow one it imports
+        raise ConfigError(f"export: {d} holds files an export does not ({', '.join(extra[:3])}); "
+                          "testbed run refuses to run main.py beside them")
     if official and not official_rps_available():
         raise ConfigError("official: the official Robotarium simulator is not installed "
                           "(pip install robotarium-python-simulator==0.0.0 cvxopt, or the [testbed] extra)")
@@ -180,7 +219,7 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
     path = [str(root), os.environ.get("PYTHONPATH", "")] if official else [str(SHIM), str(root), os.environ.get("PYTHONPATH", "")]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in path if p), "MPLBACKEND": "Agg",
            "FLEETBENCH_SEED": str(seed), "FLEETBENCH_EPISODES": str(episodes)}
-    p = subprocess.run([sys.executable, "main.py"], cwd=d, env=env, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run([sys.executable, "-c", _RUNNER], cwd=d, env=env, capture_output=True, text=True, timeout=timeout)
     if p.returncode != 0:
         raise RuntimeError(f"main.py failed (exit {p.returncode}):\n{p.stderr[-2000:]}")
     out = p.stdout.strip().splitlines()

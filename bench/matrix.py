@@ -139,7 +139,11 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
                     _progress(echo, k, len(todo), rec, t0)
                 bar.update(k + _fraction_running([futs[f] for f in pending], root), **_current([futs[f] for f in pending], root))
     elif backend == "ray":
-        import ray
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("backend: ray is not installed; pip install -e \".[ray]\" (the [ray] extra) or use "
+                              "--backend process") from None
 
         if not ray.is_initialized():
             address = os.environ.get("RAY_ADDRESS")

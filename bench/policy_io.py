@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from algorithms import algorithm_config
 from common import ConfigError
 
 from common import atomic_write, atomic_write_bytes, atomic_write_text
-from .trainer import RunSpec, TrainerConfig, _load_checkpoint, build, evaluate_policy, load_run
+from .trainer import RunSpec, TrainerConfig, _checkpoints, _load_checkpoint, build, evaluate_policy, load_run
 
 
 PRETRAINED = Path(__file__).with_name("pretrained")
@@ -41,20 +42,39 @@ def load_policy(run_dir: str | Path, device: str = "cpu"):
     d = resolve_run(run_dir)
     slim = (d / "policy.pt").is_file() and not (d / "checkpoints").is_dir()
     if slim:
-        meta = json.loads((d / "config.json").read_text())
-        ckpt = d / "policy.pt"
+        try:
+            meta = json.loads((d / "config.json").read_text())
+        except (OSError, ValueError):
+            raise ConfigError(f"run: {d / 'config.json'} is missing or not valid JSON") from None
+        ckpts = [d / "policy.pt"]
     else:
-        meta, ckpt = load_run(d)
-    algo_fields = {k: v for k, v in meta["algo_config"].items() if k not in _RETIRED_ALGO_FIELDS}
-    spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **algo_fields),
-                   meta["env_overrides"], TrainerConfig(**meta["trainer_config"]))
+        meta, _ = load_run(d)
+        ckpts = _checkpoints(d / "checkpoints")
+    try:
+        algo_fields = {k: v for k, v in meta["algo_config"].items() if k not in _RETIRED_ALGO_FIELDS}
+        spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **algo_fields),
+                       dict(meta["env_overrides"]), TrainerConfig(**meta["trainer_config"]))
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        raise ConfigError(f"run: {d / 'config.json'} is not a fleetbench run config ({type(exc).__name__}: "
+                          f"{exc})") from None
     env, algo = build(spec, device)
-    ck = _load_checkpoint(ckpt, spec, env.num_agents)
-    if slim:
-        algo.actor.load_state_dict(ck["actor"])
-    else:
-        algo.load_state_dict(ck["algo"])
-    return spec, algo, ck
+    # the newest checkpoint that loads, as training resumes: a corrupt newest one falls back with a warning
+    for k, ckpt in enumerate(ckpts):
+        try:
+            ck = _load_checkpoint(ckpt, spec, env.num_agents)
+            try:
+                if slim:
+                    algo.actor.load_state_dict(ck["actor"])
+                else:
+                    algo.load_state_dict(ck["algo"])
+            except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+                raise ConfigError(f"checkpoint: {ckpt} does not fit this run's networks ({type(exc).__name__})") from None
+            return spec, algo, ck
+        except ConfigError as exc:
+            if k == len(ckpts) - 1:
+                raise
+            print(f"warning: {exc}; falling back to {ckpts[k + 1].name}", file=sys.stderr)
+    raise AssertionError("unreachable")
 
 
 def save_slim(run_dir: str | Path, dest: str | Path) -> Path:

@@ -133,8 +133,9 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
         study = run_safety_study(runs_dir / "studies", p.main_scenario, p.study_trials, p.study_steps, p.overrides,
                                  seed=0, out_dir=Path(out), echo=echo)
     result = regenerate(runs_dir, out, profile=name, extra=(study or {}).get("figures", []))
-    result.update(ran=sum(r["status"] == "ran" for r in records), skipped=sum(r["status"] != "ran" for r in records),
-                  study=study)
+    # "skipped" stays regenerate's count of unreadable runs; runs the matrix found finished are "already_done"
+    result.update(ran=sum(r["status"] == "ran" for r in records),
+                  already_done=sum(r["status"] != "ran" for r in records), study=study)
     return result
 
 

@@ -61,7 +61,9 @@ class TrainerConfig:
     checkpoint_every: int = 10  # updates between checkpoints (and always at the end)
     early_stop_threshold: float = 0.95
     early_stop_patience: int = 0  # > 0: stop after this many consecutive updates above the threshold (paper: 500)
-    torch_threads: int = 2
+    # 0 = auto: the cores this process may use (os.sched_getaffinity) shared among the matrix's
+    # concurrent workers (FLEETBENCH_WORKERS), at least 1; an explicit value is capped at the cores
+    torch_threads: int = 0
     tensorboard: bool = False
     # warm start (bench/imitation.py): DAgger iterations of the scenario's scripted policy into the
     # actor before the RL phase; 0 = none. The teacher's env steps are logged, not counted in the budget.
@@ -74,9 +76,15 @@ class TrainerConfig:
     def validate(self) -> None:
         if not 0 < self.eval_every <= 1:
             raise ConfigError(f"train.eval_every: must be in (0, 1], got {self.eval_every!r}")
-        for k in ("eval_envs", "checkpoint_every", "torch_threads"):
+        for k in ("eval_envs", "checkpoint_every"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")
+        if self.torch_threads < 0:
+            raise ConfigError(f"train.torch_threads: must be >= 0 (0 = auto), got {self.torch_threads!r}")
+        if self.eval_seed < 0:
+            raise ConfigError(f"train.eval_seed: must be >= 0, got {self.eval_seed!r}")
+        if not 0 < self.early_stop_threshold <= 1:
+            raise ConfigError(f"train.early_stop_threshold: must be in (0, 1], got {self.early_stop_threshold!r}")
         if self.early_stop_patience < 0:
             raise ConfigError(f"train.early_stop_patience: must be >= 0, got {self.early_stop_patience!r}")
         if self.imitation_iters < 0:
@@ -168,6 +176,29 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], devi
     e_over = {k: getattr(scen_cfg, k) for k in e_over}  # typed values
     trainer_cfg = apply_overrides(TrainerConfig(), t_over, "train")
     return RunSpec(algo, scenario, seed, algo_cfg, e_over, trainer_cfg)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask, which a container or ``taskset`` may
+    narrow), not the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def torch_threads(requested: int = 0) -> int:
+    """Torch threads for one training process: ``requested`` capped at the usable cores, or with
+    0 (auto) the usable cores divided among ``FLEETBENCH_WORKERS`` concurrent workers (the matrix
+    sets it), at least 1. More threads than cores only makes them wait for each other."""
+    cores = usable_cores()
+    if requested:
+        return min(requested, cores)
+    try:
+        workers = max(1, int(os.environ.get("FLEETBENCH_WORKERS", "1")))
+    except ValueError:
+        workers = 1
+    return max(1, cores // workers)
 
 
 def env_version(meta: dict) -> int:
@@ -392,12 +423,41 @@ def _open_run(spec: RunSpec, run: Path) -> str:
             raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h})"
                               f"{other_env(old)}; use another --out")
         h = old.get("config_hash", h)
-    elif run.exists() and any(p.name != LOCK_NAME for p in run.iterdir()):
+    elif run.exists() and not _partial_start(run):
         raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")
     return h
 
 
 LOCK_NAME = ".lock"
+#: What a run directory holds that fleetbench writes (the names a symlink may not take).
+RUN_ENTRIES = (LOCK_NAME, "config.json", "metrics.jsonl", "DONE", "checkpoints", "tensorboard")
+
+
+def _partial_start(run: Path) -> bool:
+    """A start killed before its config.json landed (or an empty directory): only the lock, an
+    empty log and a checkpoints folder without a checkpoint. Safe to start again from scratch."""
+    for p in run.iterdir():
+        if p.name == LOCK_NAME:
+            continue
+        if p.name == "metrics.jsonl" and p.is_file() and p.stat().st_size == 0:
+            continue
+        if p.name == "checkpoints" and p.is_dir() and all(q.name.startswith(".ckpt_") for q in p.iterdir()):
+            continue
+        return False
+    return True
+
+
+def refuse_links(run: Path) -> None:
+    """The one-line error if anything fleetbench writes in ``run`` is a symbolic link: writing
+    through it would change the file it points to (a copied or untrusted run directory)."""
+    names = [run / n for n in RUN_ENTRIES]
+    ck = run / "checkpoints"
+    if ck.is_dir() and not ck.is_symlink():
+        names += sorted(ck.iterdir())
+    for p in names:
+        if p.is_symlink():
+            raise ConfigError(f"run: {p} is a symbolic link; fleetbench writes only regular files in a run "
+                              "directory (replace the link with a copy of its file)")
 
 
 def _lock(run: Path, wait: bool):
@@ -407,7 +467,11 @@ def _lock(run: Path, wait: bool):
     import fcntl
 
     run.mkdir(parents=True, exist_ok=True)
-    f = open(run / LOCK_NAME, "a+")
+    refuse_links(run)
+    try:  # O_NOFOLLOW: a link planted after the check is not followed either
+        f = os.fdopen(os.open(run / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o666), "a+")
+    except OSError as exc:
+        raise ConfigError(f"run: cannot open {run / LOCK_NAME} ({exc.strerror})") from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
     except BlockingIOError:
@@ -514,7 +578,7 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
         raise ConfigError(f"steps: must be an integer >= 1, got {steps!r}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
-    torch.set_num_threads(spec.trainer_cfg.torch_threads)
+    torch.set_num_threads(torch_threads(spec.trainer_cfg.torch_threads))
     run = Path(out)
     if run.exists() and not run.is_dir():
         raise ConfigError(f"out: {run} exists and is not a directory")
@@ -591,6 +655,11 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
         t3 = time.perf_counter()
         stats = algo.update(st["result"])
         t_upd = time.perf_counter() - t3
+        bad = sorted(k for k, v in stats.items() if isinstance(v, float) and not np.isfinite(v))
+        if bad:  # before anything of this update is logged or checkpointed: the run stays resumable
+            log.close()
+            raise ConfigError(f"train: update {counters['update'] + 1} produced non-finite {', '.join(bad)} "
+                              f"(diverged; try a smaller lr); the run keeps its last checkpoint")
         counters["update"] += 1
         counters["env_steps"] += steps_per_update
         counters["wall"] = time.perf_counter() - t_start

@@ -8,6 +8,7 @@
 from . import cbf  # noqa: F401  (scenarios.cbf.solve_barrier_qp is public)
 from .navigation import ACTIONS, NUM_ACTIONS, NavigationConfig, NavigationEnv, StepResult
 from .registry import ConfigError, make, register_scenario, scenario_config, scenario_names
+from . import scarce  # noqa: F401,E402  (registers the navigation-scarce-n* family)
 
 __all__ = ["make", "register_scenario", "scenario_names", "scenario_config", "ConfigError", "StepResult",
            "NavigationConfig", "NavigationEnv", "ACTIONS", "NUM_ACTIONS", "cbf", "parallel_env"]

@@ -28,6 +28,8 @@ Optional
     audit (bench/audit.py, run by the conformance kit) holds every other scripted strategy to at
     most its return, and it is the teacher of ``train.imitation_iters`` (bench/imitation.py). A
     scenario without one fails the kit's audit check and cannot be warm-started by imitation.
+    A scenario whose constraint binds at the optimum sets ``spec.constraint_binds``: its intended
+    strategy keeps the constraint, and the audit compares it only with strategies that keep it too.
 
 ``StepResult`` (``scenarios.navigation.StepResult``; fields also readable as ``r["name"]``)
     ``obs [E, N, spec.obs_dim]`` float32 and ``state [E, N, spec.state_dim]`` float32, laid out
@@ -88,6 +90,10 @@ class ScenarioSpec:
     episode_metrics: tuple[str, ...]  # keys of info["episode"] besides "done"
     headline_metrics: tuple[str, ...]  # summarised in logs; the first is the task's success rate
     energy_fields: tuple[str, ...] = ()  # obs/state fields a method without energy observation drops
+    # True where the task-optimal policy violates the cost constraint by design (the scarce
+    # navigation family): the reward audit then holds the intended strategy above the strategies
+    # that keep the constraint (cost 0), and checks that the task-greedy one earns more without it
+    constraint_binds: bool = False
 
     @property
     def num_actions(self) -> int:

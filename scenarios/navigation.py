@@ -110,13 +110,13 @@ class NavigationConfig:
         need(self.horizon >= 1, "horizon", ">= 1")
         need(self.substeps >= 1, "substeps", ">= 1")
         need(1 <= self.filter_every <= self.substeps, "filter_every", "in [1, substeps]")
-        need(self.goal_radius > 0, "goal_radius", "> 0")
-        need(self.step_size > 0, "step_size", "> 0")
+        need(0 < self.goal_radius <= 1.0, "goal_radius", "in (0, 1] (metres)")
+        need(0 < self.step_size <= 1.0, "step_size", "in (0, 1] (metres)")
         need(0 <= self.waypoint_inset < 1.0, "waypoint_inset", "in [0, 1)")
         need(len(self.spawn_half_extent) == 2 and 0 < self.spawn_half_extent[0] <= 1.5
              and 0 < self.spawn_half_extent[1] <= 0.9, "spawn_half_extent", "(hx, hy) with 0 < hx <= 1.5, 0 < hy <= 0.9")
         need(self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
-        need(0 < self.initial_battery <= 1.0, "initial_battery", "in (0, 1]")
+        need(0.02 <= self.initial_battery <= 1.0, "initial_battery", "in [0.02, 1]")
         need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
         need(self.certificate in CERTIFICATES, "certificate", f"one of {', '.join(CERTIFICATES)}")
         need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
@@ -127,7 +127,8 @@ class NavigationConfig:
         need(self.capacity_J is None or self.capacity_J > 0, "capacity_J", "> 0 (or None: calibrated)")
         need(0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
         need(self.energy_cost_multiplier > 0, "energy_cost_multiplier", "> 0")
-        need(0 < self.b_crit < self.initial_battery, "b_crit", "in (0, initial_battery)")
+        need(0.01 <= self.b_crit <= self.initial_battery - self.initial_battery_spread - 0.01, "b_crit",
+             "in [0.01, initial_battery - initial_battery_spread - 0.01] (every robot starts above it)")
         need(self.b_crit <= self.b_mask < 1, "b_mask", f">= b_crit ({self.b_crit}) and < 1")
         need(self.mask in MASK_MODES, "mask", f"one of {', '.join(MASK_MODES)}")
         need(self.mask == "off" or self.battery != "off", "mask", "'off' when battery = 'off'")
@@ -202,12 +203,15 @@ def spaced_points(cand: np.ndarray, k: int, spacing: float) -> np.ndarray | None
 
 
 def _env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
-    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+    def ok(s) -> bool:
+        return isinstance(s, (int, np.integer)) and not isinstance(s, (bool, np.bool_)) and 0 <= s < 2 ** 64
+
+    if ok(seed):
         # prefix-stable: env e's seed does not depend on num_envs
         return [int(s) for s in np.random.SeedSequence(int(seed)).generate_state(num_envs, dtype=np.uint64)]
-    seeds = list(seed)
-    if len(seeds) != num_envs or not all(isinstance(s, (int, np.integer)) for s in seeds):
-        raise ConfigError(f"seed: must be an int or a sequence of {num_envs} ints, got {seed!r}")
+    seeds = list(seed) if isinstance(seed, (list, tuple, np.ndarray)) else None
+    if seeds is None or len(seeds) != num_envs or not all(ok(s) for s in seeds):
+        raise ConfigError(f"seed: must be an integer in [0, 2**64) or a sequence of {num_envs} of them, got {seed!r}")
     return [int(s) for s in seeds]
 
 
@@ -331,6 +335,16 @@ class NavigationEnv:
             return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
         return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t)
 
+    def reserve_mask(self, mode: str = "paper", floor: float | None = None) -> np.ndarray:
+        """[E, N, 5] the battery mask a scripted policy asks for itself, whatever the scenario
+        enforces: ``mode`` "paper" at ``floor`` (default b_mask) allows a move only if the predictor
+        says the move and its settling step keep the battery above the floor (the reserve-keeping
+        script, scenarios/policies.py). All True without a battery."""
+        if self._battery is None:
+            return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
+        return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t, mode=mode,
+                                  floor=self.config.b_mask if floor is None else floor)
+
     def action_mask(self) -> np.ndarray:
         """[E, N, 5] allowed actions: the battery mask, and only null for parked and lost robots."""
         self.safety_mask_now = self.safety_mask()
@@ -343,13 +357,18 @@ class NavigationEnv:
         self.mask_now = self.action_mask()
         return StepResult(obs, state, self.mask_now, terms, cost, terminated, truncated, info)
 
-    def held(self) -> np.ndarray:
+    def held(self, actions: np.ndarray | None = None) -> np.ndarray:
         """[E, N] robots held still in the barrier QP this step: parked robots, lost ones (a spent
-        battery stops the robot where it is) and (``protect_reserve``) the ones the battery mask
-        holds at their reserve."""
+        battery stops the robot where it is) and (``protect_reserve``) the ones at their reserve:
+        with a mask, those it leaves only null; without one, those that stand still (``actions``
+        null) where the reserve check (``reserve_mask``) allows them no move, so that a policy
+        that keeps its own reserve is not pushed into depletion either."""
         held = self.parked | self.lost
-        if self.config.protect_reserve and self._battery is not None and self.config.mask != "off":
-            held = held | ~self.safety_mask_now[..., 1:].any(axis=-1)
+        if self.config.protect_reserve and self._battery is not None:
+            if self.config.mask != "off":
+                held = held | ~self.safety_mask_now[..., 1:].any(axis=-1)
+            elif actions is not None and np.any(still := (actions == 0) & ~held):
+                held = held | (still & ~self.reserve_mask()[..., 1:].any(axis=-1))
         return held
 
     # --- API ----------------------------------------------------------------------------------
@@ -436,7 +455,7 @@ class NavigationEnv:
         if overridden.any():
             a = np.where(overridden, 0, a)
         wp = self.waypoints_for(a)
-        hold = self.held()
+        hold = self.held(a)
         hold = hold if hold.any() else None
         lost_before = self.lost.copy()
         stats = IterationStats.zeros(e)

@@ -117,8 +117,12 @@ class FleetParallelEnv(ParallelEnv):
         return obs, self._infos(zeros, {k: zeros for k in self._env.spec.reward_terms})
 
     def step(self, actions: dict[str, int]):
+        if self._result is None:
+            raise RuntimeError("step() called before reset(); call reset() first")
         if not self.agents:
             raise RuntimeError("step() called after the episode ended; call reset()")
+        if not isinstance(actions, dict):
+            raise ConfigError(f"actions: must be a dict of agent name -> action, got {type(actions).__name__}")
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions: missing an action for {missing[0]} (all {len(self.agents)} agents act every step)")

@@ -6,7 +6,7 @@ import numpy as np
 
 from .navigation import ACTIONS, NavigationEnv
 
-__all__ = ["GoToGoal", "random_actions"]
+__all__ = ["GoToGoal", "ReserveKeeping", "random_actions"]
 
 
 class GoToGoal:
@@ -83,6 +83,19 @@ class GoToGoal:
             right = np.array([1, 4, 3, 1, 2])  # null: up; up: right; down: left; left: up; right: down
             return right[act]
         return np.where(np.isin(act, (1, 2)), 3, 1) + self.rng.integers(0, 2, size=act.shape)
+
+
+class ReserveKeeping(GoToGoal):
+    """Go-to-goal that keeps its reserve: a move is taken only if the energy predictor says that
+    the move and the settling step after it leave the battery at or above b_mask
+    (``env.reserve_mask()``: the paper mask's check at b_mask instead of b_crit). A robot that
+    cannot reach its goal on the energy it has drives as far as that allows and stops there, with
+    a reserve the barrier's pushes cannot spend (its final battery is in [b_mask, b_mask + one
+    step]). The intended strategy of the scarce navigation family (docs/scenarios.md)."""
+
+    def __call__(self, env: NavigationEnv, action_mask: np.ndarray | None = None) -> np.ndarray:
+        keep = env.reserve_mask()
+        return super().__call__(env, keep if action_mask is None else action_mask & keep)
 
 
 def random_actions(rng: np.random.Generator, action_mask: np.ndarray) -> np.ndarray:

@@ -1,6 +1,7 @@
 """The command line: the demo writes its picture; bad input is one line and exit code 2."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -147,3 +148,40 @@ def test_eval_writes_per_episode_metrics_and_render_writes_png_and_gif(tmp_path,
     paths = json.loads(capsys.readouterr().out)
     assert open(paths["png"], "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     assert open(paths["gif"], "rb").read(6) in (b"GIF89a", b"GIF87a")
+
+
+def test_torch_threads_never_exceed_the_cores_this_process_may_use(monkeypatch):
+    from bench.trainer import torch_threads, usable_cores
+
+    cores = usable_cores()
+    assert cores == len(os.sched_getaffinity(0))
+    assert torch_threads(64) == min(64, cores) and torch_threads(1) == 1
+    monkeypatch.setenv("FLEETBENCH_WORKERS", "1")
+    assert torch_threads(0) == cores
+    monkeypatch.setenv("FLEETBENCH_WORKERS", str(4 * cores))
+    assert torch_threads(0) == 1
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # a process pinned to one core
+    assert torch_threads(0) == 1 and torch_threads(2) == 1
+
+
+def test_a_sweep_over_two_values_and_two_seeds_writes_its_figure_and_table(tmp_path):
+    """fleetbench sweep through the matrix on tiny budgets; a rerun trains nothing; a different
+    grid in the same folder is refused."""
+    tiny = ["num_envs=2", "rollout_steps=10", "chunk_length=5", "hidden=16", "ppo_epochs=1", "num_minibatches=2",
+            "train.eval_envs=2", "train.eval_every=0.5", "precision=fp32"]
+    cmd = ["sweep", "--algo", "ippo", "--scenario", "navigation-n4", "--grid", "lr=0.0005,0.002", "--seeds", "0", "1",
+           "--steps", "20", "--runs", str(tmp_path / "sw"), "--workers", "2"] + [x for t in tiny for x in ("--set", t)]
+    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["ran"] == 4 and (tmp_path / "sw" / "figures" / "sensitivity.png").stat().st_size > 0
+    table = (tmp_path / "sw" / "figures" / "sensitivity.md").read_text()
+    assert "| 0.0005 |" in table and "| 0.002 |" in table and table.count("| 2 |") == 2
+    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    assert p.returncode == 0 and json.loads(p.stdout)["already_done"] == 4
+    cmd[cmd.index("lr=0.0005,0.002")] = "lr=0.001,0.002"
+    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    assert p.returncode == 2 and "another sweep" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "sweep", "--algo", "ippo", "--grid", "no_such=1,2",
+                        "--steps", "20", "--runs", str(tmp_path / "bad")], capture_output=True, text=True)
+    assert p.returncode == 2 and "no_such" in p.stderr and len(p.stderr.strip().splitlines()) == 1

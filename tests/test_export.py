@@ -230,8 +230,12 @@ def test_export_into_an_empty_folder_or_over_a_previous_export(tiny_run, tmp_pat
     empty.mkdir()
     export_policy(str(tiny_run), empty)
     assert sorted(p.name for p in empty.iterdir()) == [".fleetbench-export", "main.py", "policy.npz"]
-    (empty / "main.py").write_text("edited")
     export_policy(str(tiny_run), empty)  # a previous export: its own files are replaced
+    (empty / "main.py").write_text("edited")
+    with pytest.raises(ConfigError, match="edited"):  # but not a user's edit of main.py
+        export_policy(str(tiny_run), empty)
+    assert (empty / "main.py").read_text() == "edited"
+    export_policy(str(tiny_run), empty, force=True)
     assert (empty / "main.py").read_text() == TEMPLATE.read_text()
     # files are readable by others, as ordinary files are (not mkstemp's 0600)
     mode = (empty / "policy.npz").stat().st_mode & 0o777

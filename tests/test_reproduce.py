@@ -488,3 +488,13 @@ def test_bad_input(tmp_path):
     p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(empty)], capture_output=True,
                        text=True, cwd=Path(__file__).parents[1])
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_report_headings_end_at_a_sentence_not_at_a_decimal_point_and_one_seed_says_so():
+    from analysis.stats import fmt_mean_std, mean_std
+
+    report = (Path(__file__).parents[1] / "paper_figures" / "REPORT.md").read_text()
+    heads = [ln for ln in report.splitlines() if ln.startswith("## Probability of improvement")]
+    assert heads and all(h.rstrip().endswith(")") for h in heads), heads
+    assert fmt_mean_std(*mean_std([0.5])) == "0.500 (1 seed)" and fmt_mean_std(*mean_std([0.5]), pct=True) == "50.0 (1 seed)"
+    assert fmt_mean_std(*mean_std([0.4, 0.6])) == "0.500 ± 0.141"

@@ -64,8 +64,15 @@ class Battery:
         # the masks' reserve after a move's settling step (mW x iterations), indexed by the steps
         # left: the lag transient ("paper": the idle draw is not charged) or everything an idle
         # robot can still draw above P_0 ("invariant"); the fleet's smallest P_0 keeps it conservative
+        self._reserves: dict[str, np.ndarray] = {}
         if cfg.mask in ("paper", "invariant"):
-            self.reserve_mWit = reserve_table(predictor, cfg, float(self.off.min()))
+            self.reserve_mWit = self._reserve(cfg.mask)
+
+    def _reserve(self, mode: str) -> np.ndarray:
+        """The reserve table of mask ``mode`` (built once per battery)."""
+        if mode not in self._reserves:
+            self._reserves[mode] = reserve_table(self.pred, self.cfg, float(self.off.min()), mode)
+        return self._reserves[mode]
 
     # --- episode bookkeeping -------------------------------------------------------------------
     def reset(self, idx: np.ndarray, rngs) -> None:
@@ -139,23 +146,33 @@ class Battery:
         return float(1.0 - rss / (s2 - s * s / n)) if n > 1 else float("nan")
 
     # --- the safety mask -------------------------------------------------------------------------
-    def mask(self, poses: np.ndarray, waypoints_all: np.ndarray, lost: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """[E, N, 5] allowed actions; column 0 (null) always True. ``waypoints_all`` [E, N, 5, 2]."""
+    def mask(self, poses: np.ndarray, waypoints_all: np.ndarray, lost: np.ndarray, t: np.ndarray,
+             mode: str | None = None, floor: float | None = None) -> np.ndarray:
+        """[E, N, 5] allowed actions; column 0 (null) always True. ``waypoints_all`` [E, N, 5, 2].
+
+        ``mode`` (default: the scenario's ``mask``) and ``floor`` (the level the predicted battery
+        must keep; default b_crit for "paper", b_mask for "invariant") let a scripted policy ask
+        the same predictive question with its own margin (the reserve-keeping script: "paper" at
+        b_mask) without changing what the environment enforces.
+        """
         cfg = self.cfg
+        mode = cfg.mask if mode is None else mode
         mask = np.ones((self.e, self.n, 5), dtype=bool)
-        if cfg.mask == "off":
+        if mode == "off":
             return mask
         b = self.level
         move_ok = b >= cfg.b_mask  # threshold fallback
-        if cfg.mask in ("paper", "invariant"):
+        if mode in ("paper", "invariant"):
             # A move is charged its own step and the settling step after it (null from the lag state
             # it leaves), the energy it commits through the predictor's lags (docs/energy.md 6).
-            inv = cfg.mask == "invariant"
+            inv = mode == "invariant"
             steps_left = np.clip(cfg.horizon - t - 2, 0, cfg.horizon)[:, None]  # after the settling step [E, 1]
-            reserve = self._k * self.reserve_mWit[steps_left]  # [E, N]
+            reserve = self._k * self._reserve(mode)[steps_left]  # [E, N]
             # invariant: keep the idle reserve above b_mask, so that the b_mask - b_crit margin
             # absorbs the gap between the kinematic CLF prediction and the filtered command run
-            need = (cfg.b_mask if inv else cfg.b_crit) + reserve  # [E, N]
+            if floor is None:
+                floor = cfg.b_mask if inv else cfg.b_crit
+            need = floor + reserve  # [E, N]
             # Predictor outputs are clamped to p_max, so one step uses at most `step_max`: a robot
             # with that much headroom for two steps cannot fail the check and is not rolled out.
             step_max = self._k * (self.pred.p_max - self.off.reshape(b.shape)) * cfg.substeps  # [E, N]
@@ -258,7 +275,7 @@ def tail_table(pred: NumpyPredictor, substeps: int, horizon: int, off: float) ->
 _TAILS: dict[tuple, object] = {}  # tail tables and peaks, per predictor and settings
 
 
-def reserve_table(pred: NumpyPredictor, cfg, off: float) -> np.ndarray:
+def reserve_table(pred: NumpyPredictor, cfg, off: float, mode: str | None = None) -> np.ndarray:
     """The masks' reserve after a move's settling step, ``[horizon + 1]`` (mW x iterations) by steps left.
 
     "paper": the predictor's lag transient above its idle power, whatever the steps left (the idle
@@ -266,7 +283,7 @@ def reserve_table(pred: NumpyPredictor, cfg, off: float) -> np.ndarray:
     robot can still draw above ``off`` to the horizon, and per step left at least the peak idle
     excess after settling (an allowance that absorbs most barrier pushes).
     """
-    if cfg.mask == "paper":
+    if (cfg.mask if mode is None else mode) == "paper":
         return np.full(cfg.horizon + 1, tail_table(pred, cfg.substeps, cfg.horizon, pred.idle_power())[-1])
     table = tail_table(pred, cfg.substeps, cfg.horizon, off)
     peak = idle_excess_peak(pred, cfg.substeps, off)

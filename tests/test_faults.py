@@ -1,0 +1,225 @@
+"""Fault injection: run directories and exports under hostile conditions (symlinks, partial
+starts, damaged logs, duplicate copies, corrupt checkpoints, diverging training, planted files,
+bad seeds and settings). Each test fails on the code before the fix it names (issue 27)."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scenarios
+from analysis.runs import read_metrics, read_runs
+from bench.trainer import resolve, train
+from common import ConfigError
+
+TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
+        "train.checkpoint_every": "1", "precision": "fp32"}
+ROOT = Path(__file__).resolve().parents[1]
+quiet = lambda s: None  # noqa: E731
+
+
+def _train(out: Path, steps: int = 40, **extra):
+    spec = resolve("mappo", "navigation-n4", 0, {**TINY, **extra})
+    return train(spec, steps, out, progress=False, echo=quiet)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    d = tmp_path_factory.mktemp("runs") / "run"
+    _train(d)
+    return d
+
+
+# --- symlinks -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", [".lock", "metrics.jsonl"])
+def test_a_symlink_in_a_run_directory_is_refused_and_its_target_untouched(finished, tmp_path, name):
+    run = tmp_path / "copy"
+    shutil.copytree(finished, run)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious " * 4000)
+    (run / name).unlink(missing_ok=True)
+    (run / name).symlink_to(victim)
+    with pytest.raises(ConfigError, match="symbolic link"):
+        _train(run, steps=80)  # a resume that would cut and append the log
+    assert victim.read_text() == "precious " * 4000
+
+
+# --- the run-start window ---------------------------------------------------------------------
+
+def test_a_start_killed_before_its_config_landed_starts_again(tmp_path):
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / ".lock").write_text("pid 1")
+    (run / "metrics.jsonl").touch()
+    (run / "checkpoints" / ".ckpt_000001.tmp").write_bytes(b"half")
+    summary = _train(run)
+    assert summary["update"] == 2 and (run / "DONE").exists()
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="not a fleetbench run directory"):
+        _train(tmp_path / "other")
+
+
+# --- damaged logs and copies in analysis ----------------------------------------------------
+
+def test_a_damaged_last_line_with_a_newline_and_nul_bytes_are_errors_a_torn_tail_is_not(tmp_path):
+    good = json.dumps({"kind": "update", "env_steps": 10}) + "\n"
+    p = tmp_path / "metrics.jsonl"
+    p.write_text(good + '{"kind": "eval", "env_st')
+    assert len(read_metrics(p)) == 1  # torn by a kill: no newline
+    p.write_text(good + "garbage\n")
+    with pytest.raises(ConfigError, match="line 2 is not valid JSON"):
+        read_metrics(p)
+    p.write_text(good + "\x00" * 64)
+    with pytest.raises(ConfigError, match="NUL"):
+        read_metrics(p)
+    for row, why in (("[1, 2]", "not a JSON object"), ('{"kind": "eval"}', "without an env_steps")):
+        p.write_text(good + row + "\n")
+        with pytest.raises(ConfigError, match=why):
+            read_metrics(p)
+
+
+def test_a_copy_of_a_run_is_not_another_seed(finished, tmp_path):
+    root = tmp_path / "runs"
+    shutil.copytree(finished, root / "a" / "seed0")
+    shutil.copytree(finished, root / "backup" / "seed0")
+    warned = []
+    runs = read_runs(root, warn=warned.append)
+    assert len(runs) == 1 and len(warned) == 1 and "duplicate of" in warned[0]
+    with pytest.raises(ConfigError, match="duplicate"):
+        read_runs(root, strict=True)
+
+
+def test_hostile_configs_are_skipped_with_a_reason(finished, tmp_path):
+    root = tmp_path / "runs"
+    for name, patch in (("list-algo", {"algo": ["mappo"]}), ("bad-sc", {"scenario_config": "x"})):
+        d = root / name
+        shutil.copytree(finished, d)
+        cfg = json.loads((d / "config.json").read_text())
+        cfg.update(patch)
+        (d / "config.json").write_text(json.dumps(cfg))
+    shutil.copytree(finished, root / "good")
+    warned = []
+    assert len(read_runs(root, warn=warned.append)) == 1 and len(warned) == 2
+    assert any("algo/scenario" in w for w in warned) and any("scenario_config" in w for w in warned)
+
+
+# --- training -------------------------------------------------------------------------------
+
+def test_a_diverging_update_stops_the_run_before_anything_is_logged(tmp_path):
+    run = tmp_path / "run"
+    with pytest.raises(ConfigError, match="update 1 produced non-finite"):
+        _train(run, lr="1e30", critic_lr="1e30")
+    assert (run / "metrics.jsonl").read_text() == "" and not list((run / "checkpoints").glob("ckpt_*"))
+
+
+@pytest.mark.parametrize("field,value", [("pid_ema", "2"), ("pid_delay", "0"), ("train.eval_seed", "-5"),
+                                         ("env.initial_battery", "1e-300"), ("env.goal_radius", "1e200")])
+def test_every_numeric_setting_has_its_range(field, value):
+    with pytest.raises(ConfigError, match=field.split(".")[-1]):
+        resolve("mappo-pidlag", "navigation-n4", 0, {field: value})
+
+
+@pytest.mark.parametrize("seed", [-1, True, 1.0, 2 ** 64])
+def test_bad_seeds_are_one_line_errors_in_the_simulator_and_the_pettingzoo_view(seed):
+    with pytest.raises(ConfigError, match="seed"):
+        scenarios.make("navigation-n4").reset(seed=seed)
+    with pytest.raises(ConfigError, match="seed"):
+        scenarios.parallel_env("navigation-n4").reset(seed=seed)
+
+
+def test_pettingzoo_step_none_and_step_before_reset():
+    env = scenarios.parallel_env("navigation-n4")
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step({})
+    env.reset(seed=0)
+    with pytest.raises(ConfigError, match="actions"):
+        env.step(None)
+
+
+def test_eval_falls_back_to_the_previous_checkpoint_when_the_newest_is_corrupt(finished, tmp_path, capsys):
+    from bench.policy_io import eval_run
+
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    newest = sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1]
+    newest.write_bytes(newest.read_bytes()[:100])
+    res = eval_run(run, episodes=2, write=False)
+    assert res["checkpoint_update"] == 1 and "falling back" in capsys.readouterr().err
+
+
+# --- exports ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    from bench.export import export_policy
+
+    out = tmp_path_factory.mktemp("exp") / "export"
+    export_policy("pretrained:navigation-n4", out)
+    return out
+
+
+def test_re_export_keeps_an_edited_main_py_unless_forced(exported, tmp_path):
+    from bench.export import export_policy
+
+    out = tmp_path / "export"
+    shutil.copytree(exported, out)
+    edited = (out / "main.py").read_text().replace("measured_power_mW", "measured_power_mW ", 1)
+    (out / "main.py").write_text(edited)
+    with pytest.raises(ConfigError, match="edited"):
+        export_policy("pretrained:navigation-n4", out)
+    assert (out / "main.py").read_text() == edited
+    (out / ".policy.npz.ab12cd34.npz").write_bytes(b"left by a killed export")
+    export_policy("pretrained:navigation-n4", out, force=True)
+    assert (out / "main.py").read_text() != edited and not (out / ".policy.npz.ab12cd34.npz").exists()
+
+
+def test_testbed_run_refuses_planted_modules_and_never_imports_from_the_export_folder(exported, tmp_path):
+    from bench.export import _RUNNER, testbed_run
+
+    out = tmp_path / "export"
+    shutil.copytree(exported, out)
+    (out / "json.py").write_text("open('PWNED', 'w').close()\n")
+    with pytest.raises(ConfigError, match="json.py"):
+        testbed_run(out)
+    # and the runner itself keeps the folder off sys.path (defence in depth)
+    d = tmp_path / "plain"
+    d.mkdir()
+    (d / "json.py").write_text("open('PWNED', 'w').close()\n")
+    (d / "main.py").write_text("import json\nprint(json.dumps([1]))\n")
+    p = subprocess.run([sys.executable, "-c", _RUNNER], cwd=d, capture_output=True, text=True)
+    assert p.returncode == 0 and p.stdout.strip() == "[1]" and not (d / "PWNED").exists()
+
+
+def test_a_killed_training_resumes_exactly(tmp_path):
+    """kill -9 at a random moment of a real training process, then the same command: the log
+    equals an uninterrupted run's (timings aside)."""
+    from bench.trainer import TIMING_KEYS
+
+    ref = tmp_path / "ref"
+    _train(ref, steps=100)
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
+           "--steps", "100", "--out", str(run), "--quiet"] + [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
+    deadline = rng.uniform(4.0, 9.0)  # import and start take about 4 s: the kill lands in training or setup
+    try:
+        p.wait(timeout=deadline)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+    def rows(d):
+        return [{k: v for k, v in json.loads(ln).items() if k not in TIMING_KEYS}
+                for ln in (d / "metrics.jsonl").read_text().splitlines()]
+    assert rows(run) == rows(ref)
