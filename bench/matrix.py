@@ -98,7 +98,9 @@ def _run_one(job: Job, root: str, device: str = "cpu") -> dict:
     spec = type(spec)(spec.algo, spec.scenario, spec.seed, spec.algo_cfg, spec.env_overrides,
                       type(spec.trainer_cfg)(**{**spec.trainer_cfg.__dict__, "torch_threads": 1}))
     t0 = time.perf_counter()
-    summary = train(spec, job.steps, job.run_dir(root), device=device, progress=False, echo=lambda s: None)
+    # wait=True: a run another matrix on the same folder is training is waited for (and then found
+    # done), so two reproduces on one folder share the work instead of both failing
+    summary = train(spec, job.steps, job.run_dir(root), device=device, progress=False, echo=lambda s: None, wait=True)
     return {"run": str(job.run_dir(root)), "wall_s": time.perf_counter() - t0, "env_steps": summary["env_steps"],
             "last_eval": summary.get("last_eval")}
 

@@ -25,18 +25,48 @@ def objective_signature(scenario: str, steps: int, overrides: dict) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
+#: Seconds after which a journal lock nobody refreshes is taken to be a killed process's.
+STALE_LOCK_S = 30
+
+
 def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 0,
                      out_dir: Path | None = None, echo=print) -> dict:
+    import fcntl
+
+    study_dir = Path(study_dir)
+    study_dir.mkdir(parents=True, exist_ok=True)
+    # One study process per folder at a time: a second one waits for the first (and then finds its
+    # trials done). Without it, the second took the first's live trial for a killed one and failed
+    # it. The kernel drops the lock with its process, so a killed study never blocks the next.
+    guard = open(study_dir / ".study.lock", "a")
+    fcntl.flock(guard, fcntl.LOCK_EX)
+    try:
+        return _run_study(study_dir, scenario, n_trials, steps, overrides, seed, out_dir, echo)
+    finally:
+        guard.close()
+
+
+def _run_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int,
+               out_dir: Path | None, echo) -> dict:
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
     from .trainer import resolve, train
 
-    study_dir = Path(study_dir)
-    study_dir.mkdir(parents=True, exist_ok=True)
     sig = objective_signature(scenario, steps, overrides)
-    storage = JournalStorage(JournalFileBackend(str(study_dir / "sea_safety.journal")))
+    # The journal's lock is a plain file (O_EXCL), released by Optuna after STALE_LOCK_S without a
+    # refresh, whatever the path. Optuna's default lock is a symlink to the journal: under a
+    # relative runs folder (the default runs/<profile>) its target dangles, so a lock left by a
+    # killed process was never seen as stale and the next study spun at 100% CPU for ever. Such a
+    # dangling link (from an earlier fleetbench) cannot be a live lock of ours: it is removed.
+    from optuna.storages.journal import JournalFileOpenLock
+
+    journal = str((study_dir / "sea_safety.journal").resolve())
+    lock = Path(journal + ".lock")
+    if lock.is_symlink() and not lock.exists():
+        lock.unlink()
+    storage = JournalStorage(JournalFileBackend(journal, lock_obj=JournalFileOpenLock(journal, STALE_LOCK_S)))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(study_name="sea-mappo-safety", storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)

@@ -223,3 +223,70 @@ def test_a_killed_training_resumes_exactly(tmp_path):
         return [{k: v for k, v in json.loads(ln).items() if k not in TIMING_KEYS}
                 for ln in (d / "metrics.jsonl").read_text().splitlines()]
     assert rows(run) == rows(ref)
+
+
+def test_a_study_with_a_relative_folder_recovers_a_killed_process_s_journal_lock(tmp_path, monkeypatch):
+    """Optuna's journal lock is a symlink to the journal; left by a kill -9 under a relative runs
+    folder (the default runs/<profile>) it used to dangle and the next study spun for ever."""
+    import signal
+    import time
+
+    from bench import studies
+
+    def hung(*_):
+        raise TimeoutError("the study spun on a stale journal lock")
+    signal.signal(signal.SIGALRM, hung)
+    signal.alarm(90)  # a hang fails the test instead of the CI job
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(studies, "STALE_LOCK_S", 3)
+    rel = Path("runs") / "quick" / "studies"
+    rel.mkdir(parents=True)
+    journal = rel / "sea_safety.journal"
+    journal.touch()
+    # what a process killed inside Optuna's default symlink lock left: a link with a relative target
+    os.symlink(str(journal), str(journal) + ".lock")
+    assert not Path(str(journal) + ".lock").exists()  # dangling (resolved against its own folder)
+    t0 = time.perf_counter()
+    res = studies.run_safety_study(rel, "navigation-n4", 1, 40, dict(TINY), echo=quiet)
+    assert time.perf_counter() - t0 < 30 and res["trials"] == 1
+    # and a lock file left by a killed study of this version is released once it is stale
+    Path(str(journal) + ".lock").touch()
+    t0 = time.perf_counter()
+    res = studies.run_safety_study(rel, "navigation-n4", 2, 40, dict(TINY), echo=quiet)
+    assert 3 <= time.perf_counter() - t0 < 40 and res["trials"] == 2
+    signal.alarm(0)
+
+
+def _concurrently(code: str, cwd: Path, n: int = 2) -> list[subprocess.CompletedProcess]:
+    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}) for _ in range(n)]
+    out = []
+    for p in procs:
+        so, se = p.communicate(timeout=240)
+        out.append(subprocess.CompletedProcess(p.args, p.returncode, so, se))
+    return out
+
+
+def test_two_matrices_on_one_folder_share_the_work_and_both_finish(tmp_path):
+    code = ("from bench.matrix import expand, run_matrix\n"
+            f"jobs = expand(['mappo'], ['navigation-n4'], [0, 1], 40, {dict(TINY)!r})\n"
+            "recs = run_matrix(jobs, 'runs', workers=2, echo=lambda s: None)\n"
+            "print(len(recs))\n")
+    ps = _concurrently(code, tmp_path)
+    assert all(p.returncode == 0 for p in ps), [p.stderr[-500:] for p in ps]
+    assert len(list((tmp_path / "runs").glob("**/DONE"))) == 2
+
+
+def test_two_studies_on_one_folder_take_turns_and_fail_no_trial(tmp_path):
+    code = ("from pathlib import Path\nfrom bench.studies import run_safety_study\n"
+            f"res = run_safety_study(Path('st'), 'navigation-n4', 1, 40, {dict(TINY)!r}, echo=lambda s: None)\n"
+            "print(res['trials'])\n")
+    ps = _concurrently(code, tmp_path)
+    assert all(p.returncode == 0 and p.stdout.strip() == "1" for p in ps), [p.stderr[-500:] for p in ps]
+    import optuna
+    from optuna.storages.journal._storage import JournalOperation
+
+    rows = [json.loads(ln) for ln in (tmp_path / "st" / "sea_safety.journal").read_text().splitlines() if ln]
+    states = [r.get("state") for r in rows if r.get("op_code") == JournalOperation.SET_TRIAL_STATE_VALUES.value]
+    assert optuna.trial.TrialState.COMPLETE.value in states
+    assert optuna.trial.TrialState.FAIL.value not in states, states
