@@ -19,7 +19,8 @@ Required: ``act``, ``observe``, ``update``, ``policy``, ``state_dict``/``load_st
 with state: weights, optimisers, RNGs, hidden states, multipliers, so that a resumed run continues
 bitwise) and ``reward(terms) -> [E, N]`` float64 (the weighted sum of the scenario's reward terms
 the method optimises; evaluation reports its return). Optional, with defaults here:
-``begin``, ``after_rollout``, ``rollout_length``, ``uses_cost``.
+``begin``, ``after_rollout``, ``rollout_length``, ``uses_cost``, ``set_budget`` (the trainer tells
+the run's budget; ``budget_updates`` / ``budget_env_steps`` hold it).
 
 Config conventions read by the trainer: ``num_envs`` (training environments), ``use_mask`` (the
 method applies the scenario's action mask, so the scenario's ``mask`` may not be "off") and the
@@ -61,6 +62,14 @@ class Algorithm:
     def __init__(self, cfg, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         self.cfg, self.spec, self.num_envs = cfg, spec, num_envs
         self.num_agents, self.num_actions = spec.num_agents, spec.num_actions
+        self.budget_updates: int | None = None  # the run's budget, once the trainer has said it
+        self.budget_env_steps: int | None = None
+
+    def set_budget(self, updates: int, env_steps: int) -> None:
+        """The run's whole budget (updates, env steps), told by the trainer before the first update
+        of every invocation (a schedule over the run, such as an entropy decay, needs it). Not state:
+        it comes from the command, so a run resumed with a longer budget follows the new one."""
+        self.budget_updates, self.budget_env_steps = int(updates), int(env_steps)
 
     @property
     def rollout_length(self) -> int:

@@ -7,7 +7,11 @@ Shapes: ``T`` rollout steps, ``E`` environments, ``N`` agents, ``B = E * N`` age
 Variants override small hooks rather than copying this file:
 
 - ``uses_cost`` (class attribute): also train a cost critic and keep cost advantages;
+- ``normalize_advantage(adv_r)``: the raw GAE reward advantage -> what the policy sees
+  (default: standardised over the batch);
 - ``policy_advantage(adv_r, adv_c)``: what the policy loss maximises;
+- ``entropy_coef_now()``: the entropy coefficient of this update (default: the config's; a
+  schedule reads ``updates_done`` and the run's ``budget_updates``);
 - ``after_rollout(episode_costs)``: once per iteration, e.g. a Lagrange multiplier update.
 
 Reward weights, the battery observation and the mask are config fields (``config.py``), so
@@ -502,6 +506,16 @@ class MAPPO(Algorithm):
     def policy_advantage(self, adv_r: torch.Tensor, adv_c: torch.Tensor | None) -> torch.Tensor:
         return adv_r
 
+    def normalize_advantage(self, adv_r: torch.Tensor) -> torch.Tensor:
+        """The raw GAE reward advantages [T, B] -> what ``policy_advantage`` receives: standardised
+        over the whole batch (MAPPO's choice). Override for another normalisation, or none."""
+        return (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+
+    def entropy_coef_now(self) -> float:
+        """The entropy bonus's coefficient for this update; ``updates_done`` updates are behind it
+        and ``budget_updates`` (None outside the trainer) make up the run."""
+        return self.cfg.entropy_coef
+
     def cost_advantage(self, adv_c: torch.Tensor) -> torch.Tensor:
         """The cost advantage the policy sees: centred, not scaled (OmniSafe's PPOLag). Dividing by
         its standard deviation, when depletions are rare, blew critic noise up to unit variance."""
@@ -545,7 +559,7 @@ class MAPPO(Algorithm):
         adv_r, ret = compute_gae(buf.rewards, buf.values, buf.terminated, buf.truncated, buf.boot, last_value,
                                  cfg.gamma, cfg.gae_lambda)
         self.value_norm.update(ret)
-        adv_r = (adv_r - adv_r.mean()) / (adv_r.std() + 1e-8)
+        adv_r = self.normalize_advantage(adv_r)
         adv_c = ret_c = None
         if self.uses_cost:
             adv_c, ret_c = compute_gae(buf.costs, buf.cost_values, buf.terminated, buf.truncated, buf.cost_boot,
@@ -562,6 +576,7 @@ class MAPPO(Algorithm):
             old_cv, rets_c, h_k = ch(buf.cost_values_n), ch(ret_c), ch(buf.h_cost)[:, 0]
         n_chunks = obs.shape[0]
         per = n_chunks // cfg.num_minibatches
+        ent_coef = float(self.entropy_coef_now())
         stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_frac": 0.0,
                  "value_clip_frac": 0.0, "first_minibatch_max_logp_diff": None, "first_minibatch_max_value_diff": None}
         if self.uses_cost:
@@ -580,7 +595,7 @@ class MAPPO(Algorithm):
                 a = advs[idx]
                 surr = torch.min(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
                 ent = entropy_of(logp_all, p).mean()
-                policy_loss = -surr.mean() - cfg.entropy_coef * ent
+                policy_loss = -surr.mean() - ent_coef * ent
                 value_loss, v_new = self._value_loss(self.critic, self.value_norm, h_c[idx], state[idx], starts[idx],
                                                      old_v[idx], rets[idx])
                 if epoch == 0 and k == 0:  # the anchor is the critic's output: < 1e-6 in float32
@@ -610,6 +625,7 @@ class MAPPO(Algorithm):
         for k in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_frac", "value_clip_frac", "cost_value_loss"):
             if k in stats:
                 stats[k] /= n_steps
+        stats["entropy_coef"] = ent_coef
         return stats
 
     # --- checkpointing -------------------------------------------------------------------------

@@ -598,6 +598,8 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
     n, headline = env.num_agents, env.spec.headline_metrics
     steps_per_update = cfg.num_envs * algo.rollout_length
     num_updates = max(1, -(-steps // steps_per_update))
+    if hasattr(algo, "set_budget"):  # plugins written against the interface before it had one
+        algo.set_budget(num_updates, num_updates * steps_per_update)
     if num_updates * steps_per_update != steps:
         echo(f"steps: {steps:,} rounded up to {num_updates * steps_per_update:,} "
              f"({num_updates} update(s) of num_envs x rollout = {steps_per_update:,} env steps)")

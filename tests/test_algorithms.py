@@ -635,3 +635,29 @@ def test_a_metrics_row_is_on_disk_as_soon_as_it_is_logged(tmp_path):
         for k in range(3):
             _log(log, {"kind": "update", "update": k, "env_steps": 10 * k}, None)
             assert json.loads(reader.readline())["update"] == k
+
+
+def test_the_plugin_hooks_entropy_schedule_budget_and_advantage_normalisation(tmp_path):
+    """The ippo example's entropy decay reads the run's budget through ``entropy_coef_now``; an
+    override of ``normalize_advantage`` sees the raw GAE advantages (before standardisation)."""
+    from algorithms import MAPPO, MAPPOConfig, register_algorithm
+
+    spec = resolve("ippo", "navigation-n4", 0, {**TINY, "entropy_final": "0"})
+    train(spec, 4 * 20, tmp_path / "decay", progress=False, echo=lambda s: None)
+    coefs = [r["entropy_coef"] for r in _rows(tmp_path / "decay") if r["kind"] == "update"]
+    assert np.allclose(coefs, [0.01, 0.01 * 2 / 3, 0.01 / 3, 0.0])
+    seen = {}
+
+    @register_algorithm("raw-advantage-mappo", MAPPOConfig)
+    class Raw(MAPPO):
+        def normalize_advantage(self, adv_r):
+            seen["std"] = float(adv_r.std())
+            return adv_r
+
+        def policy_advantage(self, adv_r, adv_c):
+            seen["policy_std"] = float(adv_r.std())
+            return adv_r
+
+    train(resolve("raw-advantage-mappo", "navigation-n4", 0, TINY), 20, tmp_path / "raw", progress=False,
+          echo=lambda s: None)
+    assert seen["std"] == seen["policy_std"] and abs(seen["std"] - 1.0) > 0.05  # not standardised
