@@ -155,6 +155,7 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
             traj.append(r.info["final_poses"][0, :, :2])
             bats.append(r.info["final_battery"][0])
             ep = {k: float(v[0]) for k, v in r.info["episode"].items() if k != "done"}
+            parked_end, lost_end = r.info["parked"][0], r.info["lost"][0]
             b = r.info["final_battery"][0]
             frames.append(rgb_frame(r.info["final_poses"][0], goals, b, lost | (b < cfg.b_crit), arena, cfg.b_crit, cfg.b_mask))
             break
@@ -181,8 +182,9 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     ax.set_xlim(-1.7, 1.7)
     ax.set_ylim(-1.1, 1.1)
     ax.set_title(f"{spec.algo} on {spec.scenario} after {ck['counters']['env_steps']:,} steps (seed {seed})\n"
-                 f"goal completion {ep['goal_completion']:.0%}, depletion {ep['depletion_rate']:.0%}, "
-                 f"{int(ep['collisions'])} collisions", fontsize=10)
+                 f"goal completion {ep['goal_completion']:.0%} ({int((parked_end & ~lost_end).sum())} of {n} parked "
+                 f"at their goals at the end, {int(lost_end.sum())} lost), {int(ep['collisions'])} collisions",
+                 fontsize=10)
     cfg = env.config
     bx.axhline(cfg.b_crit, color="red", ls="--", lw=1, label="b_crit")
     bx.axhline(cfg.b_mask, color="orange", ls=":", lw=1, label="b_mask")

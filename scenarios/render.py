@@ -1,8 +1,9 @@
 """A fast RGB frame of one fleet (numpy rasterisation, no plotting library): what the PettingZoo
 view's ``render()`` returns in ``rgb_array`` mode and shows in ``human`` mode.
 
-Robots are discs coloured by battery (red at b_crit, green when full; grey once depleted) with a
-heading tick; goals are crosses in the robot's colour index; a battery bar per robot runs along
+The arena's border carries axis ticks every 0.5 m (longer at whole metres, longest at x = 0 and
+y = 0; 100 px per metre). Robots are discs coloured by battery (red at b_crit, green when full;
+grey once depleted) with a heading tick; goals are crosses in the robot's colour index; a battery bar per robot runs along
 the bottom with the b_crit and b_mask levels marked.
 """
 
@@ -29,6 +30,15 @@ def rgb_frame(poses: np.ndarray, goals: np.ndarray, battery: np.ndarray, lost: n
     w, h = int(round((x_max - x_min) * PX_PER_M)), int(round((y_max - y_min) * PX_PER_M))
     img = np.full((h + BAR_H, w, 3), 255, dtype=np.uint8)
     img[[0, h - 1], :] = img[:h, [0, w - 1]] = 0  # arena border
+    # axes: ticks on the border every 0.5 m (long at whole metres, x = 0 and y = 0 longest)
+    for v in np.arange(np.ceil(x_min * 2) / 2, x_max, 0.5):
+        c = int(round((v - x_min) * PX_PER_M))
+        ln = 14 if abs(v) < 1e-9 else 9 if abs(v - round(v)) < 1e-9 else 5
+        img[:ln, max(c - 1, 0):c + 1] = img[h - ln:h, max(c - 1, 0):c + 1] = 0
+    for v in np.arange(np.ceil(y_min * 2) / 2, y_max, 0.5):
+        r_ = int(round((y_max - v) * PX_PER_M))
+        ln = 14 if abs(v) < 1e-9 else 9 if abs(v - round(v)) < 1e-9 else 5
+        img[max(r_ - 1, 0):r_ + 1, :ln] = img[max(r_ - 1, 0):r_ + 1, w - ln:w] = 0
     yy, xx = np.mgrid[0:h, 0:w]
     px = (poses[:, 0] - x_min) * PX_PER_M
     py = (y_max - poses[:, 1]) * PX_PER_M  # image rows grow downwards

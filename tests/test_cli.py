@@ -185,3 +185,16 @@ def test_a_sweep_over_two_values_and_two_seeds_writes_its_figure_and_table(tmp_p
     p = subprocess.run([sys.executable, "-m", "bench.cli", "sweep", "--algo", "ippo", "--grid", "no_such=1,2",
                         "--steps", "20", "--runs", str(tmp_path / "bad")], capture_output=True, text=True)
     assert p.returncode == 2 and "no_such" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_render_frames_carry_axis_ticks_every_half_metre():
+    import numpy as np
+
+    from scenarios.render import PX_PER_M, rgb_frame
+
+    img = rgb_frame(np.zeros((1, 3)) + [1.0, 0.5, 0.0], np.zeros((1, 2)), np.array([0.8]), np.array([False]),
+                    (-1.6, 1.6, -1.0, 1.0), 0.15, 0.155)
+    cols = np.flatnonzero(img[3].sum(axis=-1) == 0)[1:-1]  # just inside the top border: only ticks are black
+    ticks = sorted({round((c + 1) / PX_PER_M - 1.6, 1) for c in cols})  # the x of each tick (2 px wide)
+    assert ticks == [-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5], ticks
+    assert img[12, int(1.6 * PX_PER_M)].sum() == 0 and img[12, int(1.1 * PX_PER_M)].sum() > 0  # x = 0 is longest
