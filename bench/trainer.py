@@ -147,13 +147,17 @@ class RunSpec:
         return True
 
 
+#: Run seeds lie in [0, MAX_SEED): torch's and numpy's seeds take 64 bits, the test environments add eval_seed.
+MAX_SEED = 2 ** 62
+
+
 def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], device: str = "cpu") -> RunSpec:
     """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm.
     ``precision=auto`` is resolved here for ``device``, so the run records what it ran in."""
     algo_cls, _ = algorithm_entry(algo)
     scenarios.scenario_config(scenario)  # unknown scenario -> one-line error
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed: must be an integer >= 0, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < MAX_SEED:
+        raise ConfigError(f"seed: must be an integer in [0, 2**62), got {seed!r}")
     a_over, e_over, t_over = {}, {}, {}
     for k, v in overrides.items():
         if k.startswith("env."):
@@ -175,6 +179,8 @@ def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], devi
         raise ConfigError(f"env.mask: {algo} applies the scenario's action mask, so env.mask cannot be 'off'")
     e_over = {k: getattr(scen_cfg, k) for k in e_over}  # typed values
     trainer_cfg = apply_overrides(TrainerConfig(), t_over, "train")
+    if seed + trainer_cfg.eval_seed >= 2 ** 64:  # the test environments' seed must be a valid seed too
+        raise ConfigError(f"train.eval_seed: seed + eval_seed must be < 2**64, got {seed} + {trainer_cfg.eval_seed}")
     return RunSpec(algo, scenario, seed, algo_cfg, e_over, trainer_cfg)
 
 

@@ -290,3 +290,11 @@ def test_two_studies_on_one_folder_take_turns_and_fail_no_trial(tmp_path):
     states = [r.get("state") for r in rows if r.get("op_code") == JournalOperation.SET_TRIAL_STATE_VALUES.value]
     assert optuna.trial.TrialState.COMPLETE.value in states
     assert optuna.trial.TrialState.FAIL.value not in states, states
+
+
+def test_a_seed_beyond_64_bits_is_refused_before_the_run_directory_exists(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+                        "--seed", str(2 ** 64), "--steps", "10", "--out", str(tmp_path / "run")],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "seed" in p.stderr
+    assert not (tmp_path / "run").exists()
