@@ -581,6 +581,15 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:  # includes TelemetryError
         print(f"fleetbench: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        import errno
+
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+            raise
+        # results go to a temporary file renamed into place, logs are appended: what was there before is intact
+        where = f" writing {exc.filename}" if exc.filename else ""
+        print(f"fleetbench: error: {exc.strerror}{where}; what was written before is intact", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -298,3 +298,55 @@ def test_a_seed_beyond_64_bits_is_refused_before_the_run_directory_exists(tmp_pa
                        cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "seed" in p.stderr
     assert not (tmp_path / "run").exists()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2 MiB tmpfs (needs mount rights: root in a container that allows it; skipped otherwise)."""
+    d = tmp_path / "disk"
+    d.mkdir()
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(d)], capture_output=True, text=True)
+    if p.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({p.stderr.strip() or 'mount failed'})")
+    try:
+        yield d
+    finally:
+        subprocess.run(["umount", "-l", str(d)], capture_output=True)
+
+
+def _fill(disk: Path, leave: int) -> Path:
+    st = os.statvfs(disk)
+    filler = disk / "filler"
+    filler.write_bytes(b"\0" * max(0, st.f_bavail * st.f_frsize - leave))
+    return filler
+
+
+def test_disk_full_in_train_export_and_figures_is_one_line_and_the_run_resumes(small_disk, tmp_path, finished):
+    from bench.trainer import TIMING_KEYS
+
+    cmd = [sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
+           "--steps", "100", "--out", str(small_disk / "run"), "--quiet"] + [x for k, v in TINY.items()
+                                                                              for x in ("--set", f"{k}={v}")]
+    filler = _fill(small_disk, 120_000)  # room for config, a few rows and about one checkpoint
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "No space left" in p.stderr, p.stderr[-800:]
+    filler.unlink()
+    p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr[-800:]
+    ref = tmp_path / "ref"
+    _train(ref, steps=100)
+
+    def rows(d):
+        return [{k: v for k, v in json.loads(ln).items() if k not in TIMING_KEYS}
+                for ln in (d / "metrics.jsonl").read_text().splitlines()]
+    assert rows(small_disk / "run") == rows(ref)  # exactly as if the disk had never filled
+
+    for args in (["export", "--run", "pretrained:navigation-n4", "--out", str(small_disk / "export")],
+                 ["figures", "--runs", str(small_disk / "run"), "--out", str(small_disk / "figs"), "--deploy", ""]):
+        before = {q: q.read_bytes() for q in (small_disk / "run").rglob("*") if q.is_file()}
+        filler = _fill(small_disk, 4_000)
+        p = subprocess.run([sys.executable, "-m", "bench.cli", *args], cwd=ROOT, capture_output=True, text=True)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "No space left" in p.stderr, \
+            (args[0], p.stderr[-800:])
+        assert {q: q.read_bytes() for q in (small_disk / "run").rglob("*") if q.is_file()} == before
+        filler.unlink()
