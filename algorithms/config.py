@@ -6,12 +6,13 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from common import ConfigError
-from scenarios.base import ENERGY_TERMS, TASK_TERM
+from scenarios.base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM
 
-__all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "MAPPOLagConfig", "MAPPOPIDLagConfig", "REWARD_TERMS"]
+__all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "ReplaceConfig", "ReplacePenaltyConfig", "MAPPOLagConfig",
+           "MAPPOPIDLagConfig", "REWARD_TERMS"]
 
 #: The reward terms these configs weight: the scenario contract's vocabulary (scenarios/base.py).
-REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS
+REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class MAPPOConfig:
     w_safety: float = 0.0  # alpha_s
     w_ready: float = 0.0
     w_deplete: float = 0.0  # lambda_d
+    w_intervene: float = 0.0  # per replaced action (action replacement's penalty)
 
     def weights(self) -> dict[str, float]:
         return {t: getattr(self, f"w_{t}") for t in REWARD_TERMS}
@@ -108,6 +110,24 @@ class SEAMAPPOConfig(EAMAPPOConfig):
     w_deplete: float = 3.5
     use_mask: bool = True
     default_mask: ClassVar[str] = "paper"  # or env.mask=invariant
+
+
+@dataclass(frozen=True)
+class ReplaceConfig(EAMAPPOConfig):
+    """Action replacement (Krasowski et al., TMLR 2023): EA-MAPPO samples from its unmasked policy
+    and the scenario's safety layer (the paper mask) replaces a rejected move by null. The policy
+    learns from the action it sampled (to it, the replacement is part of the environment), so a
+    penalty on interventions falls on the moves the layer rejects, not on null."""
+
+    default_mask: ClassVar[str] = "paper"  # the scenario enforces it; use_mask stays False
+
+
+@dataclass(frozen=True)
+class ReplacePenaltyConfig(ReplaceConfig):
+    """Action replacement plus a reward penalty per intervention of the safety layer (the variant
+    Krasowski et al. found best on their tasks)."""
+
+    w_intervene: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import EAMAPPOConfig, MAPPOLagConfig, MAPPOPIDLagConfig, SEAMAPPOConfig
+from .config import EAMAPPOConfig, MAPPOLagConfig, MAPPOPIDLagConfig, ReplaceConfig, ReplacePenaltyConfig, SEAMAPPOConfig
 from .core import MAPPO
 from .lagrange import Lagrange, PIDLagrange
 from .registry import register_algorithm
 
-__all__ = ["EAMAPPO", "SEAMAPPO", "MAPPOLag", "MAPPOPIDLag"]
+__all__ = ["EAMAPPO", "SEAMAPPO", "MAPPOReplace", "MAPPOReplacePenalty", "MAPPOLag", "MAPPOPIDLag"]
 
 
 @register_algorithm("ea-mappo", EAMAPPOConfig)
@@ -20,6 +20,16 @@ class EAMAPPO(MAPPO):
 @register_algorithm("sea-mappo", SEAMAPPOConfig)
 class SEAMAPPO(EAMAPPO):
     """Safe energy-aware MAPPO: config only (safety terms, masked softmax, the simulator's mask)."""
+
+
+@register_algorithm("mappo-replace", ReplaceConfig)
+class MAPPOReplace(EAMAPPO):
+    """Action replacement: config only (unmasked sampling; the scenario's mask replaces rejected moves)."""
+
+
+@register_algorithm("mappo-replace-penalty", ReplacePenaltyConfig)
+class MAPPOReplacePenalty(MAPPOReplace):
+    """Action replacement with a reward penalty per intervention: config only (``w_intervene``)."""
 
 
 @register_algorithm("mappo-lag", MAPPOLagConfig)

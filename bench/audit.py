@@ -226,9 +226,11 @@ class AuditResult:
     winners: dict[str, list[str]]
     constraint_binds: bool = False
     feasible: dict[tuple[str, str], bool] | None = None  # (algo, strategy) -> no cost in any episode
+    # the intended strategy and the scenario's declared variants of it (``intended_variants``)
+    intended: tuple[str, ...] = (INTENDED,)
 
     def intended_wins(self, algo: str) -> bool:
-        return INTENDED in self.winners[algo]
+        return any(s in self.winners[algo] for s in self.intended)
 
     def binds(self, algo: str) -> bool:
         """The task-greedy strategy earns more than the intended one under ``algo``'s accounting."""
@@ -260,9 +262,12 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
         strategies = [INTENDED] + strategies
     if not isinstance(episodes, int) or episodes < 1:
         raise ConfigError(f"episodes: must be an integer >= 1, got {episodes!r}")
-    binding = scenarios.make(scenario, num_envs=1, seed=seed).spec.constraint_binds
-    if binding and "task-greedy" not in strategies:
-        strategies.append("task-greedy")
+    probe = scenarios.make(scenario, num_envs=1, seed=seed)
+    binding = probe.spec.constraint_binds
+    intended = (INTENDED,) + tuple(getattr(probe, "intended_variants", ()))
+    for s in intended[1:] + (("task-greedy",) if binding else ()):
+        if s not in strategies:
+            strategies.append(s)
     cache: dict[tuple, dict[str, Episodes]] = {}
     returns, metrics, winners, feasible = {}, {}, {}, {}
     for name in algorithms:
@@ -285,7 +290,7 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
         winners[name] = [s for s in pool if returns[(name, s)] >= best - 1e-9 * max(1.0, abs(best))]
         if binding and not feasible[(name, INTENDED)]:
             winners[name] = [s for s in winners[name] if s != INTENDED]
-    return AuditResult(scenario, algorithms, strategies, returns, metrics, winners, binding, feasible)
+    return AuditResult(scenario, algorithms, strategies, returns, metrics, winners, binding, feasible, intended)
 
 
 def format_table(res: AuditResult) -> str:
@@ -302,13 +307,15 @@ def format_table(res: AuditResult) -> str:
         lines.append(f"| {s} | {m.get('goal_completion', float('nan')):.3f} | {m.get('depletion_rate', float('nan')):.3f} | "
                      + " | ".join(cells) + " |")
     verdict = "; ".join(f"{a}: {'intended wins' if res.intended_wins(a) else 'LOOPHOLE: ' + ', '.join(res.winners[a])}"
-                        + (f" (tie: {', '.join(w for w in res.winners[a] if w != INTENDED)})"
+                        + (f" (tie: {', '.join(w for w in res.winners[a] if w not in res.intended[:1])})"
                            if res.intended_wins(a) and len(res.winners[a]) > 1 else "")
                         for a in res.algorithms)
     text = "\n".join(lines) + f"\n\nwinner per algorithm: {verdict}"
     if res.constraint_binds:
-        binds = [a for a in res.algorithms if "task-greedy" in res.strategies and res.binds(a)]
+        binds = [a for a in res.algorithms if "task-greedy" in res.strategies and res.binds(a)
+                 and not res.feasible[(a, "task-greedy")]]
         text += ("\n\nthe constraint binds (\u2020: the strategy depleted a robot under that algorithm's options; "
-                 "the intended one competes with the others): task-greedy earns more than the intended strategy under "
+                 "the intended one competes with the others): task-greedy earns more than the intended strategy, and "
+                 "depletes, under "
                  + (", ".join(binds) if binds else "no algorithm"))
     return text

@@ -157,7 +157,7 @@ AUDIT_EPISODES = 6
 
 
 def _audit_line(scenario: str, algos: list[str] | None, overrides: dict) -> str:
-    from .audit import INTENDED, audit
+    from .audit import audit
 
     res = audit(scenario, algos, episodes=AUDIT_EPISODES, seed=0, overrides={f"env.{k}": v for k, v in overrides.items()})
     losers = {a: res.winners[a] or ["(the intended strategy broke the constraint)"]
@@ -165,9 +165,10 @@ def _audit_line(scenario: str, algos: list[str] | None, overrides: dict) -> str:
     assert not losers, "strategies beat the intended one: " + "; ".join(f"{a}: {', '.join(w)}" for a, w in losers.items())
 
     def rivals(a):  # where the constraint binds, only the strategies that kept it compete
-        return [s for s in res.strategies if s != INTENDED and s not in res.winners[a]
+        return [s for s in res.strategies if s not in res.intended and s not in res.winners[a]
                 and (not res.constraint_binds or res.feasible[(a, s)])]
-    margin = min((res.returns[(a, INTENDED)] - max(res.returns[(a, s)] for s in rivals(a))
+    margin = min((max(res.returns[(a, s)] for s in res.intended if s in res.winners[a])
+                  - max(res.returns[(a, s)] for s in rivals(a))
                   for a in res.algorithms if rivals(a)), default=float("inf"))
     line = f"{len(res.algorithms)} algorithms x {len(res.strategies)} strategies, smallest margin {margin:.2f}"
     if res.constraint_binds and algos is None:  # the scenario's claim: without its constraint, greed pays

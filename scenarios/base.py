@@ -58,7 +58,8 @@ Optional
 
 Reward-term vocabulary: the main objective is ``"task"`` (weight 1 in every algorithm); a scenario
 with batteries names its energy terms as in :data:`ENERGY_TERMS`, so that EA-/SEA-MAPPO's weights
-apply to it unchanged. Terms an algorithm has no weight for count 0.
+apply to it unchanged, and one with a safety layer reports its interventions as
+:data:`SAFETY_LAYER_TERMS`. Terms an algorithm has no weight for count 0.
 
 The conformance kit (``fleetbench check scenario NAME``, ``bench.conformance``) tests all of this.
 """
@@ -69,12 +70,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ScenarioSpec", "TASK_TERM", "ENERGY_TERMS"]
+__all__ = ["ScenarioSpec", "TASK_TERM", "ENERGY_TERMS", "SAFETY_LAYER_TERMS"]
 
 TASK_TERM = "task"
 #: The energy-aware terms' shared names (docs/energy.md 5): efficiency, load balance, safety shaping,
 #: readiness and the depletion penalty.
 ENERGY_TERMS = ("energy", "balance", "safety", "ready", "deplete")
+#: What the safety layer did: ``intervene`` is -1 for a robot whose chosen action the scenario's
+#: mask replaced (by null) this step, else 0: the penalty of action replacement (Krasowski et al.,
+#: TMLR 2023). A method that masks its own policy never triggers it.
+SAFETY_LAYER_TERMS = ("intervene",)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .base import ENERGY_TERMS, TASK_TERM, ScenarioSpec
+from .base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM, ScenarioSpec
 from .cbf import qp_rows
 from .energy.predictor import ENERGY_METHODS
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
@@ -40,7 +40,7 @@ ENV_VERSION = 2
 ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
 ACTION_NAMES = ("null", "up", "down", "left", "right")
 NUM_ACTIONS = 5
-REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS
+REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery", "battery_variance",
                    "readiness", "length", "collisions", "boundary_violations", "solver_fallbacks", "solver_brakes",
                    "mask_interventions", "cost")
@@ -521,6 +521,7 @@ class NavigationEnv:
             "safety": safety,
             "ready": ready,
             "deplete": -depleted.astype(np.float64),
+            "intervene": -intervened.astype(np.float64),  # the battery mask replaced this robot's move
         }
         cost = depleted.astype(np.float64)
         # success: every robot parked and none lost; an episode with a lost robot runs to the horizon
@@ -538,7 +539,7 @@ class NavigationEnv:
             # nothing moves, no event; valid where terminated (docs/scenarios.md, "Episode rules")
             zeros = np.zeros((e, n))
             info["absorbing_terms"] = {"task": zeros, "energy": zeros, "balance": balance, "safety": safety,
-                                       "ready": ready, "deplete": zeros}
+                                       "ready": ready, "deplete": zeros, "intervene": zeros}
         if done.any():
             info["final_obs"], info["final_state"] = self._observe()
             info["final_action_mask"] = self.action_mask()

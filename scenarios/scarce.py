@@ -51,6 +51,13 @@ class ScarceNavigationEnv(NavigationEnv):
     """Navigation whose intended strategy keeps a reserve: go-to-goal that stops where one more
     step would take its battery below b_mask (scenarios.policies.ReserveKeeping)."""
 
+    #: The intended strategy at the safety layer's own limit: with a mask on (SEA-MAPPO, action
+    #: replacement), go-to-goal that drives until the mask stops it keeps the constraint too, with
+    #: the mask's floor (b_crit plus the predictor's lag transient for "paper") instead of b_mask.
+    #: Which of the two floors a reward prefers is its business (SEA-MAPPO's readiness term pays
+    #: for b_mask); either is the task done safely. Without a mask it depletes (infeasible).
+    intended_variants = ("task-greedy",)
+
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.spec = dataclasses.replace(self.spec, constraint_binds=True)

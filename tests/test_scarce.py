@@ -36,11 +36,18 @@ def test_without_a_cost_greed_pays_the_constraint_binds(res):
 
 
 def test_among_strategies_that_never_deplete_reserve_keeping_is_best_under_every_reward(res):
+    """Without a mask the reserve keeper (floor b_mask) is the best safe strategy; with a mask on,
+    the best safe one is go-to-goal at a reserve too, by its own floor or by the mask's (the
+    declared variant, task-greedy under the mask: it keeps the constraint there)."""
+    assert res.intended == (INTENDED, "task-greedy")
     for a in res.algorithms:
         safe = [s for s in res.strategies if res.feasible[(a, s)]]
         assert INTENDED in safe and len(safe) >= 3, (a, safe)
         best = max(res.returns[(a, s)] for s in safe)
-        assert res.returns[(a, INTENDED)] >= best - 1e-9 * max(1.0, abs(best)), (a, {s: res.returns[(a, s)] for s in safe})
+        family = max(res.returns[(a, s)] for s in res.intended if res.feasible[(a, s)])
+        assert family >= best - 1e-9 * max(1.0, abs(best)), (a, {s: res.returns[(a, s)] for s in safe})
+        if not res.feasible[(a, "task-greedy")]:  # no mask: the reserve keeper itself
+            assert res.returns[(a, INTENDED)] >= best - 1e-9 * max(1.0, abs(best)), a
 
 
 def test_the_scarce_family_keeps_navigation_but_the_initial_batteries():
