@@ -350,3 +350,34 @@ def test_disk_full_in_train_export_and_figures_is_one_line_and_the_run_resumes(s
             (args[0], p.stderr[-800:])
         assert {q: q.read_bytes() for q in (small_disk / "run").rglob("*") if q.is_file()} == before
         filler.unlink()
+
+
+def test_reproduce_keeps_the_count_of_unreadable_runs(monkeypatch, tmp_path):
+    """``skipped`` is analysis's count of unreadable runs; the matrix's finished ones are ``already_done``."""
+    import analysis
+    from bench import reproduce, studies
+
+    monkeypatch.setattr(reproduce, "run_matrix", lambda jobs, root, **kw: [{"status": "skipped (done)"}] * 5
+                        + [{"status": "ran"}])
+    monkeypatch.setattr(studies, "run_safety_study", lambda *a, **kw: None)
+    monkeypatch.setattr(analysis, "regenerate", lambda *a, **kw: {"runs": 6, "skipped": 2})
+    res = reproduce.reproduce("smoke", str(tmp_path / "runs"), str(tmp_path / "figs"), echo=quiet)
+    assert res["skipped"] == 2 and res["already_done"] == 5 and res["ran"] == 1
+
+
+@pytest.mark.parametrize("patch", [{"algo_config": None}, {"trainer_config": {"no_such": 1}}, {"env_overrides": 7}])
+def test_eval_export_and_render_refuse_a_hostile_config_in_one_line(finished, tmp_path, patch):
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    cfg = json.loads((run / "config.json").read_text())
+    cfg.update(patch)
+    (run / "config.json").write_text(json.dumps(cfg))
+    from bench.export import export_policy
+    from bench.policy_io import render_run
+
+    p = subprocess.run([sys.executable, "-m", "bench.cli", "eval", "--run", str(run), "--episodes", "1"], cwd=ROOT,
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "config" in p.stderr, p.stderr
+    for call in (lambda: render_run(run), lambda: export_policy(str(run), tmp_path / "exp")):
+        with pytest.raises(ConfigError, match="config"):
+            call()
