@@ -589,10 +589,14 @@ def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
     newest.write_bytes(CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob)
     marker = Path("/tmp/fleetbench_pwned")
     marker.unlink(missing_ok=True)
-    p = _cli(["eval", "--run", str(run), "--episodes", "2"])  # eval reads the newest: refused
-    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "pickled objects" in p.stderr
+    p = _cli(["eval", "--run", str(run), "--episodes", "2"])  # eval refuses the newest, falls back to a valid one
+    assert p.returncode == 0 and "pickled objects" in p.stderr and "falling back" in p.stderr, p.stderr
     p = _cli_train(run, 60)  # resume falls back to the newest valid checkpoint, with a warning
     assert p.returncode == 0 and "ckpt_9999999" in p.stderr, p.stderr
+    for ck in (run / "checkpoints").glob("ckpt_000*.pt"):  # only the pickled one left: refused in one line
+        ck.unlink()
+    p = _cli(["eval", "--run", str(run), "--episodes", "2"])
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "pickled objects" in p.stderr
     assert not marker.exists()
 
 
