@@ -11,12 +11,14 @@ from bench.conformance import AUDIT_EPISODES
 from scenarios.policies import GoToGoal, ReserveKeeping
 
 SCARCE = "navigation-scarce-n7"
+#: the registered algorithms at collection time (other tests register deliberately broken ones later)
+ALGORITHMS = __import__("algorithms").algorithm_names()
 
 
 @pytest.fixture(scope="module")
 def res():
     # the kit's own audit setting, so its rollouts are shared with test_conformance in one process
-    return audit(SCARCE, None, episodes=AUDIT_EPISODES, seed=0)
+    return audit(SCARCE, ALGORITHMS, episodes=AUDIT_EPISODES, seed=0)
 
 
 def test_the_task_greedy_script_depletes_a_fifth_of_the_fleet(res):
