@@ -335,7 +335,7 @@ class NavigationEnv:
             return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
         return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t)
 
-    def reserve_mask(self, mode: str = "paper", floor: float | None = None) -> np.ndarray:
+    def reserve_mask(self, mode: str = "paper", floor: float | None = None, only: np.ndarray | None = None) -> np.ndarray:
         """[E, N, 5] the battery mask a scripted policy asks for itself, whatever the scenario
         enforces: ``mode`` "paper" at ``floor`` (default b_mask) allows a move only if the predictor
         says the move and its settling step keep the battery above the floor (the reserve-keeping
@@ -343,7 +343,7 @@ class NavigationEnv:
         if self._battery is None:
             return np.ones((self.num_envs, self.num_agents, NUM_ACTIONS), dtype=bool)
         return self._battery.mask(self.poses, self.candidate_waypoints(), self.lost, self.t, mode=mode,
-                                  floor=self.config.b_mask if floor is None else floor)
+                                  floor=self.config.b_mask if floor is None else floor, only=only)
 
     def action_mask(self) -> np.ndarray:
         """[E, N, 5] allowed actions: the battery mask, and only null for parked and lost robots."""
@@ -368,7 +368,7 @@ class NavigationEnv:
             if self.config.mask != "off":
                 held = held | ~self.safety_mask_now[..., 1:].any(axis=-1)
             elif actions is not None and np.any(still := (actions == 0) & ~held):
-                held = held | (still & ~self.reserve_mask()[..., 1:].any(axis=-1))
+                held = held | (still & ~self.reserve_mask(only=still)[..., 1:].any(axis=-1))
         return held
 
     # --- API ----------------------------------------------------------------------------------

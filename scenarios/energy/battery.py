@@ -147,13 +147,14 @@ class Battery:
 
     # --- the safety mask -------------------------------------------------------------------------
     def mask(self, poses: np.ndarray, waypoints_all: np.ndarray, lost: np.ndarray, t: np.ndarray,
-             mode: str | None = None, floor: float | None = None) -> np.ndarray:
+             mode: str | None = None, floor: float | None = None, only: np.ndarray | None = None) -> np.ndarray:
         """[E, N, 5] allowed actions; column 0 (null) always True. ``waypoints_all`` [E, N, 5, 2].
 
         ``mode`` (default: the scenario's ``mask``) and ``floor`` (the level the predicted battery
         must keep; default b_crit for "paper", b_mask for "invariant") let a scripted policy ask
         the same predictive question with its own margin (the reserve-keeping script: "paper" at
-        b_mask) without changing what the environment enforces.
+        b_mask) without changing what the environment enforces. ``only`` [E, N]: roll out just
+        these robots (the others' moves count as allowed by the predictive check).
         """
         cfg = self.cfg
         mode = cfg.mask if mode is None else mode
@@ -176,7 +177,8 @@ class Battery:
             # Predictor outputs are clamped to p_max, so one step uses at most `step_max`: a robot
             # with that much headroom for two steps cannot fail the check and is not rolled out.
             step_max = self._k * (self.pred.p_max - self.off.reshape(b.shape)) * cfg.substeps  # [E, N]
-            band = np.flatnonzero((b - 2 * step_max < need).ravel() & ~lost.ravel())
+            near = (b - 2 * step_max < need) & ~lost
+            band = np.flatnonzero((near if only is None else near & only).ravel())
             if band.size:
                 kk = np.repeat(self._k.reshape(-1)[band], 4)  # drain per mW of each candidate [K*4]
                 off = np.repeat(self.off[band], 4)  # and its P_0 [K*4]
