@@ -232,8 +232,6 @@ def upgrade_checkpoints(run_dir: str | Path) -> list[str]:
 
 
 if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR
-    import sys
-
     if len(sys.argv) == 4 and sys.argv[1] == "slim":
         print(save_slim(sys.argv[2], sys.argv[3]))
     elif len(sys.argv) == 3 and sys.argv[1] == "upgrade":

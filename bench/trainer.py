@@ -24,7 +24,6 @@ import json
 import os
 import pickle
 import platform
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
