@@ -150,7 +150,6 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
     over) and its table (every grid point, mean [95% bootstrap interval] over seeds), from the
     sweep's run directories; with a swept ``scenario``, N is the x axis (the scaling figure)."""
     from analysis.runs import read_runs
-    from analysis.stats import bootstrap_mean_ci
 
     runs, out = Path(runs), Path(out)
     try:
@@ -161,11 +160,6 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
     rs = [r for r in read_runs(runs) if r.tag.startswith("sweep") and r.algo == desc["algo"]]
     if not rs:
         raise ConfigError(f"runs: no finished sweep runs under {runs}")
-
-    def cell(vals):
-        m, lo, hi = bootstrap_mean_ci(vals)
-        n = int(np.isfinite(np.asarray(vals, dtype=float)).sum())
-        return m, lo, hi, n
 
     # the table: every grid point
     points: dict[tuple, list] = {}
@@ -178,7 +172,7 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
         g = points[pt]
         cells = []
         for label, key in METRICS:
-            m, lo, hi, n = cell([_run_metric(r, key) for r in g])
+            m, lo, hi, n = _cell([_run_metric(r, key) for r in g])
             table.setdefault(str(pt), {})[key] = [m, lo, hi]
             cells.append("n/a" if not np.isfinite(m) else f"{m:.3f}" + (f" [{lo:.3f}, {hi:.3f}]" if n > 1 else " (1 seed)"))
         lines.append("| " + " | ".join(str(x) for x in pt) + " | " + " | ".join(cells) + f" | {len(g)} |")
@@ -189,13 +183,21 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
 
     # the figures: one row per key, the other keys averaged over (per seed, then over seeds);
     # a swept scenario also gets its own scaling figure, N on the x axis
-    figs = _draw(rs, keys, out, "sensitivity", caption, cell)
+    figs = _draw(rs, keys, out, "sensitivity", caption)
     if "scenario" in keys:
-        figs += _draw(rs, ["scenario"], out, "scaling", caption, cell)
+        figs += _draw(rs, ["scenario"], out, "scaling", caption)
     return {"figures": figs, "table": str(out / "sensitivity.md"), "points": table}
 
 
-def _draw(rs, keys: list[str], out: Path, name: str, caption: str, cell) -> list[str]:
+def _cell(vals) -> tuple[float, float, float, int]:
+    """Mean over seeds, its 95% bootstrap interval, and how many seeds had a value."""
+    from analysis.stats import bootstrap_mean_ci
+
+    m, lo, hi = bootstrap_mean_ci(vals)
+    return m, lo, hi, int(np.isfinite(np.asarray(vals, dtype=float)).sum())
+
+
+def _draw(rs, keys: list[str], out: Path, name: str, caption: str) -> list[str]:
     from analysis.figures import BAND, _plt, _save
 
     plt = _plt()
@@ -212,7 +214,7 @@ def _draw(rs, keys: list[str], out: Path, name: str, caption: str, cell) -> list
                 for r in rs:
                     if _value_of(r, k) == x:
                         per_seed.setdefault(r.seed, []).append(_run_metric(r, key))
-                stats.append(cell([float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
+                stats.append(_cell([float(np.nanmean(v)) if np.isfinite(v).any() else float("nan")
                                    for v in map(np.asarray, per_seed.values())]))
             m = np.array([s[0] for s in stats])
             lo, hi = np.array([s[1] for s in stats]), np.array([s[2] for s in stats])
