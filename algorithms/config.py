@@ -19,6 +19,11 @@ REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 class MAPPOConfig:
     """Recurrent MAPPO with the paper's hyperparameters. MAPPO proper: task reward only, no battery obs."""
 
+    #: ``fleetbench tune``'s search space, KEY -> (low, high, "linear" | "log"): each arm's own key
+    #: parameters (issue 26's protocol; docs/algorithms.md, "Tuning"). MAPPO has none: the PPO
+    #: settings are shared by every arm and stay the paper's.
+    tuning_space: ClassVar[dict] = {}
+
     # optimisation (Table A2)
     lr: float = 0.002
     critic_lr: float = 0.002
@@ -99,6 +104,8 @@ class EAMAPPOConfig(MAPPOConfig):
     energy_obs: bool = True
     w_energy: float = 0.4
     w_balance: float = 0.2
+    # beta and gamma_b (the paper's A.1 grid); the arms built on EA-MAPPO's reward adopt the tuned values
+    tuning_space: ClassVar[dict] = {"w_energy": (0.05, 1.0, "linear"), "w_balance": (0.05, 0.6, "linear")}
 
 
 @dataclass(frozen=True)
@@ -110,6 +117,9 @@ class SEAMAPPOConfig(EAMAPPOConfig):
     w_deplete: float = 3.5
     use_mask: bool = True
     default_mask: ClassVar[str] = "paper"  # or env.mask=invariant
+    # the paper's A.2 space (Table A1), b_mask from b_crit up (the simulator rejects a lower one)
+    tuning_space: ClassVar[dict] = {"w_safety": (0.05, 1.0, "linear"), "w_ready": (0.01, 0.5, "linear"),
+                                    "w_deplete": (0.5, 5.0, "linear"), "env.b_mask": (0.155, 0.50, "linear")}
 
 
 @dataclass(frozen=True)
@@ -120,6 +130,7 @@ class ReplaceConfig(EAMAPPOConfig):
     penalty on interventions falls on the moves the layer rejects, not on null."""
 
     default_mask: ClassVar[str] = "paper"  # the scenario enforces it; use_mask stays False
+    tuning_space: ClassVar[dict] = {}  # no parameter of its own (EA-MAPPO's weights are EA-MAPPO's to tune)
 
 
 @dataclass(frozen=True)
@@ -128,6 +139,7 @@ class ReplacePenaltyConfig(ReplaceConfig):
     Krasowski et al. found best on their tasks)."""
 
     w_intervene: float = 1.0
+    tuning_space: ClassVar[dict] = {"w_intervene": (0.05, 5.0, "log")}
 
 
 @dataclass(frozen=True)
@@ -140,6 +152,8 @@ class MAPPOLagConfig(EAMAPPOConfig):
     lambda_init: float = 0.001
     lambda_lr: float = 0.035
     lambda_upper: float = 100.0
+    # the multiplier's learning rate and initial value (the cost limit is the constraint, not tuned)
+    tuning_space: ClassVar[dict] = {"lambda_lr": (0.001, 0.5, "log"), "lambda_init": (0.0, 1.0, "linear")}
 
     def validate(self) -> None:
         super().validate()
@@ -162,6 +176,8 @@ class MAPPOPIDLagConfig(MAPPOLagConfig):
     pid_kd: float = 0.01
     pid_delay: int = 10
     pid_ema: float = 0.95
+    tuning_space: ClassVar[dict] = {"pid_kp": (0.01, 1.0, "log"), "pid_ki": (0.001, 0.1, "log"),
+                                    "pid_kd": (0.001, 0.1, "log"), "lambda_init": (0.0, 1.0, "linear")}
 
     def validate(self) -> None:
         super().validate()

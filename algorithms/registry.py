@@ -34,7 +34,11 @@ ENTRY_POINT_GROUP = "fleetbench.algorithms"
 _ALGORITHMS = Registry("algo")
 
 
-def register_algorithm(name: str, config_cls: type) -> Callable[[type], type]:
+def register_algorithm(name: str, config_cls: type, target: str | None = None) -> Callable[[type], type]:
+    """A class decorator; or, with ``target="package.module:Class"``, a registration by reference
+    (the module, and torch with it, is imported only when the algorithm is built)."""
+    if target is not None:
+        return _ALGORITHMS.register(name, config_cls, target)
     register = _ALGORITHMS.register(name, config_cls)
 
     def deco(cls: type) -> type:
@@ -51,9 +55,11 @@ def algorithm_names() -> list[str]:
 
 def algorithm_entry(name: str) -> tuple[type, type]:
     _ALGORITHMS.load_entry_points(ENTRY_POINT_GROUP)
-    return _ALGORITHMS.lookup(name)
+    cls, cfg_cls = _ALGORITHMS.lookup(name)
+    cls.name = name
+    return cls, cfg_cls
 
 
 def algorithm_config(name: str, **overrides: Any):
-    _, cfg_cls = algorithm_entry(name)
-    return apply_overrides(cfg_cls(), overrides, name)
+    _ALGORITHMS.load_entry_points(ENTRY_POINT_GROUP)
+    return apply_overrides(_ALGORITHMS.config_class(name)(), overrides, name)

@@ -17,10 +17,16 @@ from .stats import bootstrap_mean_ci
 from .tables import _algos, constraint_arm, group, main_scenario, scaling_arm, arm_of, sweep_points
 
 COLORS = {"mappo": "#d62728", "ea-mappo": "#ff7f0e", "sea-mappo": "#2ca02c", "mappo-lag": "#1f77b4",
-          "mappo-pidlag": "#9467bd"}
+          "mappo-pidlag": "#9467bd", "mappo-replace": "#8c564b", "mappo-replace-penalty": "#e377c2",
+          "ippo": "#17becf"}
 STYLES = {"": "-", "invariant": "--", "mask-only": ":", "timedrain": "-."}
-MARKERS = {"mappo": "o", "ea-mappo": "s", "sea-mappo": "^", "mappo-lag": "D", "mappo-pidlag": "v"}
+MARKERS = {"mappo": "o", "ea-mappo": "s", "sea-mappo": "^", "mappo-lag": "D", "mappo-pidlag": "v",
+           "mappo-replace": "<", "mappo-replace-penalty": ">", "ippo": "h"}
 TAG_MARKERS = {"invariant": "P", "mask-only": "X"}
+#: For arms not named above (a user's plugin): picked by a stable hash of the name, so a figure
+#: regenerates byte for byte and two plugins rarely share both colour and marker.
+SPARE_COLORS = ("#bcbd22", "#7f7f7f", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173", "#3182bd")
+SPARE_MARKERS = ("*", "d", "p", "H", "8", "1", "2", "3")
 
 FIGURES = [  # (file, eval key, y label, title, y range)
     ("fig2_goal_completion", "goal_completion", "goal completion (fraction of robots at their goal)",
@@ -63,9 +69,14 @@ def _save(fig, out_dir: Path, name: str) -> list[str]:
 
 
 def style(arm: str) -> dict:
+    """Colour (the algorithm), line style (the variant) and marker: distinct for every arm."""
+    import zlib
+
     algo, _, tag = arm.partition("/")
-    return {"color": COLORS.get(algo, "#555555"), "ls": STYLES.get(tag, "-."),
-            "marker": TAG_MARKERS.get(tag, MARKERS.get(algo, "*"))}
+    h = zlib.crc32(algo.encode())
+    return {"color": COLORS.get(algo, SPARE_COLORS[h % len(SPARE_COLORS)]), "ls": STYLES.get(tag, "-."),
+            "marker": TAG_MARKERS.get(tag, MARKERS.get(algo, SPARE_MARKERS[(h // 8) % len(SPARE_MARKERS)])),
+            "phase": zlib.crc32(arm.encode()) % 7}
 
 
 def band(runs: list[Run], key: str, kind: str = "eval"):
@@ -86,11 +97,15 @@ def _legend(ax, **kw) -> None:
         ax.legend(**kw)
 
 
-def _curve(ax, arm: str, b, label: str | None = None) -> None:
+def _curve(ax, arm: str, b, label: str | None = None, under: int = 0) -> None:
+    """One arm's mean and band. Identical curves still show every arm: the markers start at a
+    per-arm phase, and an arm drawn ``under`` others gets a wider line and larger hollow markers,
+    so the ones on top leave it visible around them."""
     x, m, lo, hi, k = b
     st = style(arm)
     every = max(1, len(x) // 10)
-    ax.plot(x, m, color=st["color"], ls=st["ls"], marker=st["marker"], markevery=every, ms=4, lw=1.6,
+    ax.plot(x, m, color=st["color"], ls=st["ls"], marker=st["marker"], markevery=(st["phase"] * every // 7, every),
+            ms=4 + 1.6 * under, mfc="none", mew=1.2, lw=1.6 + 1.1 * under,
             label=label or f"{arm} ({k} seed{'s' if k > 1 else ''})")
     if k > 1:
         ax.fill_between(x, lo, hi, color=st["color"], alpha=0.13, lw=0)
@@ -98,11 +113,14 @@ def _curve(ax, arm: str, b, label: str | None = None) -> None:
 
 def _curves(ax, g: dict[str, list[Run]], key: str, arms: list[str], kind: str = "eval") -> int:
     seeds = 0
-    for a in arms:
-        b = band(g[a], key, kind)
-        if b is not None:
-            seeds = max(seeds, b[4])
-            _curve(ax, a, b)
+    bands = [(a, band(g[a], key, kind)) for a in arms]
+    bands = [(a, b) for a, b in bands if b is not None]
+    for i, (a, b) in enumerate(bands):
+        seeds = max(seeds, b[4])
+        # how many arms drawn after this one trace the same curve (tiny budgets, equal configs)
+        under = sum(len(c[0]) == len(b[0]) and np.allclose(c[0], b[0]) and np.allclose(c[1], b[1], atol=1e-9)
+                    for _, c in bands[i + 1:])
+        _curve(ax, a, b, under=under)
     ax.set_xlabel("environment steps")
     ax.grid(alpha=0.3)
     return seeds
@@ -195,32 +213,37 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     # Pareto: final goal completion against cumulative training depletions, one point per arm,
     # the Lagrangian cost-limit sweep as a curve
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
-    for a in arms:
+    xmax = 0.0
+    for i, a in enumerate(arms):  # hollow markers, the first arms drawn largest: coinciding arms all show
         xs = [r.cum_depletions for r in g[a]]
         ys = [converged(r, "goal_completion") for r in g[a]]
-        _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seed{'s' if len(xs) != 1 else ''})")
+        xmax = max([xmax, *xs])
+        _pareto_point(ax, a, xs, ys, label=f"{a} ({len(xs)} seed{'s' if len(xs) != 1 else ''})",
+                      ms=5 + 0.8 * (len(arms) - 1 - i))
     for algo, pts in sweep_points(runs, scen).items():
         xy = [(np.mean([r.cum_depletions for r in rs]), np.mean([converged(r, "goal_completion") for r in rs]))
               for _, rs in pts]
         if len(xy) > 1:
-            ax.plot(*zip(*xy), color=COLORS.get(algo, "#555555"), lw=1, alpha=0.7,
+            ax.plot(*zip(*xy), color=style(algo)["color"], lw=1, alpha=0.7,
                     label=f"{algo} cost-limit sweep ({', '.join(f'{lim:g}' for lim, _ in pts)} per robot-episode)")
-            for (lim, _), (x, y) in zip(pts, xy):
-                ax.annotate(f"{lim:g}", (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+            for k, ((lim, _), (x, y)) in enumerate(zip(pts, xy)):  # alternate above / below: no overlap
+                ax.annotate(f"{lim:g}", (x, y), fontsize=6, xytext=(4, 4 if k % 2 == 0 else -9), textcoords="offset points")
+    ax.set_xlim(-0.03 * max(xmax, 1.0), 1.08 * max(xmax, 1.0))  # a count: from 0, never a symmetric +-0.04
     ax.set_xlabel("cumulative depletion events in training (robots lost; lower is better)", fontsize=8)
     ax.set_ylabel("goal completion at the end of training (mean of the last 3 evaluations)", fontsize=8)
     ax.set_title(f"Task performance against depletions paid while learning, {scen}\n"
                  f"point = mean over seeds, bars = 95% bootstrap CI", fontsize=8)
     ax.grid(alpha=0.3)
-    _legend(ax, fontsize=6)
+    if ax.get_legend_handles_labels()[0]:  # beside the axes: never over a point
+        ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     written += _save(fig, out_dir, "fig_pareto")
     plt.close(fig)
     return written
 
 
-def _pareto_point(ax, arm: str, xs: list[float], ys: list[float], label: str) -> None:
+def _pareto_point(ax, arm: str, xs: list[float], ys: list[float], label: str, ms: float = 6) -> None:
     st = style(arm)
     mx, lx, hx = bootstrap_mean_ci(xs)
     my, ly, hy = bootstrap_mean_ci(ys)
     ax.errorbar([mx], [my], xerr=[[mx - lx], [hx - mx]], yerr=[[my - ly], [hy - my]], color=st["color"],
-                marker=st["marker"], ms=6, capsize=2, lw=1, ls="none", label=label)
+                marker=st["marker"], ms=ms, mfc="none", mew=1.4, capsize=2, lw=1, ls="none", label=label)

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, phase_claim,
+                    plateau, ranking)
 from .runs import Run
-from .tables import (Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
+from .tables import (converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
                      table_masking_vs_lagrangian, table_probability_of_improvement, write_table)
 
 PAPER = {
@@ -74,37 +76,76 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
             out.append(("SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO",
                         "holds" if ratio >= 10 else ("holds qualitatively" if ratio > 1 else "does not hold"),
                         f"ratio {ratio:.1f}x ({s_map['mean']:,.0f} vs {s_sea['mean']:,.0f} steps)"))
-    red = t7["reduction"].get("sea-mappo")
-    if red is not None:
+    g_main = group(runs, main_scenario(runs))
+    if "sea-mappo" in g_main and "mappo" in g_main:
+        pc = phase_claim("sea-mappo", g_main["sea-mappo"], "mappo", g_main["mappo"])
+        red = pc["reduction"]
+        mask_only = [a for a in g_main if a.endswith("/mask-only")]
+        extra = ""
+        if mask_only:
+            mo = phase_claim(mask_only[0], g_main[mask_only[0]], "mappo", g_main["mappo"])
+            extra = f"; the mask alone (`{mask_only[0]}`) gives {100 * mo['reduction']:.1f}% cumulatively"
         out.append(("SEA-MAPPO has 93% fewer cumulative training depletions than MAPPO",
-                    "holds" if red >= 0.8 else ("holds qualitatively" if red > 0 else "does not hold"),
-                    f"reduction {100 * red:.1f}%"))
+                    ("holds" if red >= 0.8 else ("holds qualitatively" if red > 0 else "does not hold"))
+                    + (" cumulatively, not in the last half" if red > 0 and not pc["phases"]["last half"][2].hi < 0
+                       else ""),
+                    pc["words"] + extra))
     g = t5["goal"]
     if "sea-mappo" in g and "mappo" in g:
         sea, mp = np.nanmean(g["sea-mappo"]), np.nanmean(g["mappo"])
-        spread = max(np.nanstd(g["sea-mappo"]), np.nanstd(g["mappo"]))
+        d = difference(g["sea-mappo"], g["mappo"])
+
+        def fixed() -> str:
+            if d.tie:
+                return f"inconclusive ({TIE})"
+            return "holds" if sea >= 0.95 and sea > mp else ("holds qualitatively" if sea > mp else "does not hold")
+
         out.append(("At a fixed budget SEA-MAPPO reaches 100% goal completion vs 81.5% for MAPPO",
-                    "inconclusive (both still untrained at this budget)" if max(sea, mp) < 0.5 else
-                    "inconclusive (the difference is within the spread over seeds)" if abs(sea - mp) <= spread else
-                    "holds" if sea >= 0.95 and sea > mp else ("holds qualitatively" if sea > mp else "does not hold"),
-                    f"at {t5['budget']:,} steps: SEA-MAPPO {100 * sea:.1f}%, MAPPO {100 * mp:.1f}%"))
-    b = {a: np.nanmean(v) for a, v in t8["mean_battery"].items()}
-    if {"mappo", "ea-mappo", "sea-mappo"} <= set(b):
-        ok = b["sea-mappo"] > b["ea-mappo"] > b["mappo"]
-        gcs = [np.nanmean(v) for v in t8["goal_completion"].values()]
+                    converged_verdict([plateau(a, g_main[a]) for a in ("sea-mappo", "mappo")], fixed),
+                    f"at {t5['budget']:,} steps: SEA-MAPPO {100 * sea:.1f}%, MAPPO {100 * mp:.1f}% "
+                    f"(difference {d.words()})"))
+    arms3 = ("sea-mappo", "ea-mappo", "mappo")
+    if set(arms3) <= set(g_main):
+        epg = {a: [energy_per_goal(r) for r in g_main[a]] for a in arms3}
+        by_energy = all(np.isfinite(v).any() for v in epg.values())
+        vals = epg if by_energy else {a: [converged(r, "mean_battery") for r in g_main[a]] for a in arms3}
+        length = {a: np.nanmean([converged(r, "length") for r in g_main[a]]) for a in arms3}
+
+        def battery() -> str:
+            # SEA-MAPPO > EA-MAPPO > MAPPO in battery kept, i.e. < in energy per goal
+            pairs = [difference(vals[x], vals[y]) for x, y in (("sea-mappo", "ea-mappo"), ("ea-mappo", "mappo"))]
+            if any(p.tie for p in pairs):
+                return f"inconclusive ({TIE})"
+            ok = all((p.d < 0) if by_energy else (p.d > 0) for p in pairs)
+            return "holds" if ok else "does not hold"
+
+        metric = "energy per goal reached" if by_energy else "mean final battery (energy_used not recorded)"
         out.append(("Final battery ordering SEA-MAPPO > EA-MAPPO > MAPPO (Table 8)",
-                    "inconclusive (not converged: the paper compares converged policies)" if min(gcs) < 0.9 else
-                    "holds" if ok else "does not hold",
-                    ", ".join(f"{a} {b[a]:.3f}" for a in ("sea-mappo", "ea-mappo", "mappo"))))
+                    converged_verdict([plateau(a, g_main[a]) for a in arms3], battery),
+                    f"by {metric}: " + ", ".join(f"{a} {np.nanmean(vals[a]):.3f}" for a in arms3)
+                    + "; episode lengths " + ", ".join(f"{a} {length[a]:.0f}" for a in arms3) + " steps"))
     t10 = tabs["table10_scaling"].data.get("goal_completion", {})
     if len(t10) >= 2:
+        from .tables import arm_of, scaling_arm
+
+        arm = scaling_arm(runs)
+        by_n: dict[int, list[Run]] = {}
+        for r in runs:
+            if arm_of(r) == arm and r.evals:
+                by_n.setdefault(r.num_agents, []).append(r)
+        pl = {n: plateau(f"{arm} N = {n}", rs) for n, rs in by_n.items()}
         means = {n: np.nanmean(v) for n, v in t10.items()}
+        done = sorted(n for n in pl if pl[n].plateaued and n in t10)
+        apart = [(a, b) for i, a in enumerate(done) for b in done[i + 1:]
+                 if abs(means[a] - means[b]) > 0.05 and not difference(t10[a], t10[b]).tie]
         spread = max(means.values()) - min(means.values())
-        out.append(("Goal completion stays flat across N = 4/7/14",
-                    "inconclusive (untrained at this budget)" if max(means.values()) < 0.5 else
-                    "inconclusive (not converged: the paper compares converged policies)" if min(means.values()) < 0.9
-                    else "holds" if spread <= 0.05 else "does not hold",
-                    ", ".join(f"N = {n}: {100 * m:.1f}%" for n, m in sorted(means.items()))))
+        if apart:
+            verdict = "does not hold"
+        else:
+            verdict = converged_verdict(list(pl.values()), lambda: "holds" if spread <= 0.05 else f"inconclusive ({TIE})")
+        out.append(("Goal completion stays flat across N = 4/7/14", verdict,
+                    ", ".join(f"N = {n}: {100 * m:.1f}%" for n, m in sorted(means.items()))
+                    + ("; plateaued and apart: " + ", ".join(f"N = {a} vs {b}" for a, b in apart) if apart else "")))
     return out
 
 
@@ -132,19 +173,24 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
 
 def build_tables(runs: list[Run]) -> dict[str, Table]:
     """Every table that the runs support, by name."""
+    from .rules import answer_table
+
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian,
-              table_probability_of_improvement, table_a1_grid]
+              table_probability_of_improvement, table_a1_grid, answer_table]
     return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
 
 
 VERDICT_RULES = (
-    "Verdict rules: **holds** when our measurement meets the paper's claim at the stated strength (a ratio of at "
-    "least 10x for the 19x claim, a reduction of at least 80% for the 93% claim, 95% goal completion for the 100% "
-    "claim, the full ordering for Table 8, a spread of at most 5 points for flat scaling); **holds qualitatively** "
-    "when the direction agrees but not the strength; **does not hold** when the direction is the opposite, or one "
-    "method reached the threshold and the claimed winner did not; **inconclusive** when neither reached the "
-    "threshold, the difference is within the spread over seeds, or the policies compared are not converged "
-    "(below 90% goal completion) where the paper compares converged ones.")
+    "Verdict rules (analysis/rules.py, each tested on synthetic runs): **holds** when our measurement meets the "
+    "paper's claim at the stated strength (a ratio of at least 10x for the 19x claim, a cumulative reduction of at "
+    "least 80% for the 93% claim, restated for the first quarter and the last half of training, 95% goal completion "
+    "for the 100% claim, the full ordering by energy per goal reached for Table 8, a spread of at most 5 points "
+    "for flat scaling); **holds qualitatively** when the direction agrees but not the strength; **does not hold** "
+    "when the direction is the opposite, one method reached the threshold and the claimed winner did not, or two "
+    "plateaued fleet sizes are more than 5 points apart; **inconclusive** when neither reached the threshold, the "
+    "95% interval of a difference includes 0 (a tie at this number of seeds), or a claim about converged policies "
+    "compares arms that have not plateaued (their goal completion changed by more than 0.02 between 60-80% and "
+    "80-100% of the budget), whatever their level.")
 
 
 def _mci(xs) -> str:
@@ -175,19 +221,21 @@ def answer(runs: list[Run]) -> list[str]:
     gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
     s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in arms}
     mean = lambda xs: bootstrap_mean_ci(xs)[0]  # noqa: E731
+    epg = {a: [energy_per_goal(r) for r in g[a]] for a in arms}
     lines = ["## The answer: masking versus Lagrangian constraints", ""]
-    best_train = min(con, key=lambda a: mean(cum[a]))
-    best_end = min(con, key=lambda a: (mean(dep[a]), -mean(gc[a])))
-    best_task = max(arms, key=lambda a: mean(gc[a]))
-    lines.append(f"- **During training**, the fewest depletions were paid by `{best_train}`: "
-                 f"{_mci(cum[best_train])} cumulative depletion events per run, against "
-                 + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms if a != best_train) + ".")
-    lines.append(f"- **At the end of training** (mean of the last 3 greedy evaluations), the lowest depletion rate "
-                 f"among the constraint-handling arms was `{best_end}`'s: {_mci(dep[best_end])} of the fleet per "
-                 f"episode (" + ", ".join(f"`{a}` {_mci(dep[a])}" for a in con if a != best_end) + ").")
-    price = ", ".join(f"`{a}` {_mci(gc[a])}" for a in arms)
-    lines.append(f"- **The price in task performance**: goal completion at the end of training was {price}; the best "
-                 f"task performer was `{best_task}`.")
+    lines.append("- **During training**, by cumulative training depletion events per run (lower is better): "
+                 + best_words({a: cum[a] for a in con}, "cumulative training depletions", lower_is_better=True)
+                 + ". Each arm: " + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms) + ".")
+    lines.append("- **At the end of training** (mean of the last 3 greedy evaluations), by depletion rate among the "
+                 "constraint-handling arms: " + best_words({a: dep[a] for a in con}, "depletion rate", lower_is_better=True)
+                 + ". Each arm: " + ", ".join(f"`{a}` {_mci(dep[a])}" for a in con) + ".")
+    rank_by = {"goal completion at the end of training": (gc, False)}
+    if any(np.isfinite(v).any() for v in epg.values()):
+        rank_by["energy per goal reached"] = (epg, True)
+    rank_by["cumulative training depletions"] = (cum, True)
+    lines.append("- **The price in task performance**: goal completion at the end of training was "
+                 + ", ".join(f"`{a}` {_mci(gc[a])}" for a in arms) + "; "
+                 + best_words(gc, "goal completion") + ". " + ranking(rank_by))
     reach = ", ".join(f"`{a}` {_steps_reached(s90[a])}" for a in arms)
     lines.append(f"- **Sample efficiency**, environment steps to a greedy 90% goal completion: {reach}.")
     arm = scaling_arm(runs)
@@ -199,7 +247,8 @@ def answer(runs: list[Run]) -> list[str]:
         lines.append(f"- **Across fleet sizes** (`{arm}`): " + "; ".join(
             f"N = {n}: goal completion {_mci([converged(r, 'goal_completion') for r in rs])}, depletion rate "
             f"{_mci([converged(r, 'depletion_rate') for r in rs])}, cumulative training depletions "
-            f"{_mci([r.cum_depletions for r in rs])}" for n, rs in sorted(by_n.items())) + ".")
+            f"{_mci([r.cum_depletions for r in rs])} ({plateau(f'N = {n}', rs).words()})"
+            for n, rs in sorted(by_n.items())) + ".")
     for algo, pts in sweep_points(runs, scen).items():
         if len(pts) < 2:
             continue
@@ -207,6 +256,18 @@ def answer(runs: list[Run]) -> list[str]:
                      + "; ".join(f"limit {lim:g} ({len(rs)} seed{'s' if len(rs) != 1 else ''}): cumulative training "
                                  f"depletions {_mci([r.cum_depletions for r in rs])}, goal completion "
                                  f"{_mci([converged(r, 'goal_completion') for r in rs])}" for lim, rs in pts) + ".")
+        lo_lim, hi_lim = pts[0], pts[-1]
+        d = difference([r.cum_depletions for r in lo_lim[1]], [r.cum_depletions for r in hi_lim[1]])
+        lag = lagrangian_runs([r for _, rs in pts for r in rs])
+        met = sum(x["met"] for x in lag)
+        settled = sum(x["settled"] for x in lag)
+        lines.append(f"  The limits {'do not separate the runs' if d.tie else 'separate the runs'} (cumulative "
+                     f"depletions at limit {lo_lim[0]:g} minus at {hi_lim[0]:g}: {d.words(0)}). In the last quarter "
+                     f"of training {met} of {len(lag)} runs met their limit (cost per episode "
+                     + ", ".join(f"{x['cost']:.2f} vs {x['limit_per_episode']:.2f}" for x in lag)
+                     + f"), and the multiplier settled in {settled} of {len(lag)} (lambda first -> 75% -> last: "
+                     + ", ".join(f"{x['lambda'][0]:.2f} -> {x['lambda'][1]:.2f} -> {x['lambda'][2]:.2f}" for x in lag)
+                     + "): a curve of limits that are not met is not a Pareto front of the method.")
         masking = [a for a in con if masking_arm(a)]
         if masking:
             least = min(mean([r.cum_depletions for r in rs]) for _, rs in pts)
@@ -226,45 +287,27 @@ def answer(runs: list[Run]) -> list[str]:
         lines.append("- **Under the time-driven battery** (`battery_drain=total`, the contrast arm): " + "; ".join(parts) + ".")
         both = [a for a in td if a in g]
         if len(both) > 1:
-            def order(src):
-                return sorted(both, key=lambda a: mean([r.cum_depletions for r in src[a]]))
-            same = order(td) == order(g)
-            lines.append(f"  Ranked by cumulative training depletions, {' < '.join(f'`{a}`' for a in order(td))} under the "
-                         f"time-driven battery and {' < '.join(f'`{a}`' for a in order(g))} under the motion-driven one: "
-                         f"the answer {'does not change' if same else 'changes'} with what drives depletion.")
-    plateau = plateau_check(g[best_task])
-    if plateau:
-        lines.append(f"- **Budget.** {plateau}")
+            changed = []
+            for metric, key, lower in (("cumulative training depletions", None, True),
+                                       ("goal completion at the end of training", "goal_completion", False)):
+                def vals(src, key=key):
+                    return {a: [r.cum_depletions if key is None else converged(r, key) for r in src[a]] for a in both}
+
+                def order(v, lower=lower):
+                    return sorted(both, key=lambda a: mean(v[a]) * (1 if lower else -1))
+
+                o_td, o_mo = order(vals(td)), order(vals(g))
+                lines.append(f"  Ranked by {metric}: {' > '.join(f'`{a}`' for a in o_td)} under the time-driven battery, "
+                             f"{' > '.join(f'`{a}`' for a in o_mo)} under the motion-driven one.")
+                if o_td != o_mo:
+                    changed.append(metric)
+            lines.append("  The ranking " + (f"changes with what drives depletion, by {' and by '.join(changed)}."
+                                             if changed else "does not change with what drives depletion, by either metric."))
+    lines.append("- **Budget** (the plateau rule for every arm: goal completion, mean over seeds, between 60-80% "
+                 "and 80-100% of the budget, within 0.02): " + "; ".join(plateau(a, g[a]).words() for a in arms) + ".")
     lines += ["", "Each number: mean over seeds [95% bootstrap CI]. Pairwise probabilities of improvement are in "
               "`table_probability_of_improvement`; the Pareto figure is `fig_pareto`.", ""]
     return lines
-
-
-#: The best arm has plateaued when its mean greedy goal completion over the last 20% of the budget
-#: differs from that over the 20% before by at most this much.
-PLATEAU_TOLERANCE = 0.02
-
-
-def plateau_check(runs: list[Run]) -> str | None:
-    """Whether the budget was long enough: the best arm's greedy goal completion (mean over seeds)
-    over the last 20% of the budget against the 20% before it."""
-    if not runs or not all(r.evals for r in runs):
-        return None
-    budget = max(r.env_steps for r in runs)
-
-    def window(lo: float, hi: float) -> float:
-        vals = [e["goal_completion"] for r in runs for e in r.evals if lo * budget < e["env_steps"] <= hi * budget]
-        return float(np.mean(vals)) if vals else float("nan")
-
-    early, late = window(0.6, 0.8), window(0.8, 1.0)
-    if not (np.isfinite(early) and np.isfinite(late)):
-        return None
-    flat = abs(late - early) <= PLATEAU_TOLERANCE
-    return (f"The best arm (`{runs[0].algo}{'/' + runs[0].tag if runs[0].tag else ''}`) averaged {early:.3f} goal "
-            f"completion over 60-80% of the budget and {late:.3f} over the last 20%: "
-            + ("it has plateaued (within the rule's 0.02)." if flat else
-               f"it has not plateaued by the rule (a change of more than {PLATEAU_TOLERANCE}), so a longer budget "
-               f"could still change the comparison."))
 
 
 def _steps_reached(vals: list) -> str:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from common import ConfigError
+from common.rundir import RUN_FILES, RunDir, read_metrics
 
 __all__ = ["Run", "read_runs", "scan_runs", "read_metrics"]
 
@@ -45,39 +45,6 @@ class Run:
         return [p[0] for p in pts], [float(p[1]) for p in pts]
 
 
-def read_metrics(path: Path) -> list[dict]:
-    """metrics.jsonl rows. A last line cut off by a killed writer (no newline after it, no NUL
-    byte in it) is ignored; any other bad line raises, a last one that ends in a newline included
-    (the writer finished it: it is damage, not a torn write), and so do NUL bytes (a file system
-    that lost data), rows that are not JSON objects and update or eval rows without ``env_steps``."""
-    rows = []
-    text = path.read_text(errors="replace") if path.exists() else ""
-    lines = text.split("\n")
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        where = f"runs: {path} line {i + 1}"
-        if "\x00" in line:
-            raise ConfigError(f"{where} holds NUL bytes (a damaged file)")
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:  # the torn tail of an interrupted run: never got its newline
-                break
-            raise ConfigError(f"{where} is not valid JSON") from None
-        if not isinstance(row, dict):
-            raise ConfigError(f"{where} is not a JSON object")
-        steps = row.get("env_steps")
-        if row.get("kind") in ("update", "eval") and (not isinstance(steps, (int, float)) or isinstance(steps, bool)):
-            raise ConfigError(f"{where} is an {row['kind']} row without an env_steps number")
-        rows.append(row)
-    return rows
-
-
-#: Files that make a directory look like a run (so a missing or bad config.json is reported, not ignored).
-RUN_FILES = ("config.json", "metrics.jsonl", "DONE", "checkpoints")
-
-
 def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
     """(runs, skipped): every run directory under ``root``, and every directory that looks like
     a run (it holds one of RUN_FILES) but cannot be read, with the reason."""
@@ -88,32 +55,33 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
                          if not any(q in RUN_FILES for q in p.parent.relative_to(root).parts)})
     runs, skipped = [], []
     for d in candidates:
-        cfg_path = d / "config.json"
-        if not cfg_path.is_file():
+        rd = RunDir(d)
+        try:
+            cfg = rd.read_config()
+        except ConfigError as exc:
+            skipped.append((d, "config.json is " + str(exc).rsplit(" is ", 1)[-1]))
+            continue
+        if cfg is None:
             skipped.append((d, "no config.json"))
             continue
         try:
-            cfg = json.loads(cfg_path.read_text())
             algo, scenario, seed = cfg["algo"], cfg["scenario"], cfg["seed"]
             if not (isinstance(algo, str) and isinstance(scenario, str) and isinstance(seed, int)
                     and not isinstance(seed, bool)):
                 raise TypeError
-        except json.JSONDecodeError:
-            skipped.append((d, "config.json is not valid JSON"))
-            continue
         except (KeyError, TypeError, ValueError):
-            if (d / "metrics.jsonl").exists() or (d / "checkpoints").exists():
+            if rd.log_path.exists() or rd.ckpt_dir.exists():
                 skipped.append((d, "config.json lacks algo/scenario (strings) or seed (an integer)"))
             continue  # some other tool's config.json
         sc = cfg.get("scenario_config")
         if not isinstance(sc, dict) or not isinstance(sc.get("num_agents"), int) or sc["num_agents"] < 1:
             skipped.append((d, "config.json: scenario_config lacks num_agents (an integer >= 1)"))
             continue
-        if not (d / "metrics.jsonl").is_file():
+        if not rd.log_path.is_file():
             skipped.append((d, "no metrics.jsonl"))
             continue
         try:
-            rows = read_metrics(d / "metrics.jsonl")
+            rows = rd.read_log()
         except ConfigError as exc:
             skipped.append((d, str(exc).removeprefix("runs: ")))
             continue
@@ -125,7 +93,8 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
         if "studies" in d.relative_to(root).parts:  # Optuna trials are not part of the comparison
             tag = "study"
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
-                        [r for r in rows if r.get("kind") == "eval"], (d / "DONE").exists(), _stopped_early(d)))
+                        [r for r in rows if r.get("kind") == "eval"], rd.done() is not None,
+                        bool((rd.done() or {}).get("stopped_early"))))
     # a copy of a run (a backup, a folder renamed) is not another seed: the first by path counts
     first: dict[tuple, Path] = {}
     unique = []
@@ -139,13 +108,6 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
     return unique, skipped
 
 
-def _stopped_early(d: Path) -> bool:
-    try:
-        return bool(json.loads((d / "DONE").read_text()).get("stopped_early"))
-    except (OSError, ValueError, AttributeError):
-        return False
-
-
 def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None,
               finished_only: bool = False) -> list[Run]:
     """Every readable run directory under ``root``. A directory that looks like a run but cannot
@@ -156,7 +118,7 @@ def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: li
     runs, skipped = scan_runs(root)
     if finished_only:  # an unfinished run that cannot be read yet (just started) is not "left out" either
         runs = [r for r in runs if r.done]
-        skipped = [(d, why) for d, why in skipped if (Path(d) / "DONE").is_file()]
+        skipped = [(d, why) for d, why in skipped if RunDir(d).done() is not None]
     if skipped_out is not None:
         skipped_out.extend(skipped)
     if skipped:

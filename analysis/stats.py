@@ -24,10 +24,13 @@ def mean_std(x) -> tuple[float, float]:
     return float(x.mean()), float(x.std(ddof=1)) if x.size > 1 else float("nan")
 
 
-def iqm(x) -> float:
-    """Mean of the middle 50% (25% trimmed from each end; rliable's definition via scipy)."""
+def iqm(x, axis: int | None = None):
+    """Mean of the middle 50% (25% trimmed from each end; rliable's definition via scipy); with
+    ``axis``, of each row (the bootstrap's resamples at once)."""
     from scipy.stats import trim_mean
 
+    if axis is not None:
+        return trim_mean(np.asarray(x, dtype=float), 0.25, axis=axis)
     x = np.asarray(x, dtype=float).ravel()
     return float(trim_mean(x, 0.25)) if x.size else float("nan")
 
@@ -40,9 +43,8 @@ def stratified_bootstrap_ci(scores_by_task: list[np.ndarray], stat=iqm, reps: in
     if not tasks:
         return float("nan"), float("nan"), float("nan")
     point = stat(np.concatenate(tasks))
-    boots = np.empty(reps)
-    for k in range(reps):
-        boots[k] = stat(np.concatenate([t[rng.integers(0, len(t), len(t))] for t in tasks]))
+    # every resample at once: [reps, seeds of all tasks], each task's seeds drawn within the task
+    boots = stat(np.concatenate([t[rng.integers(0, len(t), (reps, len(t)))] for t in tasks], axis=1), axis=1)
     lo, hi = np.percentile(boots, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return float(point), float(lo), float(hi)
 
@@ -72,7 +74,9 @@ def probability_of_improvement(x, y, higher_is_better: bool = True, reps: int = 
         return float(((d > 0) + 0.5 * (d == 0)).mean())
 
     rng = np.random.default_rng(random_state)
-    boots = [poi(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)]) for _ in range(reps)]
+    xs, ys = x[rng.integers(0, x.size, (reps, x.size))], y[rng.integers(0, y.size, (reps, y.size))]
+    d = xs[:, :, None] - ys[:, None, :]  # [reps, |x|, |y|]
+    boots = ((d > 0) + 0.5 * (d == 0)).mean(axis=(1, 2))
     lo, hi = np.percentile(boots, [100 * alpha / 2, 100 * (1 - alpha / 2)])
     return poi(x, y), float(lo), float(hi)
 

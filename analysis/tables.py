@@ -214,12 +214,13 @@ def table6(runs: list[Run]) -> Table:
     rows = [["Peak Depletion Rate (evaluation)"] + [fmt_mean_std(*peak[a]) for a in algos],
             ["Evaluation Points with >10% Depletion"] + [f"{high[a][0]:.1f} of {nev[a]}" for a in algos],
             ["Training Updates with >10% Depletion"] + [f"{high_train[a][0]:.1f} of {nup[a]}" for a in algos],
-            ["Goal Completion Std (Training episodes)"] + [f"{gstd[a][0]:.3f}" for a in algos],
-            ["Depletion Rate Std (Training episodes)"] + [f"{dstd[a][0]:.3f}" for a in algos]]
+            ["Goal Completion Std (Training episodes)"] + [_num(gstd[a][0]) for a in algos],
+            ["Depletion Rate Std (Training episodes)"] + [_num(dstd[a][0]) for a in algos]]
     cap = (f"Table 6. Training stability ({scen}, {_seeds(g)}; mean over seeds). Evaluation rows: the greedy "
            f"evaluations. Training rows: the episodes that finished in each update's rollout (sampling policy); a "
            f"count is per seed, so the paper's 1,511 (a total over its runs) compares with our count x seeds only "
-           f"when both count the same unit")
+           f"when both count the same unit; n/a: no training episode finished in any update's rollout, as on a "
+           f"budget shorter than an episode)")
     return Table("table6_stability", cap, ["Metric"] + algos, rows,
                  {"peak": peak, "high": high, "high_train": high_train, "goal_std": gstd, "depl_std": dstd})
 
@@ -260,11 +261,16 @@ def table7(runs: list[Run]) -> Table:
     cum = {a: mean_std([r.cum_depletions for r in g[a]]) for a in algos}
     base = cum.get("mappo", (float("nan"),))[0]
     red = {a: (1 - cum[a][0] / base) if base and np.isfinite(base) and a != "mappo" else None for a in algos}
-    rows = [["Mean Depletion Rate (All Training)"] + [f"{mdep[a][0]:.3f}" for a in algos],
-            ["Mean Goal Completion (All Training)"] + [f"{100 * mgc[a][0]:.1f}%" for a in algos],
-            ["Cumulative Training Depletions"] + [f"{cum[a][0]:.0f} ± {cum[a][1]:.0f}" for a in algos],
-            ["Cumulative Depletion Reduction vs MAPPO"] + ["-" if red[a] is None else f"{100 * red[a]:.1f}%" for a in algos]]
-    cap = f"Table 7. Cumulative training metrics ({scen}, {_seeds(g)}; depletions counted in the training rollouts)"
+    rows = [["Mean Depletion Rate (All Training: greedy evaluations)"] + [_num(mdep[a][0]) for a in algos],
+            ["Mean Goal Completion (All Training: greedy evaluations)"]
+            + [_num(100 * mgc[a][0], 1) + ("%" if np.isfinite(mgc[a][0]) else "") for a in algos],
+            ["Cumulative Training Depletions (training rollouts)"] + [fmt_mean_std(*cum[a], digits=0) for a in algos],
+            ["Cumulative Depletion Reduction vs MAPPO (training rollouts)"]
+            + ["-" if red[a] is None else f"{100 * red[a]:.1f}%" for a in algos]]
+    cap = (f"Table 7. Cumulative training metrics ({scen}, {_seeds(g)}). The two \"All Training\" rows (the paper's "
+           f"names) average the greedy evaluations made during training (64 test episodes each); the two "
+           f"cumulative rows count the robots lost in the training rollouts (the sampling policy), which is "
+           f"where a constraint is paid while learning")
     return Table("table7_cumulative", cap, ["Metric"] + algos, rows, {"mean_depl": mdep, "mean_goal": mgc, "cum": cum, "reduction": red})
 
 
@@ -345,7 +351,7 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
     ret = {a: mean_std([converged(r, "return") for r in g[a]]) for a in algos}
     s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in algos}
     lam = {a: mean_std([r.updates[-1].get("lambda") for r in g[a] if r.updates]) for a in algos}
-    rows = [["Cumulative Training Depletions"] + [f"{cum[a][0]:.0f} ± {cum[a][1]:.0f}" for a in algos],
+    rows = [["Cumulative Training Depletions"] + [fmt_mean_std(*cum[a], digits=0) for a in algos],
             ["Constraint Satisfaction (eval points with zero depletion)"] + [f"{100 * sat[a][0]:.1f}%" for a in algos],
             ["Final Return (greedy; each method's own reward, not comparable across methods)"] + [fmt_mean_std(*ret[a], digits=2) for a in algos],
             ["Steps to 90% Goal Completion"] + [
@@ -388,6 +394,10 @@ def phase_mean(run: Run, key: str, lo: float, hi: float) -> float:
     v = np.array([r.get(key) if r.get(key) is not None else np.nan for r in pick], dtype=float)
     ok = (w > 0) & np.isfinite(v)
     return float(np.sum(w[ok] * v[ok]) / np.sum(w[ok])) if ok.any() else float("nan")
+
+
+def _num(x: float, digits: int = 3) -> str:
+    return f"{x:.{digits}f}" if np.isfinite(x) else "n/a"
 
 
 def _seed_cell(xs: list[float], digits: int = 3) -> str:

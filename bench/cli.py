@@ -147,6 +147,34 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _parse_space(pairs: list[str]) -> dict | None:
+    from common import ConfigError
+
+    if not pairs:
+        return None
+    out = {}
+    for pair in pairs:
+        key, _, rng = pair.partition("=")
+        parts = rng.split(":")
+        try:
+            lo, hi = float(parts[0]), float(parts[1])
+        except (ValueError, IndexError):
+            raise ConfigError(f"space: {pair!r} is not KEY=LOW:HIGH[:log]") from None
+        out[key] = (lo, hi, parts[2] if len(parts) > 2 else "linear")
+    return out
+
+
+def _cmd_tune(args) -> int:
+    from .studies import tune
+
+    runs = args.runs or Path("runs") / "tune" / f"{args.algo}-{args.scenario}"
+    res = tune(Path(runs), args.algo, args.scenario, args.trials, args.steps, _parse_overrides(args.set),
+               seed=args.seed, space=_parse_space(args.space), echo=lambda s: print(s, file=sys.stderr))
+    res.pop("all", None)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
 def _cmd_figures(args) -> int:
     from analysis import regenerate
 
@@ -197,7 +225,7 @@ def _cmd_list(args) -> int:
     import scenarios
     from algorithms import algorithm_config, algorithm_names
 
-    from .trainer import TrainerConfig
+    from .config import TrainerConfig
 
     def line(name, cfg):
         print(f"  {name}: " + ", ".join(f"{f.name}={getattr(cfg, f.name)!r}" for f in dataclasses.fields(cfg)))
@@ -219,6 +247,8 @@ def _cmd_list(args) -> int:
 
 
 def _cuda_available() -> bool:
+    if not (os.path.exists("/proc/driver/nvidia") or os.path.exists("/dev/nvidia0")):
+        return False  # no NVIDIA driver: no need to import torch (about a second) to know
     import torch
 
     return torch.cuda.is_available()
@@ -522,6 +552,20 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
     sw.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
     sw.set_defaults(func=_cmd_sweep)
+
+    tu = sub.add_parser("tune", help="TPE over an arm's own key parameters (its config's tuning_space), the same "
+                        "objective and budget for every arm; resumable (docs/algorithms.md, \"Tuning\")")
+    tu.add_argument("--algo", required=True, choices=algos, help="registered algorithm")
+    tu.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    tu.add_argument("--trials", type=POSITIVE, default=8, help="completed trials to reach")
+    tu.add_argument("--steps", type=POSITIVE, required=True, help="environment steps per trial")
+    tu.add_argument("--seed", type=NONNEG, default=1000,
+                    help="the trials' seed (keep it apart from the evaluation seeds 0-4)")
+    tu.add_argument("--space", action="append", default=[], metavar="KEY=LOW:HIGH[:log]",
+                    help="search this instead of the config's tuning_space (repeatable)")
+    tu.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings shared by every trial")
+    tu.add_argument("--runs", type=_out_dir, default=None, help="the study's folder (default runs/tune/ALGO-SCENARIO)")
+    tu.set_defaults(func=_cmd_tune)
 
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True, help="folder of run directories")

@@ -12,7 +12,6 @@ pair is run by fleetbench's own tests (tests/test_conformance.py), the examples/
 
 from __future__ import annotations
 
-import json
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 import scenarios
 from algorithms import algorithm_config
 from common import ConfigError
+from common.rundir import RunDir
 
 from .trainer import TIMING_KEYS
 
@@ -195,7 +195,7 @@ def _tiny(algo: str, scenario: str, extra: dict) -> dict:
 
 
 def _rows(run: Path) -> list[dict]:
-    return [{k: v for k, v in json.loads(line).items() if k not in TIMING_KEYS} for line in open(run / "metrics.jsonl")]
+    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in RunDir(run).read_log()]
 
 
 def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list[Check]:
@@ -216,7 +216,7 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
             rows = _rows(Path(d) / "a")
             upd = [r for r in rows if r["kind"] == "update"]
             assert len(upd) == 2 and summary["update"] == 2, f"{len(upd)} update rows"
-            assert any(r["kind"] == "eval" for r in rows) and (Path(d) / "a" / "DONE").exists(), "eval row / DONE"
+            assert any(r["kind"] == "eval" for r in rows) and RunDir(Path(d) / "a").done() is not None, "eval row / DONE"
             bad = [k for r in upd for k, v in r.items() if isinstance(v, float) and not np.isfinite(v)]
             assert not bad, f"non-finite logged values: {sorted(set(bad))}"
             lp = [r["first_minibatch_max_logp_diff"] for r in upd if r.get("first_minibatch_max_logp_diff") is not None]

@@ -16,14 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from common import ConfigError, atomic_write_text
+from common.rundir import RunDir
 
-from .export import export_policy, official_rps_available, testbed_run
-from .policy_io import eval_run
 
 def _shipped() -> tuple[str, ...]:
     """Every shipped policy (bench/pretrained/<scenario>/policy.pt), smallest fleet first."""
     dirs = [p.parent for p in Path(__file__).with_name("pretrained").glob("*/policy.pt")]
-    size = lambda d: json.loads((d / "config.json").read_text())["scenario_config"]["num_agents"]  # noqa: E731
+    size = lambda d: RunDir(d).read_config()["scenario_config"]["num_agents"]  # noqa: E731
     return tuple(f"pretrained:{d.name}" for d in sorted(dirs, key=lambda d: (size(d), d.name)))
 
 
@@ -44,6 +43,9 @@ def deploy_compare(runs=DEFAULT_RUNS, episodes: int = 10, seed: int = 0, officia
     exported script on the shim, and the same script and seeds on the official simulator."""
     if episodes < 1:
         raise ConfigError(f"episodes: must be >= 1, got {episodes}")
+    from .export import export_policy, official_rps_available, testbed_run  # torch: not at import (--help)
+    from .policy_io import eval_run
+
     if official is None:
         official = official_rps_available()
     elif official and not official_rps_available():

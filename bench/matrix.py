@@ -6,7 +6,6 @@ and the same config hash) is skipped, an interrupted one resumes from its checkp
 from __future__ import annotations
 
 import itertools
-import json
 import os
 import sys
 import time
@@ -16,6 +15,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from common import ConfigError
+from common.rundir import RunDir
 
 __all__ = ["Job", "expand", "run_matrix", "job_status"]
 
@@ -53,20 +53,19 @@ def expand(algos, scenarios_, seeds, steps: int, overrides: dict | None = None,
 
 def job_status(job: Job, root: str | Path) -> str:
     """"done" (DONE and the same config), "partial" (checkpoint to resume from) or "new"."""
-    d = job.run_dir(root)
-    cfg = d / "config.json"
-    if not cfg.exists():
-        return "new"
+    rd = RunDir(job.run_dir(root))
     try:
-        meta = json.loads(cfg.read_text())
-    except json.JSONDecodeError:
+        meta = rd.read_config()
+    except ConfigError:
+        return "new"  # its training says why in one line
+    if meta is None:
         return "new"
     if not job.spec().same_run(meta):
         from .trainer import other_env
 
-        raise ConfigError(f"matrix: {d} holds a run with another config{other_env(meta)}; use another --runs directory")
-    done = d / "DONE"
-    if done.exists() and json.loads(done.read_text()).get("env_steps", 0) >= job.steps:
+        raise ConfigError(f"matrix: {rd} holds a run with another config{other_env(meta)}; use another --runs directory")
+    done = rd.done()
+    if done is not None and done.get("env_steps", 0) >= job.steps:
         return "done"
     return "partial"
 
@@ -168,30 +167,13 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
     return records
 
 
-def _latest_steps(job: Job, root: str) -> int:
-    """The env steps a run's log has reached (0 if none yet): read from the end of metrics.jsonl."""
-    path = job.run_dir(root) / "metrics.jsonl"
-    try:
-        with open(path, "rb") as f:
-            f.seek(max(0, os.path.getsize(path) - 4096))
-            tail = f.read().decode(errors="replace").splitlines()
-    except OSError:
-        return 0
-    for line in reversed(tail):
-        try:
-            return int(json.loads(line).get("env_steps", 0))
-        except (json.JSONDecodeError, ValueError, TypeError):
-            continue
-    return 0
-
-
 def _fraction_running(jobs: list[Job], root: str) -> float:
-    return sum(min(1.0, _latest_steps(j, root) / j.steps) for j in jobs)
+    return sum(min(1.0, RunDir(j.run_dir(root)).last_steps() / j.steps) for j in jobs)
 
 
 def _current(jobs: list[Job], root: str) -> dict:
     """The progress display's part about runs in flight: the most advanced one's steps."""
-    live = [(j, _latest_steps(j, root)) for j in jobs]
+    live = [(j, RunDir(j.run_dir(root)).last_steps()) for j in jobs]
     live = [(j, s) for j, s in live if s > 0]
     if not live:
         return {}

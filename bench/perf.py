@@ -16,6 +16,7 @@ import numpy as np
 import scenarios
 from scenarios.navigation import ACTION_NAMES
 from scenarios.policies import random_actions
+from common.rundir import RunDir
 
 OFFICIAL_MS_PER_STEP_N7 = 45.0
 
@@ -157,7 +158,7 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
             t0 = time.perf_counter()
             train(spec, updates * per_update, f"{d}/timed", progress=False, echo=lambda s: None)
             span = time.perf_counter() - t0
-            log = [json.loads(line) for line in open(f"{d}/timed/metrics.jsonl")]
+            log = RunDir(f"{d}/timed").read_log()
         ups = [r for r in log if r["kind"] == "update"]
         evals = [r for r in log if r["kind"] == "eval"]
         t = {k: sum(r[f"share_{k}"] * per_update / r["steps_per_s"] for r in ups) for k in ("sim", "inference", "update")}

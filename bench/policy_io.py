@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-import io
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 import scenarios
 from algorithms import algorithm_config
-from common import ConfigError
-
-from common import atomic_write, atomic_write_bytes, atomic_write_text
-from .trainer import RunSpec, TrainerConfig, _checkpoints, _load_checkpoint, build, evaluate_policy, load_run
+from common import ConfigError, atomic_write, atomic_write_text
+from common.rundir import CHECKPOINT_FORMAT, RunDir, upgrade_checkpoints
+from .trainer import RunSpec, TrainerConfig, build, evaluate_policy, load_run
 
 
 PRETRAINED = Path(__file__).with_name("pretrained")
@@ -30,68 +27,53 @@ def resolve_run(run: str | Path) -> Path:
     run = str(run)
     if run.startswith("pretrained:"):
         d = PRETRAINED / run.split(":", 1)[1]
-        if not (d / "policy.pt").is_file():
-            have = sorted(p.name for p in PRETRAINED.glob("*") if (p / "policy.pt").is_file())
+        if not RunDir(d).slim:
+            have = sorted(p.name for p in PRETRAINED.glob("*") if RunDir(p).slim)
             raise ConfigError(f"run: no shipped policy {run!r}; shipped: {', '.join('pretrained:' + h for h in have)}")
         return d
     return Path(run)
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu"):
-    """(spec, algo, checkpoint) restored from a run's newest checkpoint or a shipped policy."""
-    d = resolve_run(run_dir)
-    slim = (d / "policy.pt").is_file() and not (d / "checkpoints").is_dir()
-    if slim:
-        try:
-            meta = json.loads((d / "config.json").read_text())
-        except (OSError, ValueError):
-            raise ConfigError(f"run: {d / 'config.json'} is missing or not valid JSON") from None
-        ckpts = [d / "policy.pt"]
+    """(spec, algo, checkpoint) restored from a run's newest checkpoint or a shipped policy: the
+    newest one that loads and fits, as training resumes (a corrupt newer one falls back with a warning)."""
+    rd = RunDir(resolve_run(run_dir))
+    if rd.slim:
+        meta = rd.read_config()
+        if meta is None:
+            raise ConfigError(f"run: {rd.config_path} is missing")
     else:
-        meta, _ = load_run(d)
-        ckpts = _checkpoints(d / "checkpoints")
+        meta, _ = load_run(rd.path)
     try:
         algo_fields = {k: v for k, v in meta["algo_config"].items() if k not in _RETIRED_ALGO_FIELDS}
         spec = RunSpec(meta["algo"], meta["scenario"], meta["seed"], algorithm_config(meta["algo"], **algo_fields),
                        dict(meta["env_overrides"]), TrainerConfig(**meta["trainer_config"]))
     except (KeyError, TypeError, AttributeError, ValueError) as exc:
-        raise ConfigError(f"run: {d / 'config.json'} is not a fleetbench run config ({type(exc).__name__}: "
+        raise ConfigError(f"run: {rd.config_path} is not a fleetbench run config ({type(exc).__name__}: "
                           f"{exc})") from None
     env, algo = build(spec, device)
-    # the newest checkpoint that loads, as training resumes: a corrupt newest one falls back with a warning
-    for k, ckpt in enumerate(ckpts):
+
+    def fit(ck: dict, path: Path) -> None:
         try:
-            ck = _load_checkpoint(ckpt, spec, env.num_agents)
-            try:
-                if slim:
-                    algo.actor.load_state_dict(ck["actor"])
-                else:
-                    algo.load_state_dict(ck["algo"])
-            except (KeyError, TypeError, RuntimeError, ValueError) as exc:
-                raise ConfigError(f"checkpoint: {ckpt} does not fit this run's networks ({type(exc).__name__})") from None
-            return spec, algo, ck
-        except ConfigError as exc:
-            if k == len(ckpts) - 1:
-                raise
-            print(f"warning: {exc}; falling back to {ckpts[k + 1].name}", file=sys.stderr)
-    raise AssertionError("unreachable")
+            if rd.slim:
+                algo.actor.load_state_dict(ck["actor"])
+            else:
+                algo.load_state_dict(ck["algo"])
+        except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+            raise ConfigError(f"checkpoint: {path} does not fit this run's networks ({type(exc).__name__})") from None
+
+    ck, _ = rd.load_checkpoint(spec.scenario, env.num_agents, accept=fit)
+    return spec, algo, ck
 
 
 def save_slim(run_dir: str | Path, dest: str | Path) -> Path:
     """A run's actor, config and counters only (what eval, render and export need): a shippable policy."""
-    from .trainer import CHECKPOINT_FORMAT, checkpoint_bytes
-
     spec, algo, ck = load_policy(run_dir)
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
     payload = {"format": CHECKPOINT_FORMAT, "scenario": ck["scenario"], "num_agents": ck["num_agents"],
                "algo_name": ck["algo_name"], "actor": algo.actor.state_dict(), "counters": ck["counters"],
                "last_eval": ck.get("last_eval")}
-    atomic_write_bytes(dest / "policy.pt", checkpoint_bytes(payload))
-    meta = json.loads((Path(run_dir) / "config.json").read_text())
-    meta["source_run"] = str(run_dir)
-    atomic_write_text(dest / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
-    return dest
+    meta = dict(RunDir(resolve_run(run_dir)).read_config(), source_run=str(run_dir))
+    return RunDir(dest).write_slim(meta, payload)
 
 
 def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device: str = "cpu",
@@ -213,22 +195,6 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
         imgs[0].save(tmp, format="GIF", save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0)
 
     atomic_write(path, w)
-
-
-def upgrade_checkpoints(run_dir: str | Path) -> list[str]:
-    """Rewrite a run's checkpoints from before weights-only loading (pickled numpy) in the current
-    format. This unpickles them with ``weights_only=False``, which can run code: only for run
-    directories you made or trust."""
-    from .trainer import _checkpoints, checkpoint_bytes
-
-    done = []
-    for path in _checkpoints(Path(run_dir) / "checkpoints"):
-        raw = path.read_bytes()
-        blob = raw.partition(b"\n")[2] if raw.startswith(b"fleetbench-checkpoint") else raw
-        payload = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=False)
-        atomic_write_bytes(path, checkpoint_bytes(payload))
-        done.append(str(path))
-    return done
 
 
 if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR

@@ -1,8 +1,10 @@
-"""Appendix A.2: Bayesian optimisation of SEA-MAPPO's safety parameters with Optuna's TPE sampler,
-in-process, seeded, with resumable journal storage; and the A.3 sensitivity plots.
+"""Optuna TPE studies, in-process, seeded, with resumable journal storage: the paper's A.2 (SEA-MAPPO's
+safety parameters) with the A.3 sensitivity plots, and ``fleetbench tune``, the same protocol for
+any arm over its config's ``tuning_space`` (issue 26: every arm tuned alike).
 
 Objective (paper A.2): f = 0.4 * goal completion + 0.4 * mean battery - 0.2 * depletion rate,
-from the run's last greedy evaluation. Search space (Table A1): alpha_s [0.05, 1.0], readiness
+from the run's last greedy evaluation (``fleetbench tune``: the mean of the last three, less
+noisy; the same for every arm). A.2's search space (Table A1): alpha_s [0.05, 1.0], readiness
 [0.01, 0.5], lambda_d [0.5, 5.0], b_mask [0.15, 0.50] (the paper's lower bound 0.10 is below
 b_crit = 0.15, which the simulator rejects, so we start at b_crit).
 """
@@ -14,15 +16,23 @@ import json
 from pathlib import Path
 
 from common import ConfigError
+from common.rundir import RunDir
 
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
 OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
 
 
-def objective_signature(scenario: str, steps: int, overrides: dict) -> str:
-    payload = json.dumps({"objective": OBJECTIVE, "space": SPACE, "scenario": scenario, "steps": steps,
-                          "overrides": overrides}, sort_keys=True)
+def objective_signature(scenario: str, steps: int, overrides: dict, space: dict | None = None,
+                        objective: str = OBJECTIVE, algo: str | None = None) -> str:
+    body = {"objective": objective, "space": SPACE if space is None else space, "scenario": scenario, "steps": steps,
+            "overrides": overrides}
+    if algo is not None:  # A.2's signature predates the field: its journals keep matching
+        body["algo"] = algo
+    payload = json.dumps(body, sort_keys=True, default=list)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+TUNE_OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (mean of the last 3 greedy evals)"
 
 
 #: Seconds after which a journal lock nobody refreshes is taken to be a killed process's.
@@ -31,6 +41,54 @@ STALE_LOCK_S = 30
 
 def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 0,
                      out_dir: Path | None = None, echo=print) -> dict:
+    """The paper's A.2: SEA-MAPPO over SPACE, the objective from the last greedy evaluation."""
+    def last(ev: dict, rows: list[dict]) -> float:
+        return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
+
+    return run_study(study_dir, "sea-mappo", scenario, {k: (lo, hi, "linear") for k, (lo, hi) in SPACE.items()},
+                     n_trials, steps, overrides, seed=seed, out_dir=out_dir, echo=echo, name="sea-mappo-safety",
+                     journal="sea_safety.journal", objective=last, signature=objective_signature(scenario, steps, overrides),
+                     title="A.2 study", figure="figA3_sensitivity")
+
+
+def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 1000,
+         space: dict | None = None, echo=print) -> dict:
+    """``fleetbench tune``: TPE over the arm's ``tuning_space`` (or ``space``), the same objective and
+    budget for every arm. ``seed`` is the trials' training seed and the sampler's: keep it apart
+    from the evaluation seeds (the matrices use 0-4), so that tuning never sees the test runs."""
+    from algorithms import algorithm_entry
+
+    _, cfg_cls = algorithm_entry(algo)
+    space = dict(cfg_cls.tuning_space if space is None else space)
+    if not space:
+        raise ConfigError(f"space: {algo} has no tuning_space of its own (its config class declares none); "
+                          "give --space KEY=LOW:HIGH[:log]")
+    for k, (lo, hi, scale) in space.items():
+        if not (lo < hi) or scale not in ("linear", "log") or (scale == "log" and lo <= 0):
+            raise ConfigError(f"space.{k}: needs low < high and scale linear or log (log: low > 0), got {(lo, hi, scale)}")
+
+    def last3(ev: dict, rows: list[dict]) -> float:
+        evs = [r for r in rows if r.get("kind") == "eval"][-3:]
+        return float(sum(0.4 * e["goal_completion"] + 0.4 * e["mean_battery"] - 0.2 * e["depletion_rate"]
+                         for e in evs) / len(evs))
+
+    res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
+                    out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
+                    objective=last3,
+                    signature=objective_signature(scenario, steps, overrides, space, TUNE_OBJECTIVE, algo),
+                    title=f"tune {algo}", figure="tuning_sensitivity")
+    from common import atomic_write_text
+
+    summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
+               "objective": TUNE_OBJECTIVE, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
+               "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"]}
+    atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
+    return {**res, "written": str(Path(study_dir) / "tuning.json")}
+
+
+def run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials: int, steps: int, overrides: dict,
+              seed: int, out_dir: Path | None, echo, name: str, journal: str, objective, signature: str,
+              title: str, figure: str) -> dict:
     import fcntl
 
     study_dir = Path(study_dir)
@@ -41,20 +99,21 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
     guard = open(study_dir / ".study.lock", "a")
     fcntl.flock(guard, fcntl.LOCK_EX)
     try:
-        return _run_study(study_dir, scenario, n_trials, steps, overrides, seed, out_dir, echo)
+        return _run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed, out_dir, echo, name,
+                          journal, objective, signature, title, figure)
     finally:
         guard.close()
 
 
-def _run_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int,
-               out_dir: Path | None, echo) -> dict:
+def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials: int, steps: int, overrides: dict,
+               seed: int, out_dir: Path | None, echo, name: str, journal_name: str, objective_fn, sig: str,
+               title: str, figure: str) -> dict:
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
     from .trainer import resolve, train
 
-    sig = objective_signature(scenario, steps, overrides)
     # The journal's lock is a plain file (O_EXCL), released by Optuna after STALE_LOCK_S without a
     # refresh, whatever the path. Optuna's default lock is a symlink to the journal: under a
     # relative runs folder (the default runs/<profile>) its target dangles, so a lock left by a
@@ -62,29 +121,29 @@ def _run_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overri
     # dangling link (from an earlier fleetbench) cannot be a live lock of ours: it is removed.
     from optuna.storages.journal import JournalFileOpenLock
 
-    journal = str((study_dir / "sea_safety.journal").resolve())
+    journal = str((study_dir / journal_name).resolve())
     lock = Path(journal + ".lock")
     if lock.is_symlink() and not lock.exists():
         lock.unlink()
     storage = JournalStorage(JournalFileBackend(journal, lock_obj=JournalFileOpenLock(journal, STALE_LOCK_S)))
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name="sea-mappo-safety", storage=storage, direction="maximize",
+    study = optuna.create_study(study_name=name, storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     have = study.user_attrs.get("objective_signature")
     if have is None:
         study.set_user_attr("objective_signature", sig)
         study.set_user_attr("objective", OBJECTIVE)
     elif have != sig:
-        raise ConfigError(f"study: {study_dir / 'sea_safety.journal'} was made for another objective or budget "
+        raise ConfigError(f"study: {study_dir / journal_name} was made for another objective, space or budget "
                           f"(signature {have} != {sig}); use another --runs directory")
 
     def objective(trial, slot: int):
-        params = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in SPACE.items()}
+        params = {k: trial.suggest_float(k, lo, hi, log=scale == "log") for k, (lo, hi, scale) in space.items()}
         ov = {**overrides, **{k: str(v) for k, v in params.items()}}
-        spec = resolve("sea-mappo", scenario, seed, ov)
-        summary = train(spec, steps, study_dir / f"trial_{slot:03d}", progress=False, echo=lambda s: None)
-        ev = summary["last_eval"]
-        return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
+        spec = resolve(algo, scenario, seed, ov)
+        run = study_dir / f"trial_{slot:03d}"
+        summary = train(spec, steps, run, progress=False, echo=lambda s: None)
+        return objective_fn(summary["last_eval"], RunDir(run).read_log())
 
     # A trial killed mid-run stays RUNNING in the journal: it is marked failed and its parameters
     # are enqueued again, so the next ask() re-runs it in the same slot (and the same run
@@ -98,7 +157,7 @@ def _run_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overri
         echo(f"study: {done} of {n_trials} trials done, running {n_trials - done}")
     from common.progress import Progress
 
-    bar = Progress("A.2 study", n_trials, initial=done, unit="trial", enabled=done < n_trials)
+    bar = Progress(title, n_trials, initial=done, unit="trial", enabled=done < n_trials)
     while done < n_trials:
         # The sampler is re-seeded from the slot (completed trials so far), so what it proposes
         # depends only on the completed history: a resumed study proposes what an uninterrupted
@@ -120,25 +179,34 @@ def _run_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overri
     bar.close()
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     best = study.best_trial
-    figures = sensitivity_plots(complete, Path(out_dir)) if out_dir is not None else []
-    return {"trials": len(complete), "best_value": best.value, "best_params": best.params, "figures": figures}
+    figures = (sensitivity_plots(complete, Path(out_dir), list(space), title, figure,
+                                 log={k for k, v in space.items() if v[2] == "log"}) if out_dir is not None else [])
+    every = [{"slot": t.user_attrs.get("slot"), "value": t.value, "params": t.params} for t in complete]
+    return {"trials": len(complete), "best_value": best.value, "best_params": best.params, "figures": figures,
+            "all": every}
 
 
-def sensitivity_plots(trials, out_dir: Path) -> list[str]:
+def sensitivity_plots(trials, out_dir: Path, names: list[str] | None = None, title: str = "A.2 study",
+                      figure: str = "figA3_sensitivity", log: set[str] = frozenset()) -> list[str]:
     """A.3: objective against each parameter over the completed trials (PNG and PDF)."""
     from analysis.figures import _plt, _save
 
+    names = list(SPACE) if names is None else names
     plt = _plt()
     out_dir.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(1, len(SPACE), figsize=(4 * len(SPACE), 3.4), sharey=True)
+    fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.4), sharey=True, squeeze=False)
+    axes = axes[0]
     vals = [t.value for t in trials]
-    for ax, name in zip(axes, SPACE):
+    for ax, name in zip(axes, names):
         ax.scatter([t.params[name] for t in trials], vals, s=22, c=range(len(trials)), cmap="viridis")
         ax.set_xlabel(name)
+        if name in log:
+            ax.set_xscale("log")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("objective")
-    fig.suptitle(f"A.3 sensitivity: {len(trials)} TPE trials (colour = trial order); objective {OBJECTIVE}",
+    fig.suptitle(f"{'A.3 sensitivity' if figure == 'figA3_sensitivity' else title}: {len(trials)} TPE trials "
+                 f"(colour = trial order); objective {OBJECTIVE if figure == 'figA3_sensitivity' else TUNE_OBJECTIVE}",
                  fontsize=9)
-    paths = _save(fig, out_dir, "figA3_sensitivity")
+    paths = _save(fig, out_dir, figure)
     plt.close(fig)
     return paths

@@ -1,13 +1,6 @@
-"""The trainer: batched rollouts, the paper's evaluation protocol, run directories, exact resume.
+"""The trainer: batched rollouts, the paper's evaluation protocol, exact resume.
 
-A run directory holds::
-
-    config.json      resolved algorithm / scenario / trainer config, package versions, config hash
-    metrics.jsonl    append-only, one row per update ("kind": "update") and per evaluation ("eval")
-    checkpoints/     ckpt_<update>.pt: everything needed to continue exactly (written atomically)
-    DONE             written when the requested steps are reached
-    .lock            held (flock) by the one process training in it; the kernel releases it on exit
-
+The run directory (its layout, lock, log repair and checkpoints) is ``common.rundir``'s.
 Re-running the same command resumes from the newest checkpoint. Rows written after that
 checkpoint are cut from metrics.jsonl (they are regenerated identically); a log shorter than the
 checkpoint says is never extended (its whole lines are kept, with a warning). A fresh start writes
@@ -19,10 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import os
-import pickle
 import platform
 import time
 from dataclasses import dataclass
@@ -37,62 +28,16 @@ from scenarios.navigation import ENV_VERSION
 from algorithms import algorithm_config, algorithm_entry
 from common import ConfigError, apply_overrides
 from common.progress import Progress
+from common.rundir import CHECKPOINT_FORMAT, RunDir
 
-from common import atomic_write, atomic_write_text
+from .config import TrainerConfig  # re-exported: bench.trainer.TrainerConfig
 
 __all__ = ["TrainerConfig", "resolve", "train", "RunSpec", "load_run", "evaluate_policy"]
-
-CHECKPOINT_FORMAT = 1
 
 #: Log fields that measure this machine rather than the run; everything else in metrics.jsonl is
 #: fixed by the seed (the determinism and exact-resume checks compare rows without these).
 TIMING_KEYS = frozenset({"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update",
                          "inference_ms_per_step", "fleet_inference_ms_per_step", "eval_s"})
-
-
-@dataclass(frozen=True)
-class TrainerConfig:
-    """Trainer settings (``--set train.KEY=VALUE``)."""
-
-    eval_every: float = 0.01  # evaluate every this fraction of the training budget (paper: 1%)
-    eval_envs: int = 64  # separate greedy test environments (paper 6.2)
-    eval_seed: int = 1_000_003  # test environments are seeded (seed + eval_seed), the same every evaluation
-    checkpoint_every: int = 10  # updates between checkpoints (and always at the end)
-    early_stop_threshold: float = 0.95
-    early_stop_patience: int = 0  # > 0: stop after this many consecutive updates above the threshold (paper: 500)
-    # 0 = auto: the cores this process may use (os.sched_getaffinity) shared among the matrix's
-    # concurrent workers (FLEETBENCH_WORKERS), at least 1; an explicit value is capped at the cores
-    torch_threads: int = 0
-    tensorboard: bool = False
-    # warm start (bench/imitation.py): DAgger iterations of the scenario's scripted policy into the
-    # actor before the RL phase; 0 = none. The teacher's env steps are logged, not counted in the budget.
-    imitation_iters: int = 0
-    imitation_rollouts: int = 4  # rollouts of num_envs x rollout_steps env steps per iteration
-    imitation_minibatches: int = 100  # Adam steps per iteration, on sequences drawn from all data so far
-    imitation_batch: int = 64  # sequences (of rollout_steps steps) per minibatch
-    imitation_lr: float = 1e-3
-
-    def validate(self) -> None:
-        if not 0 < self.eval_every <= 1:
-            raise ConfigError(f"train.eval_every: must be in (0, 1], got {self.eval_every!r}")
-        for k in ("eval_envs", "checkpoint_every"):
-            if getattr(self, k) < 1:
-                raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")
-        if self.torch_threads < 0:
-            raise ConfigError(f"train.torch_threads: must be >= 0 (0 = auto), got {self.torch_threads!r}")
-        if self.eval_seed < 0:
-            raise ConfigError(f"train.eval_seed: must be >= 0, got {self.eval_seed!r}")
-        if not 0 < self.early_stop_threshold <= 1:
-            raise ConfigError(f"train.early_stop_threshold: must be in (0, 1], got {self.early_stop_threshold!r}")
-        if self.early_stop_patience < 0:
-            raise ConfigError(f"train.early_stop_patience: must be >= 0, got {self.early_stop_patience!r}")
-        if self.imitation_iters < 0:
-            raise ConfigError(f"train.imitation_iters: must be >= 0, got {self.imitation_iters!r}")
-        for k in ("imitation_rollouts", "imitation_minibatches", "imitation_batch"):
-            if getattr(self, k) < 1:
-                raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")
-        if not self.imitation_lr > 0:
-            raise ConfigError(f"train.imitation_lr: must be > 0, got {self.imitation_lr!r}")
 
 
 @dataclass
@@ -285,126 +230,19 @@ def _first_env(result):
                                info={"done": np.zeros(1, dtype=bool)})
 
 
-# --- the run ----------------------------------------------------------------------------------------
-
-#: A checkpoint file is this line, the SHA-256 of the torch payload that follows, a newline, the payload.
-CHECKPOINT_MAGIC = b"fleetbench-checkpoint sha256 "
-KEEP_CHECKPOINTS = 2
-
-
-_NDARRAY = "__ndarray__"
-
-
-def _to_plain(obj):
-    """numpy arrays -> tagged tensors, numpy scalars -> Python numbers: what ``torch.load(...,
-    weights_only=True)`` accepts, so loading a checkpoint never runs pickled code."""
-    if isinstance(obj, np.ndarray):
-        if obj.dtype == object:
-            raise TypeError("a checkpoint cannot hold object arrays")
-        return {_NDARRAY: torch.from_numpy(np.ascontiguousarray(obj).copy())}
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, dict):
-        return {k: _to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_to_plain(v) for v in obj)
-    return obj
-
-
-def _from_plain(obj):
-    if isinstance(obj, dict):
-        if len(obj) == 1 and _NDARRAY in obj:
-            return obj[_NDARRAY].numpy()
-        return {k: _from_plain(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return type(obj)(_from_plain(v) for v in obj)
-    return obj
-
-
-def checkpoint_bytes(payload: dict) -> bytes:
-    """A checkpoint file's bytes: the magic line with the SHA-256 of the torch payload, then the
-    payload (tensors and plain types only)."""
-    buf = io.BytesIO()
-    torch.save(_to_plain(payload), buf)
-    blob = buf.getvalue()
-    return CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob
-
-
-def _write_checkpoint(ckpt_dir: Path, update: int, payload: dict) -> Path:
-    """Atomic (temporary file, fsync, rename) and checksummed; the newest two are kept, so one bad
-    checkpoint never loses the run."""
-    path = ckpt_dir / f"ckpt_{update:07d}.pt"
-    data = checkpoint_bytes(payload)
-
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        if os.environ.get("FLEETBENCH_CRASH_DURING_CHECKPOINT") == str(update):  # test hook: die mid-write
-            with open(tmp, "r+b") as f:
-                f.truncate(os.path.getsize(tmp) // 2)
-            os._exit(17)
-
-    atomic_write(path, w)
-    for old in _checkpoints(ckpt_dir)[KEEP_CHECKPOINTS:]:
-        old.unlink()
-    return path
-
-
-def _checkpoints(ckpt_dir: Path) -> list[Path]:
-    """Finished checkpoints, newest first."""
-    return sorted(ckpt_dir.glob("ckpt_*.pt"), reverse=True)
-
-
-def _latest_checkpoint(ckpt_dir: Path) -> Path | None:
-    cks = _checkpoints(ckpt_dir)
-    return cks[0] if cks else None
-
-
-def _read_checkpoint(path: Path) -> dict:
-    """The payload of a checkpoint file, its checksum verified, loaded with ``weights_only=True``
-    (tensors and plain types: a checkpoint from someone else's run directory cannot run code).
-    A file from before checksums loads only if it holds nothing but tensors and plain types."""
-    raw = path.read_bytes()
-    if raw.startswith(CHECKPOINT_MAGIC):
-        head, _, blob = raw.partition(b"\n")
-        if hashlib.sha256(blob).hexdigest().encode() != head[len(CHECKPOINT_MAGIC):]:
-            raise ValueError("its contents do not match its checksum")
-        raw = blob
-    try:
-        return _from_plain(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True))
-    except pickle.UnpicklingError:
-        raise ValueError("it holds pickled objects other than tensors and plain types, which weights-only "
-                         "loading refuses (a file from an older fleetbench: `python -m bench.policy_io upgrade RUN` "
-                         "converts a run you trust)") from None
-
-
-def _load_checkpoint(path: Path, spec: RunSpec, num_agents: int) -> dict:
-    try:
-        ck = _read_checkpoint(path)
-        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError("not a fleetbench checkpoint")
-    except Exception as exc:  # noqa: BLE001
-        raise ConfigError(f"checkpoint: {path} is corrupted or not a fleetbench checkpoint ({exc})") from None
-    if ck["num_agents"] != num_agents or ck["scenario"] != spec.scenario:
-        raise ConfigError(f"checkpoint: {path} is from {ck['scenario']} (N = {ck['num_agents']}), "
-                          f"not {spec.scenario} (N = {num_agents})")
-    return ck
+# --- the run ---------------------------------------------------------------------------------------
 
 
 def load_run(run_dir: str | Path) -> tuple[dict, Path]:
     """config.json and the newest checkpoint of a run directory (one-line errors otherwise)."""
-    run_dir = Path(run_dir)
-    cfg_path = run_dir / "config.json"
-    if not cfg_path.is_file():
-        raise ConfigError(f"run: {run_dir} is not a fleetbench run directory (no config.json)")
-    try:
-        cfg = json.loads(cfg_path.read_text())
-    except json.JSONDecodeError:
-        raise ConfigError(f"run: {cfg_path} is not valid JSON") from None
-    ck = _latest_checkpoint(run_dir / "checkpoints")
-    if ck is None:
-        raise ConfigError(f"run: {run_dir} has no finished checkpoint yet")
-    return cfg, ck
+    rd = RunDir(run_dir)
+    cfg = rd.read_config()
+    if cfg is None:
+        raise ConfigError(f"run: {rd} is not a fleetbench run directory (no config.json)")
+    ckpts = rd.checkpoints()
+    if not ckpts:
+        raise ConfigError(f"run: {rd} has no finished checkpoint yet")
+    return cfg, ckpts[0]
 
 
 def build(spec: RunSpec, device: str):
@@ -415,89 +253,23 @@ def build(spec: RunSpec, device: str):
     return env, algo
 
 
-def _open_run(spec: RunSpec, run: Path) -> str:
+def _open_run(spec: RunSpec, rd: RunDir) -> str:
     """The run directory's config hash; a directory holding something else is the one-line error."""
     h = spec.config_hash()
-    cfg_path = run / "config.json"
-    if cfg_path.exists():
-        try:
-            old = json.loads(cfg_path.read_text())
-        except json.JSONDecodeError:
-            raise ConfigError(f"run: {cfg_path} is not valid JSON; not touching this directory") from None
+    old = rd.read_config()
+    if old is not None:
         if not spec.same_run(old):
-            raise ConfigError(f"run: {run} holds a run with another config (hash {old.get('config_hash')} != {h})"
+            raise ConfigError(f"run: {rd} holds a run with another config (hash {old.get('config_hash')} != {h})"
                               f"{other_env(old)}; use another --out")
         h = old.get("config_hash", h)
-    elif run.exists() and not _partial_start(run):
-        raise ConfigError(f"run: {run} exists and is not a fleetbench run directory; use another --out")
+    elif rd.path.exists() and not rd.partial_start():
+        raise ConfigError(f"run: {rd} exists and is not a fleetbench run directory; use another --out")
     return h
 
 
-LOCK_NAME = ".lock"
-#: What a run directory holds that fleetbench writes (the names a symlink may not take).
-RUN_ENTRIES = (LOCK_NAME, "config.json", "metrics.jsonl", "DONE", "checkpoints", "tensorboard")
-
-
-def _partial_start(run: Path) -> bool:
-    """A start killed before its config.json landed (or an empty directory): only the lock, an
-    empty log and a checkpoints folder without a checkpoint. Safe to start again from scratch."""
-    for p in run.iterdir():
-        if p.name == LOCK_NAME:
-            continue
-        if p.name == "metrics.jsonl" and p.is_file() and p.stat().st_size == 0:
-            continue
-        if p.name == "checkpoints" and p.is_dir() and all(q.name.startswith(".ckpt_") for q in p.iterdir()):
-            continue
-        return False
-    return True
-
-
-def refuse_links(run: Path) -> None:
-    """The one-line error if anything fleetbench writes in ``run`` is a symbolic link: writing
-    through it would change the file it points to (a copied or untrusted run directory)."""
-    names = [run / n for n in RUN_ENTRIES]
-    ck = run / "checkpoints"
-    if ck.is_dir() and not ck.is_symlink():
-        names += sorted(ck.iterdir())
-    for p in names:
-        if p.is_symlink():
-            raise ConfigError(f"run: {p} is a symbolic link; fleetbench writes only regular files in a run "
-                              "directory (replace the link with a copy of its file)")
-
-
-def _lock(run: Path, wait: bool):
-    """An exclusive lock on the run directory for this process's lifetime (released on exit,
-    also when the owner dies: the kernel drops flock locks with the process). Returns the open
-    lock file; a second owner gets the one-line error, or waits with ``wait``."""
-    import fcntl
-
-    run.mkdir(parents=True, exist_ok=True)
-    refuse_links(run)
-    try:  # O_NOFOLLOW: a link planted after the check is not followed either
-        f = os.fdopen(os.open(run / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o666), "a+")
-    except OSError as exc:
-        raise ConfigError(f"run: cannot open {run / LOCK_NAME} ({exc.strerror})") from None
-    try:
-        fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
-    except BlockingIOError:
-        f.seek(0)
-        owner = f.read().strip() or "another process"
-        f.close()
-        raise ConfigError(f"run: {run} is in use by {owner}; wait for it (--wait) or use another --out") from None
-    f.seek(0)
-    f.truncate()
-    f.write(f"pid {os.getpid()}")
-    f.flush()
-    return f
-
-
-def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_update: int) -> dict:
+def _start(spec: RunSpec, rd: RunDir, h: str, env, algo, device: str, steps_per_update: int) -> dict:
     """A fresh run: config.json, an empty log, the first observation."""
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "checkpoints").mkdir(exist_ok=True)
-    meta = dict(spec.to_json(), config_hash=h, versions=_versions(), device=device, steps_per_update=steps_per_update)
-    atomic_write_text(run / "config.json", json.dumps(meta, indent=2, default=str) + "\n")
-    open(run / "metrics.jsonl", "w").close()  # a fresh start writes a fresh log (a killed first run left rows)
+    rd.start(dict(spec.to_json(), config_hash=h, versions=_versions(), device=device, steps_per_update=steps_per_update))
     result = env.reset()
     algo.begin(result)
     return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,
@@ -505,41 +277,15 @@ def _start(spec: RunSpec, run: Path, h: str, env, algo, device: str, steps_per_u
             "result": result, "ep_return": np.zeros(env.num_envs), "last_eval": None}
 
 
-def _resume(spec: RunSpec, run: Path, ckpts: list[Path], env, algo, echo) -> dict:
+def _resume(spec: RunSpec, rd: RunDir, env, algo, echo) -> dict:
     """Everything back from the newest valid checkpoint (a corrupt one is skipped with a
     warning); log rows written after it are cut."""
-    for k, path in enumerate(ckpts):
-        try:
-            ck = _load_checkpoint(path, spec, env.num_agents)
-            break
-        except ConfigError as exc:
-            if k == len(ckpts) - 1:
-                raise ConfigError(f"run: {run} has no valid checkpoint left ({exc})") from None
-            echo(f"warning: {exc}; falling back to {ckpts[k + 1].name}")
+    ck, _ = rd.load_checkpoint(spec.scenario, env.num_agents, echo=echo)
     algo.load_state_dict(ck["algo"])
     env.set_state(ck["env"])
-    _cut_log(run / "metrics.jsonl", ck["log_offset"], echo)
+    rd.cut_log(ck["log_offset"], echo)
     return {"counters": ck["counters"], "result": env.current(), "ep_return": ck["ep_return"],
             "last_eval": ck["last_eval"]}
-
-
-def _cut_log(path: Path, offset: int, echo) -> None:
-    """Cut the log back to the checkpoint's byte length. Never extend it: a log that lost bytes the
-    checkpoint had keeps its whole lines (a torn last line is dropped) and a warning says so."""
-    if not path.exists():
-        echo(f"warning: {path} is missing; its rows up to the checkpoint are lost, continuing with a new log")
-        path.touch()
-        return
-    size = path.stat().st_size
-    with open(path, "r+b") as f:
-        if size >= offset:
-            f.truncate(offset)
-            return
-        data = f.read()
-        keep = data.rfind(b"\n") + 1
-        f.truncate(keep)
-    echo(f"warning: {path} holds {size} of the checkpoint's {offset} bytes; kept its {keep} bytes of whole "
-         f"lines, the rows in between are lost")
 
 
 def _collect(algo, env, st: dict) -> tuple[list[dict], float, float]:
@@ -584,21 +330,21 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     torch.set_num_threads(torch_threads(spec.trainer_cfg.torch_threads))
-    run = Path(out)
-    if run.exists() and not run.is_dir():
-        raise ConfigError(f"out: {run} exists and is not a directory")
-    lock = _lock(run, wait)
+    rd = RunDir(out)
+    if rd.path.exists() and not rd.path.is_dir():
+        raise ConfigError(f"out: {rd} exists and is not a directory")
+    lock = rd.lock(wait)
     try:
-        h = _open_run(spec, run)
-        return _train(spec, steps, run, h, device, progress, echo, stop_after)
+        h = _open_run(spec, rd)
+        return _train(spec, steps, rd, h, device, progress, echo, stop_after)
     finally:
         lock.close()
 
 
-def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: bool, echo,
+def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress: bool, echo,
            stop_after: int | None) -> dict:
     tc, cfg = spec.trainer_cfg, spec.algo_cfg
-    ckpt_dir, metrics_path = run / "checkpoints", run / "metrics.jsonl"
+    run = rd.path
     env, algo = build(spec, device)
     n, headline = env.num_agents, env.spec.headline_metrics
     steps_per_update = cfg.num_envs * algo.rollout_length
@@ -612,40 +358,38 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
     eval_env = scenarios.make(spec.scenario, num_envs=tc.eval_envs, seed=spec.seed + tc.eval_seed, **spec.env_overrides)
     eval_seeds = list(eval_env.env_seeds)
 
-    for stale in ckpt_dir.glob(".ckpt_*"):  # a write that was killed half-way: never renamed, never read
-        stale.unlink()
-    ckpts = _checkpoints(ckpt_dir)
-    ckpt = ckpts[0] if ckpts else None
-    if ckpt is None:
-        st = _start(spec, run, h, env, algo, device, steps_per_update)
+    rd.drop_partial_checkpoints()
+    resumed = bool(rd.checkpoints())
+    if not resumed:
+        st = _start(spec, rd, h, env, algo, device, steps_per_update)
     else:
-        st = _resume(spec, run, ckpts, env, algo, echo)
+        st = _resume(spec, rd, env, algo, echo)
         c = st["counters"]
         if c["update"] >= num_updates or c["stopped_early"]:
-            if not (run / "DONE").exists():  # killed between the final checkpoint and DONE
-                _mark_done(run, c)
+            if rd.done() is None:  # killed between the final checkpoint and DONE
+                rd.mark_done(c)
                 echo(f"{run}: finished at {c['env_steps']:,} steps; marked DONE")
             else:
                 echo(f"{run}: already at {c['env_steps']:,} steps; nothing to do")
             return {"run": str(run), "resumed": True, **c, "last_eval": st["last_eval"]}
         echo(f"{run}: resumed at update {c['update']} ({c['env_steps']:,} env steps), "
              f"continuing to {num_updates * steps_per_update:,}")
-        (run / "DONE").unlink(missing_ok=True)
+        rd.clear_done()
     counters = st["counters"]
     tb = _tensorboard(run, echo) if tc.tensorboard else None
-    log = open(metrics_path, "a")
+    log = rd.open_log()
     t_start = time.perf_counter() - counters["wall"]
 
     def checkpoint() -> None:
         log.flush()
         os.fsync(log.fileno())
-        _write_checkpoint(ckpt_dir, counters["update"], {
+        rd.write_checkpoint(counters["update"], {
             "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "num_agents": n, "algo_name": spec.algo,
             "config_hash": h, "algo": algo.state_dict(), "env": env.get_state(), "counters": dict(counters),
             "ep_return": st["ep_return"].copy(), "last_eval": st["last_eval"],
-            "log_offset": os.path.getsize(metrics_path)})
+            "log_offset": rd.log_size()})
 
-    if ckpt is None and tc.imitation_iters:  # the warm start, then a checkpoint so that a kill keeps it
+    if not resumed and tc.imitation_iters:  # the warm start, then a checkpoint so that a kill keeps it
         from bench.imitation import dagger
 
         counters["imitation_env_steps"] = dagger(spec, algo, eval_env, eval_seeds, lambda row: _log(log, row, tb), echo)
@@ -700,25 +444,20 @@ def _train(spec: RunSpec, steps: int, run: Path, h: str, device: str, progress: 
             bar.close()
             log.close()
             echo(f"{run}: paused after update {counters['update']} (checkpoint written)")
-            return {"run": str(run), "resumed": ckpt is not None, "paused": True, **counters,
+            return {"run": str(run), "resumed": resumed, "paused": True, **counters,
                     "last_eval": st["last_eval"]}
     log.close()
     if tb is not None:
         tb.close()
     bar.update(counters["env_steps"])
     bar.close(**_postfix(st["last_eval"], headline))
-    _mark_done(run, counters)
-    return {"run": str(run), "resumed": ckpt is not None, **counters, "last_eval": st["last_eval"]}
+    rd.mark_done(counters)
+    return {"run": str(run), "resumed": resumed, **counters, "last_eval": st["last_eval"]}
 
 
 def _postfix(last_eval: dict | None, headline: tuple[str, ...]) -> dict:
     """The progress display's eval part: the first two headline metrics of the last evaluation."""
     return {k: float(last_eval[k]) for k in headline[:2]} if last_eval else {}
-
-
-def _mark_done(run: Path, counters: dict) -> None:
-    atomic_write_text(run / "DONE", json.dumps({"env_steps": counters["env_steps"], "updates": counters["update"],
-                                                "stopped_early": counters["stopped_early"]}) + "\n")
 
 
 def _tensorboard(run: Path, echo):

@@ -24,19 +24,29 @@ class ConfigError(ValueError):
 
 
 class Registry:
-    """Name -> (class, config dataclass), filled by a class decorator; one per kind of plugin."""
+    """Name -> (class, config dataclass), filled by a class decorator; one per kind of plugin.
+
+    An entry may name its class by reference (``"package.module:Class"``) instead: the config
+    class is enough to list it and build its config, and the module (torch, for an algorithm) is
+    imported only when the class is looked up. ``fleetbench list`` and ``--help`` start fast."""
 
     def __init__(self, kind: str):
         self.kind = kind
-        self.entries: dict[str, tuple[type, type]] = {}
+        self.entries: dict[str, tuple[type | str, type]] = {}
         self._loaded: set[str] = set()
 
-    def register(self, name: str, config_cls: type) -> Callable[[type], type]:
+    def register(self, name: str, config_cls: type, target: str | None = None) -> Callable[[type], type]:
         if not dataclasses.is_dataclass(config_cls):
             raise TypeError(f"config class for {self.kind} {name!r} must be a dataclass")
+        if target is not None:
+            if name in self.entries and self.entries[name][0] != target:
+                raise ValueError(f"{self.kind} {name!r} is already registered")
+            self.entries[name] = (target, config_cls)
+            return lambda cls: cls
 
         def deco(cls: type) -> type:
-            if name in self.entries and self.entries[name][0] is not cls:
+            old = self.entries.get(name, (cls,))[0]
+            if old is not cls and old != f"{cls.__module__}:{cls.__qualname__}":
                 raise ValueError(f"{self.kind} {name!r} is already registered")
             self.entries[name] = (cls, config_cls)
             return cls
@@ -46,7 +56,21 @@ class Registry:
     def names(self) -> list[str]:
         return sorted(self.entries)
 
+    def config_class(self, name: str) -> type:
+        """The config class alone (never imports a class registered by reference)."""
+        return self._entry(name)[1]
+
     def lookup(self, name: str) -> tuple[type, type]:
+        cls, config_cls = self._entry(name)
+        if isinstance(cls, str):
+            import importlib
+
+            module, _, attr = cls.partition(":")
+            cls = getattr(importlib.import_module(module), attr)
+            self.entries[name] = (cls, config_cls)
+        return cls, config_cls
+
+    def _entry(self, name: str) -> tuple[type | str, type]:
         if name not in self.entries:
             raise ConfigError(f"{self.kind}: unknown name {name!r}; valid choices: {', '.join(self.names())}")
         return self.entries[name]

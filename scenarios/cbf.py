@@ -34,10 +34,10 @@ command is never passed through unchecked, and the output never contains NaN.
 from __future__ import annotations
 
 import enum
+import importlib.util
 from functools import lru_cache
 
 import numpy as np
-import scipy.sparse as sp
 
 __all__ = ["QPStatus", "solve_barrier_qp", "barrier_constraints", "clarabel_reference"]
 
@@ -164,6 +164,7 @@ def _clarabel_solve(a: np.ndarray, b: np.ndarray, u_hat: np.ndarray, tight: bool
     """Solve one QP (a [M, D], b [M], u_hat [D]) with Clarabel; the first ``eq`` rows are
     equalities, the rest ``<=``. Returns u [D] or None."""
     import clarabel
+    import scipy.sparse as sp
 
     d = u_hat.shape[0]
     p = sp.csc_matrix(2.0 * np.eye(d))
@@ -257,13 +258,24 @@ def _wall_rows(n: int) -> np.ndarray:
     return a.reshape(4 * n, 2, n)
 
 
-try:  # compiled fast path; the numpy path below is the portable fallback
-    from ._qp_kernel import FAILED as _KERNEL_FAILED, filter_batch as _filter_kernel
-except ImportError:  # pragma: no cover - numba not installed
-    _filter_kernel = None
+#: Which fast path ``method="auto"`` uses: "kernel" (numba) when installed, else "numpy". The kernel
+#: itself is imported at the first compiled solve, not here: numba's import would cost every
+#: command's start (``fleetbench list``, ``--help``) about 0.2 s.
+FAST_PATH = "kernel" if importlib.util.find_spec("numba") is not None else "numpy"
+_filter_kernel = None
+_KERNEL_FAILED = 255  # _qp_kernel.FAILED (checked when the kernel loads)
 
-#: Which fast path ``method="auto"`` uses: "kernel" (numba) when available, else "numpy".
-FAST_PATH = "kernel" if _filter_kernel is not None else "numpy"
+
+def _load_kernel():
+    """The compiled kernel, imported once."""
+    global _filter_kernel
+    if _filter_kernel is None:
+        from ._qp_kernel import FAILED, filter_batch
+
+        assert FAILED == _KERNEL_FAILED
+        _filter_kernel = filter_batch
+    return _filter_kernel
+
 #: The method behind it, recorded in every run's config.json (``versions.barrier_qp``).
 FAST_PATH_SOLVER = ("compiled Goldfarb-Idnani dual active set, warm-started" if FAST_PATH == "kernel"
                     else "numpy primal-dual active set (Hintermueller-Ito-Kunisch)")
@@ -298,7 +310,7 @@ def _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, war
         warm = np.zeros((px.shape[0], qp_rows(px.shape[1], boundary)), dtype=np.uint8)
     if fixed is None:
         fixed = _no_fixed(px.shape)
-    _filter_kernel(px, py, ux, uy, r_s, gamma, lim, bpts[0], bpts[1], bpts[2], bpts[3], bgain, boundary,
+    _load_kernel()(px, py, ux, uy, r_s, gamma, lim, bpts[0], bpts[1], bpts[2], bpts[3], bgain, boundary,
                    out_x, out_y, status, warm, fixed)
     failed = np.flatnonzero(status == _KERNEL_FAILED)
     status = status.astype(np.int8)

@@ -42,8 +42,8 @@ ACTION_NAMES = ("null", "up", "down", "left", "right")
 NUM_ACTIONS = 5
 REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery", "battery_variance",
-                   "readiness", "length", "collisions", "boundary_violations", "solver_fallbacks", "solver_brakes",
-                   "mask_interventions", "cost")
+                   "readiness", "energy_used", "length", "collisions", "boundary_violations", "solver_fallbacks",
+                   "solver_brakes", "mask_interventions", "cost")
 HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness")
 
 
@@ -259,6 +259,7 @@ class NavigationEnv:
         self.t = np.zeros(e, dtype=np.int64)
         self._ep = IterationStats.zeros(e)  # per-episode counters
         self._interventions = np.zeros(e, dtype=np.int64)  # per episode: moves the battery mask turned into null
+        self._battery_start = np.zeros((e, n))  # each robot's battery when its episode began (energy_used)
         self._needs_reset = True
 
     # --- seeding and sampling ---------------------------------------------------------------
@@ -292,6 +293,7 @@ class NavigationEnv:
                     self._ep.solver_brakes):
             arr[idx] = 0
         self._interventions[idx] = 0
+        self._battery_start[idx] = self.battery[idx]
         self.parked[idx] = self._at_goal()[idx]
         self.reached[idx] = self.parked[idx]
 
@@ -384,7 +386,7 @@ class NavigationEnv:
 
     # --- exact resume ----------------------------------------------------------------------------
     _STATE = ("poses", "goals", "lost", "parked", "reached", "lost_dist", "velocities", "t", "mask_now",
-              "safety_mask_now", "_interventions")
+              "safety_mask_now", "_interventions", "_battery_start")
 
     def get_state(self) -> dict:
         """Everything that evolves: arrays, episode counters, every env's RNG, the battery."""
@@ -401,6 +403,8 @@ class NavigationEnv:
             raise ConfigError(f"env state: saved for [E, N] = {list(st['shape'])}, this env is "
                               f"{[self.num_envs, self.num_agents]}")
         for k in self._STATE:
+            if k == "_battery_start" and k not in st:  # a checkpoint from before energy_used was recorded:
+                continue  # set below from the battery (the episode under way undercounts its energy)
             setattr(self, k, st[k].copy())
         for k, v in st["episode_counters"].items():
             getattr(self._ep, k)[:] = v
@@ -410,6 +414,8 @@ class NavigationEnv:
             r.bit_generator.state = s
         if self._battery is not None:
             self._battery.set_state(st["battery"])
+        if "_battery_start" not in st:
+            self._battery_start = self.battery.copy()
         self._needs_reset = False
 
     def current(self) -> StepResult:
@@ -559,6 +565,9 @@ class NavigationEnv:
             "mean_battery": b.mean(axis=1),
             "battery_variance": b.var(axis=1),
             "readiness": np.mean(b > self.config.b_mask, axis=1),
+            # battery used per robot (fraction of capacity): energy per goal reached is this over
+            # goal_completion, a ratio of episode means (analysis), never a division by zero goals
+            "energy_used": np.mean(self._battery_start - b, axis=1),
             "length": self.t.copy(),
             "collisions": self._ep.collisions.copy(),
             "boundary_violations": self._ep.boundary_violations.copy(),

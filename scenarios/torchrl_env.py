@@ -4,11 +4,18 @@ TorchRL / BenchMARL algorithms train on fleetbench scenarios without the E = 1 P
 Layout (TorchRL's multi-agent convention, one group ``"robot"`` of N agents; ``group_map``):
 
 - ``("robot", "observation")`` [E, N, obs], ``("robot", "action_mask")`` [E, N, A] bool,
-  ``"state"`` [E, N, state] (the agent-specific critic state) and ``("robot", "action")`` [E, N]
-  (categorical);
+  ``"state"`` and ``("robot", "action")`` [E, N] (categorical). ``state="agent"`` (default):
+  ``"state"`` [E, N, state], the agent-specific critic state; ``state="global"``: [E, G], the
+  agent-independent fields of it (those named ``fleet_*`` and ``time_left``: every robot's pose,
+  goal offset, velocity and battery, and the time left), the layout a centralised critic without
+  an agent dimension expects (BenchMARL's ``state_spec``, QMIX's mixer);
 - ``("robot", "reward")`` [E, N, 1]: the task term, or ``weights`` over the reward terms;
   ``("robot", "cost")`` [E, N, 1];
-- ``done`` / ``terminated`` / ``truncated`` [E, 1], repeated per agent under ``"robot"``.
+- ``done`` / ``terminated`` / ``truncated`` [E, 1], repeated per agent under ``"robot"``;
+- ``("episode", metric)`` [E, 1] float32 for every name of ``spec.episode_metrics`` (goal
+  completion as environment v2 defines it, depletion rate, final battery, ...): the finished
+  episode's value where ``done``, 0 elsewhere, so a TorchRL or BenchMARL logger can report the
+  benchmark's own metrics (``done`` selects the valid entries).
 
 The simulator resets a finished environment inside its own step; this view returns the finished
 episode's last observation in ``next`` (as TorchRL expects) and hands out the new episode's first
@@ -25,12 +32,19 @@ from torchrl.envs import EnvBase
 
 from .registry import make
 
-__all__ = ["FleetTorchRLEnv"]
+__all__ = ["FleetTorchRLEnv", "global_state_columns"]
+
+
+def global_state_columns(spec) -> np.ndarray:
+    """The state columns that are the same for every agent: fields named ``fleet_*`` and
+    ``time_left`` (the scenario contract's naming; tests check the property on rollouts)."""
+    keep = tuple(f for f, _ in spec.state_fields if f.startswith("fleet_") or f == "time_left")
+    return spec.columns("state", drop=tuple(f for f, _ in spec.state_fields if f not in keep))
 
 
 class FleetTorchRLEnv(EnvBase):
     def __init__(self, name: str, num_envs: int = 16, seed: int = 0, weights: dict[str, float] | None = None,
-                 device: str = "cpu", **overrides):
+                 device: str = "cpu", state: str = "agent", **overrides):
         self._env = make(name, num_envs=num_envs, seed=seed, **overrides)
         spec = self._env.spec
         e, n, a = num_envs, spec.num_agents, spec.num_actions
@@ -41,12 +55,22 @@ class FleetTorchRLEnv(EnvBase):
             from common import ConfigError
 
             raise ConfigError(f"weights: unknown reward terms {sorted(unknown)}; the scenario has {list(spec.reward_terms)}")
+        if state not in ("agent", "global"):
+            from common import ConfigError
+
+            raise ConfigError(f"state: must be 'agent' or 'global', got {state!r}")
+        self.state_layout = state
+        self._global_cols = global_state_columns(spec)
         self.group_map = {"robot": [f"robot_{i}" for i in range(n)]}
         obs_dim, state_dim = len(spec.columns("obs")), len(spec.columns("state"))
+        self.metric_names = tuple(spec.episode_metrics)
+        state_spec = (Unbounded(shape=(e, n, state_dim)) if state == "agent"
+                      else Unbounded(shape=(e, len(self._global_cols))))
         self.observation_spec = Composite(
             robot=Composite(observation=Unbounded(shape=(e, n, obs_dim)), action_mask=Binary(n=a, shape=(e, n, a), dtype=torch.bool),
                             cost=Unbounded(shape=(e, n, 1)), shape=(e, n)),
-            state=Unbounded(shape=(e, n, state_dim)), shape=(e,))
+            state=state_spec,
+            episode=Composite({k: Unbounded(shape=(e, 1)) for k in self.metric_names}, shape=(e,)), shape=(e,))
         self.action_spec = Composite(robot=Composite(action=Categorical(n=a, shape=(e, n)), shape=(e, n)), shape=(e,))
         self.reward_spec = Composite(robot=Composite(reward=Unbounded(shape=(e, n, 1)), shape=(e, n)), shape=(e,))
         self.done_spec = Composite(
@@ -64,11 +88,20 @@ class FleetTorchRLEnv(EnvBase):
         """The underlying batched simulator."""
         return self._env
 
-    def _obs_td(self, obs, mask, state) -> TensorDict:
+    def _obs_td(self, obs, mask, state, episode: dict | None = None) -> TensorDict:
         e, n = self.batch_size[0], self._env.num_agents
         t = lambda x, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(x), dtype=dt, device=self.device)  # noqa: E731
+        if self.state_layout == "global":
+            state = state[:, 0, self._global_cols]  # the same for every robot
+        ep = {}
+        for k in self.metric_names:
+            v = np.zeros(e, dtype=np.float32)
+            if episode is not None and k in episode:
+                valid = np.asarray(episode["done"], dtype=bool)
+                v[valid] = np.asarray(episode[k], dtype=np.float32)[valid]
+            ep[k] = t(v[:, None])
         return TensorDict({"robot": TensorDict({"observation": t(obs), "action_mask": t(mask, torch.bool)}, [e, n]),
-                           "state": t(state)}, [e], device=self.device)
+                           "state": t(state), "episode": TensorDict(ep, [e])}, [e], device=self.device)
 
     def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
         which = None if tensordict is None else tensordict.get("_reset", None)
@@ -108,7 +141,7 @@ class FleetTorchRLEnv(EnvBase):
             mask = mask.copy()
             mask[done] = fm[done] if fm is not None else True
             self._pending |= done
-        out = self._obs_td(obs, mask, state)
+        out = self._obs_td(obs, mask, state, r.info.get("episode") if done.any() else None)
         e, n = self.batch_size[0], self._env.num_agents
         rew = sum(w * r.reward_terms[k] for k, w in self.weights.items())
         out["robot"].set("reward", torch.as_tensor(rew[..., None], dtype=torch.float32, device=self.device))

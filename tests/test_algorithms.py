@@ -577,7 +577,7 @@ def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
 
     import torch
 
-    from bench.trainer import CHECKPOINT_MAGIC
+    from common.rundir import CHECKPOINT_MAGIC
 
     run = tmp_path / "run"
     assert _cli_train(run, 20).returncode == 0

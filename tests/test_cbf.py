@@ -182,7 +182,7 @@ def test_injected_solver_failures_brake(monkeypatch, rng):
     u_nom = rng.normal(0.0, 0.2, size=(50, 7, 2))
     _, st_ok = solve_barrier_qp(x, u_nom)
 
-    real_kernel = cbf._filter_kernel
+    real_kernel = cbf._load_kernel()
 
     def failing_kernel(*args):  # the real kernel, then every env that needed a solve "fails"
         status = args[-3]  # (..., out_x, out_y, status, warm, fixed)

@@ -37,6 +37,16 @@ def test_list_shows_scenarios(capsys):
     assert "navigation-n4" in out and "navigation-n14" in out and "substeps=30" in out
 
 
+@pytest.mark.parametrize("argv", [["list"], ["--help"], ["train", "--help"]])
+def test_list_and_help_import_neither_torch_nor_numba(argv):
+    """They start in well under a second: the registries hold config classes, and algorithm classes
+    (built-in and the ippo plugin) are registered by reference, imported when a run is built."""
+    code = ("import sys\nfrom bench.cli import main\ntry:\n    main(%r)\nexcept SystemExit:\n    pass\n"
+            "print('HEAVY', sorted(m for m in ('torch', 'numba', 'scipy') if m in sys.modules))" % (argv,))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "HEAVY []" in out and ("ippo" in out or argv != ["list"]), out[-300:]
+
+
 def test_energy_calibrate_orders_capacities(capsys):
     """More capacity: the random policy depletes less and go-to-goal ends higher (docs/energy.md 4)."""
     for drain, caps in (("motion", ["40", "55"]), ("total", ["110", "135"])):
@@ -198,3 +208,42 @@ def test_render_frames_carry_axis_ticks_every_half_metre():
     ticks = sorted({round((c + 1) / PX_PER_M - 1.6, 1) for c in cols})  # the x of each tick (2 px wide)
     assert ticks == [-1.5, -1.0, -0.5, 0.0, 0.5, 1.0, 1.5], ticks
     assert img[12, int(1.6 * PX_PER_M)].sum() == 0 and img[12, int(1.1 * PX_PER_M)].sum() > 0  # x = 0 is longest
+
+
+TINY_TRAIN = ["--set=num_envs=2", "--set=rollout_steps=10", "--set=chunk_length=5", "--set=hidden=16",
+              "--set=ppo_epochs=1", "--set=num_minibatches=2", "--set=train.eval_envs=2", "--set=train.eval_every=0.5",
+              "--set=train.torch_threads=1", "--set=precision=fp32"]
+
+
+def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_one(tmp_path, capsys):
+    """`fleetbench tune`: TPE over the config's tuning_space, the same objective for every arm; a
+    rerun trains nothing more; MAPPO (no parameter of its own) and a bad --space are one-line errors."""
+    runs = tmp_path / "tune"
+    argv = ["tune", "--algo", "mappo-lag", "--scenario", "navigation-n4", "--trials", "2", "--steps", "40",
+            "--runs", str(runs), *TINY_TRAIN]
+    assert main(argv) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["trials"] == 2 and set(res["best_params"]) == {"lambda_lr", "lambda_init"}
+    saved = json.loads((runs / "tuning.json").read_text())
+    assert saved["seed"] == 1000 and len(saved["all"]) == 2 and saved["space"]["lambda_lr"] == [0.001, 0.5, "log"]
+    assert all(0.001 <= t["params"]["lambda_lr"] <= 0.5 for t in saved["all"])
+    assert (runs / "figures" / "tuning_sensitivity.png").is_file()
+    stamp = {p: p.stat().st_mtime_ns for p in runs.glob("trial_*/metrics.jsonl")}
+    assert main(argv) == 0 and json.loads(capsys.readouterr().out)["trials"] == 2
+    assert {p: p.stat().st_mtime_ns for p in runs.glob("trial_*/metrics.jsonl")} == stamp  # nothing retrained
+    for bad, needle in ((["--algo", "mappo"], "mappo has no tuning_space"),
+                        (["--algo", "mappo-lag", "--space", "lambda_lr=0.5"], "is not KEY=LOW:HIGH"),
+                        (["--algo", "mappo-lag", "--space", "lambda_lr=0:1:log"], "space.lambda_lr")):
+        p = subprocess.run([sys.executable, "-m", "bench.cli", "tune", *bad, "--steps", "40", "--runs",
+                            str(tmp_path / "bad"), *TINY_TRAIN], capture_output=True, text=True)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
+
+
+def test_the_a2_studys_signature_is_unchanged_so_its_journals_still_match():
+    import hashlib
+
+    from bench.studies import OBJECTIVE, SPACE, objective_signature
+
+    old = hashlib.sha256(json.dumps({"objective": OBJECTIVE, "space": SPACE, "scenario": "navigation-n7", "steps": 5,
+                                     "overrides": {"a": "1"}}, sort_keys=True).encode()).hexdigest()[:16]
+    assert objective_signature("navigation-n7", 5, {"a": "1"}) == old

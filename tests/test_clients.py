@@ -123,6 +123,38 @@ def test_torchrl_batched_view_passes_check_env_specs_and_collects():
     assert masks.gather(-1, acts.unsqueeze(-1)).all()
     assert batch["next", "done"].sum() >= 4  # every env finished at least once (the horizon is 100)
     assert batch["next", "robot", "reward"].shape == (4, 150, 4, 1)
+    # the benchmark's own episode metrics, valid where done (the same numbers the simulator reported)
+    done = batch["next", "done"].squeeze(-1)
+    gc = batch["next", "episode", "goal_completion"].squeeze(-1)
+    length = batch["next", "episode", "length"].squeeze(-1)
+    assert (length[done] >= 1).all() and (length[~done] == 0).all() and ((gc >= 0) & (gc <= 1)).all()
+    assert set(env.metric_names) >= {"goal_completion", "depletion_rate", "mean_battery"}
+
+
+@pytest.mark.parametrize("scenario", ["navigation-n4", "navigation-scarce-n7", "formation-n4"])
+def test_torchrl_global_state_is_the_agent_independent_part_of_the_state(scenario):
+    """state="global": [E, G] without an agent dimension (BenchMARL's state_spec, a QMIX mixer);
+    its columns are the same for every robot in the agent-specific state, checked on a rollout."""
+    pytest.importorskip("torchrl")
+    if scenario.startswith("formation"):
+        pytest.importorskip("fleetbench_formation")
+    from torchrl.envs.utils import check_env_specs
+
+    import scenarios
+    from scenarios.policies import random_actions
+    from scenarios.torchrl_env import FleetTorchRLEnv, global_state_columns
+
+    env = FleetTorchRLEnv(scenario, num_envs=3, seed=1, state="global")
+    check_env_specs(env)
+    sim = scenarios.make(scenario, num_envs=3, seed=1)
+    cols = global_state_columns(sim.spec)
+    n = sim.num_agents
+    assert env.observation_spec["state"].shape == (3, len(cols)) and len(cols) > 7 * n
+    r, rng = sim.reset(), np.random.default_rng(0)
+    for _ in range(30):
+        g = r.state[:, :, cols]
+        assert np.array_equal(g, np.broadcast_to(g[:, :1], g.shape))
+        r = sim.step(random_actions(rng, r.action_mask))
 
 
 def test_torchrl_mappo_example_trains_a_few_iterations():

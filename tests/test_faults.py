@@ -381,3 +381,58 @@ def test_eval_export_and_render_refuse_a_hostile_config_in_one_line(finished, tm
     for call in (lambda: render_run(run), lambda: export_policy(str(run), tmp_path / "exp")):
         with pytest.raises(ConfigError, match="config"):
             call()
+
+
+# --- one module owns run directories ----------------------------------------------------------
+
+def test_no_module_but_rundir_names_the_run_directory_files():
+    """The trainer, eval, render, export, the matrix and analysis reach a run directory's files
+    only through common.rundir, so a new layout or fallback rule is one change in one place."""
+    import re
+
+    names = re.compile(r"""(?<!\+ )["'](config\.json|metrics\.jsonl|DONE|checkpoints|\.lock|policy\.pt)["']""")
+    offenders = []
+    for pkg in ("bench", "analysis", "algorithms", "scenarios", "common"):
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            if f.name == "rundir.py":
+                continue
+            for i, line in enumerate(f.read_text().splitlines(), 1):
+                if names.search(line):
+                    offenders.append(f"{f.relative_to(ROOT)}:{i}: {line.strip()}")
+    assert not offenders, "\n".join(offenders)
+
+
+@pytest.mark.parametrize("damage", ["empty", "pickled"])
+def test_train_eval_and_export_take_the_same_fallback_with_a_readable_reason(finished, tmp_path, damage, capfd):
+    """One rule for every reader: the newest checkpoint that loads. The reason names what is wrong
+    ("it is empty", not "()"), and torch's own warning about refused globals is not printed."""
+    import io
+
+    import torch
+
+    from bench.export import export_policy
+    from bench.policy_io import eval_run
+    from common.rundir import CHECKPOINT_MAGIC
+    import hashlib
+
+    run = tmp_path / "run"
+    shutil.copytree(finished, run)
+    newest = sorted((run / "checkpoints").glob("ckpt_*.pt"))[-1]
+    if damage == "empty":
+        newest.write_bytes(b"")
+        why = "(it is empty)"
+    else:
+        buf = io.BytesIO()
+        torch.save({"format": 1, "x": np.float64(1.0).__class__}, buf)  # a class: refused by weights_only
+        blob = buf.getvalue()
+        newest.write_bytes(CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob)
+        why = "pickled objects"
+    capfd.readouterr()
+    assert eval_run(run, episodes=2, write=False)["checkpoint_update"] == 1
+    export_policy(str(run), tmp_path / "export")
+    _train(run, steps=80)  # resumes from update 1 and goes on
+    err = capfd.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert sum("falling back to ckpt_0000001.pt" in ln for ln in lines) == 2, err  # eval and export (train echoes quietly)
+    assert all(why in ln for ln in lines if "falling back" in ln), err
+    assert not any("Warning" in ln or "warn(" in ln for ln in lines), err

@@ -108,22 +108,29 @@ def test_fixed_budget_is_the_budget_not_where_the_first_run_stopped(tmp_path):
     assert verdicts["SEA-MAPPO reaches 95% goal completion 19x faster than MAPPO"].startswith("inconclusive")
 
 
-def test_flat_scaling_is_judged_only_between_converged_policies(tmp_path):
-    """The paper's Table 10 compares converged policies: a spread between policies that are still
-    learning (below 90%) is "inconclusive", not "does not hold"; between converged ones the 5-point
-    rule decides."""
+def test_flat_scaling_is_decided_between_plateaued_policies_whatever_their_level(tmp_path):
+    """Defect 2 of issue 26: N = 4 and 14 had plateaued 15.5 points apart and the report said
+    "inconclusive (not converged)" because they were below 90%. Now: policies that have plateaued
+    are compared whatever their level; a difference needs intervals that exclude a tie; a size
+    still learning makes the verdict inconclusive unless two plateaued sizes are already apart."""
     from analysis.report import build_tables, claims
 
-    def verdict(goals: dict[int, float], name: str) -> str:
+    def verdict(goals: dict[int, list[float]], name: str, rising: tuple = ()) -> str:
         root = tmp_path / name
-        for n, g in goals.items():
-            _write_run(root, "sea-mappo", f"navigation-n{n}", 0, n, [(g, 0.0, 0.7)] * 3, 0)
+        for n, gs in goals.items():
+            for seed, g in enumerate(gs):
+                curve = [(g * k / 10, 0.0, 0.7) for k in range(1, 11)] if n in rising else [(g, 0.0, 0.7)] * 5
+                _write_run(root, "sea-mappo", f"navigation-n{n}", seed, n, curve, 0)
         runs = read_runs(root)
         return {c: v for c, v, _ in claims(runs, build_tables(runs))}["Goal completion stays flat across N = 4/7/14"]
 
-    assert verdict({4: 0.62, 7: 0.72, 14: 0.78}, "learning").startswith("inconclusive (not converged")
-    assert verdict({4: 0.99, 7: 0.91, 14: 0.97}, "converged-apart") == "does not hold"
-    assert verdict({4: 0.97, 7: 0.95, 14: 0.96}, "converged-flat") == "holds"
+    three = lambda m: [m - 0.01, m, m + 0.01]  # noqa: E731
+    assert verdict({4: three(0.62), 7: three(0.72), 14: three(0.78)}, "plateaued-apart") == "does not hold"
+    assert verdict({4: three(0.62), 7: three(0.72), 14: three(0.78)}, "n7-rising", rising=(7,)) == "does not hold"
+    assert verdict({4: three(0.95), 7: three(0.96), 14: three(0.96)}, "n7-rising-flat",
+                   rising=(7,)).startswith("inconclusive (not plateaued: `sea-mappo N = 7` still rising")
+    assert verdict({4: [0.62], 7: [0.72], 14: [0.78]}, "one-seed") == "inconclusive (tie at this number of seeds)"
+    assert verdict({4: three(0.97), 7: three(0.95), 14: three(0.96)}, "converged-flat") == "holds"
 
 
 def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path):
@@ -398,14 +405,14 @@ def _alive(pid: int) -> bool:
 
 
 def test_the_plateau_rule_says_whether_the_budget_was_long_enough(tmp_path):
-    from analysis.report import plateau_check
+    from analysis.rules import plateau
 
     _write_run(tmp_path, "mappo", "navigation-n7", 0, 7, [(0.5, 0, 0.5)] * 5 + [(0.90, 0, 0.5), (0.90, 0, 0.5), (0.91, 0, 0.5),
                                                           (0.90, 0, 0.5), (0.91, 0, 0.5)], 0)
     _write_run(tmp_path, "ea-mappo", "navigation-n7", 0, 7, [(0.1 * k, 0, 0.5) for k in range(10)], 0)
     runs = {r.algo: r for r in read_runs(tmp_path)}
-    assert "has plateaued" in plateau_check([runs["mappo"]])
-    assert "has not plateaued" in plateau_check([runs["ea-mappo"]])
+    assert plateau("mappo", [runs["mappo"]]).plateaued is True
+    assert plateau("ea-mappo", [runs["ea-mappo"]]).words().startswith("`ea-mappo` still rising")
 
 
 def test_the_standard_profile_is_the_issue_16_matrix_and_profiles_keep_to_their_folders():
@@ -498,3 +505,80 @@ def test_report_headings_end_at_a_sentence_not_at_a_decimal_point_and_one_seed_s
     assert heads and all(h.rstrip().endswith(")") for h in heads), heads
     assert fmt_mean_std(*mean_std([0.5])) == "0.500 (1 seed)" and fmt_mean_std(*mean_std([0.5]), pct=True) == "50.0 (1 seed)"
     assert fmt_mean_std(*mean_std([0.4, 0.6])) == "0.500 ± 0.141"
+
+
+def test_every_registered_arm_gets_its_own_colour_and_marker():
+    """No two registered algorithms share a colour or a marker, and a variant differs from its
+    algorithm's main arm, so identical curves or points still show every arm (issue 28)."""
+    from algorithms import algorithm_names
+    from analysis.figures import style
+
+    names = algorithm_names()
+    assert len({style(a)["color"] for a in names}) == len(names)
+    assert len({style(a)["marker"] for a in names}) == len(names)
+    for tag in ("invariant", "mask-only", "timedrain"):
+        assert (style(f"sea-mappo/{tag}")["ls"], style(f"sea-mappo/{tag}")["marker"]) != (style("sea-mappo")["ls"], style("sea-mappo")["marker"])
+
+
+def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
+    """Smoke-sized runs: no training episode finished in a rollout (no train_* rows) and one seed.
+    Table 6 says n/a, not nan; the cumulative rows say "(1 seed)", not "+- 0"; Table 7 names where
+    each row is counted (issue 28)."""
+    root = tmp_path / "runs"
+    for algo in ("mappo", "sea-mappo"):
+        d = _write_run(root, algo, "navigation-n7", 0, 7, [(0.2, 0.1, 0.5), (0.4, 0.0, 0.6)], 3)
+        rows = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines()]
+        for r in rows:
+            r.pop("train_goal_completion", None), r.pop("train_depletion_rate", None)
+        (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    runs = read_runs(root)
+    t6, t7 = table6(runs), table7(runs)
+    cells = [c for t in (t6, t7) for row in t.rows for c in row[1:]]
+    assert not any("nan" in str(c) for c in cells), cells
+    assert "n/a" in t6.rows[3][1] and "(1 seed)" in t7.rows[2][1] and "±" not in t7.rows[2][1]
+    labels = [row[0] for row in t7.rows]
+    assert "greedy evaluations" in labels[0] and "greedy evaluations" in labels[1] and "training rollouts" in labels[2]
+    assert "greedy evaluations made during training" in t7.caption and "training rollouts" in t7.caption
+
+
+def test_pareto_count_axis_starts_at_zero_and_the_legend_is_outside(tmp_path):
+    """All arms at 0 depletions: the x axis is a count from 0 (not -0.04..0.04) and the legend sits
+    beside the axes, never over a point (issue 28)."""
+    from analysis.figures import _constraint_figures, _plt
+    from analysis.tables import _algos, group
+
+    root = tmp_path / "runs"
+    for algo in ("mappo", "sea-mappo", "mappo-lag"):
+        _write_run(root, algo, "navigation-n7", 0, 7, [(0.5, 0.0, 0.6), (0.9, 0.0, 0.7)], 0)
+    runs = read_runs(root)
+    g = group(runs, "navigation-n7")
+    plt = _plt()
+    figs = []
+    orig = plt.close
+    plt.close = lambda fig=None: figs.append(fig)  # keep the figures to look at them
+    try:
+        _constraint_figures(plt, runs, g, _algos(runs), "navigation-n7", tmp_path)
+    finally:
+        plt.close = orig
+    ax = figs[-1].axes[0]
+    lo, hi = ax.get_xlim()
+    assert -0.05 <= lo < 0 and hi >= 1.0
+    leg = ax.get_legend()
+    assert leg is not None and leg.get_bbox_to_anchor().x0 > ax.get_window_extent().x1 - 1
+
+
+def test_identical_curves_are_drawn_so_that_every_arm_shows(tmp_path):
+    """Equal configs at a tiny budget trace the same curve: an arm with others drawn on top of it
+    gets a wider line and larger markers; arms whose curves differ keep the normal width."""
+    from analysis.figures import _curves, _plt
+    from analysis.tables import group
+
+    root = tmp_path / "runs"
+    for algo in ("ea-mappo", "mappo-lag", "mappo-pidlag"):
+        _write_run(root, algo, "navigation-n7", 0, 7, [(0.5, 0.1, 0.6), (0.9, 0.0, 0.7)], 1)
+    _write_run(root, "mappo", "navigation-n7", 0, 7, [(0.3, 0.2, 0.6), (0.6, 0.1, 0.7)], 1)
+    runs = read_runs(root)
+    fig, ax = _plt().subplots()
+    _curves(ax, group(runs, "navigation-n7"), "depletion_rate", ["mappo", "ea-mappo", "mappo-lag", "mappo-pidlag"])
+    widths = [line.get_linewidth() for line in ax.get_lines()]
+    assert widths[0] == widths[3] and widths[1] > widths[2] > widths[3], widths

@@ -20,12 +20,7 @@ from dataclasses import fields
 import numpy as np
 
 from .physics import PowerModel, RobotParams, sample_robot_params
-from .predictor import LAGS, NumpyPredictor, set_command
-
-try:
-    from ._mlp_kernel import clf_rollout as _clf_kernel
-except ImportError:  # pragma: no cover - numba not installed
-    _clf_kernel = None
+from .predictor import LAGS, NumpyPredictor, _kernels, set_command
 
 __all__ = ["Battery", "MASK_MODES", "BATTERY_SOURCES", "BATTERY_DRAINS", "tail_table", "reserve_table", "full_step_use"]
 
@@ -231,9 +226,9 @@ def clf_commands(fleet, pose: np.ndarray, wp: np.ndarray, substeps: int, filter_
     rolled out kinematically (wheel-clipped, no barrier). "kernel"/"auto": one compiled call;
     "numpy": the fleet's own controller, clipping and integration per iteration (the reference)."""
     vs, ws = np.empty((substeps, len(pose))), np.empty((substeps, len(pose)))
-    if method in ("auto", "kernel", "blas") and _clf_kernel is not None:
+    if method in ("auto", "kernel", "blas") and _kernels()[2] is not None:
         c = fleet.c
-        _clf_kernel(np.ascontiguousarray(pose, dtype=np.float64), wp, c.clf_linear_gain, c.clf_angular_gain,
+        _kernels()[2](np.ascontiguousarray(pose, dtype=np.float64), wp, c.clf_linear_gain, c.clf_angular_gain,
                     c.wheel_radius, c.base_length, c.max_wheel_speed, c.time_step, filter_every, vs, ws)
         return vs, ws
     for it in range(substeps):

@@ -18,10 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
-try:
-    from ._mlp_kernel import forward as _forward_kernel, rollout as _rollout_kernel
-except ImportError:  # pragma: no cover - numba not installed
-    _forward_kernel = _rollout_kernel = None
+_KERNELS: list = []  # imported at first use: numba's import would cost every command's start 0.2 s
+
+
+def _kernels():
+    """The compiled (forward, rollout, clf_rollout), or Nones without numba."""
+    if not _KERNELS:
+        try:
+            from ._mlp_kernel import clf_rollout, forward, rollout
+        except ImportError:  # pragma: no cover - numba not installed
+            forward = rollout = clf_rollout = None
+        _KERNELS[:] = [forward, rollout, clf_rollout]
+    return _KERNELS
 
 #: ``energy_method`` choices: "auto" = "kernel" when numba is importable, else "numpy"; "kernel" =
 #: compiled, a fixed summation order per row (batch-invariant, bitwise on every CPU); "blas" =
@@ -200,9 +208,9 @@ class NumpyPredictor:
         bufs = self._bufs.get(m)
         if bufs is None:
             bufs = self._bufs[m] = [np.empty((m, wk.shape[1]), np.float32) for wk in self.w32]
-        if method in ("auto", "kernel") and _forward_kernel is not None:
+        if method in ("auto", "kernel") and _kernels()[0] is not None:
             out = bufs[-1][:, 0]
-            _forward_kernel(np.ascontiguousarray(x, dtype=np.float32), *self._kernel(), out)
+            _kernels()[0](np.ascontiguousarray(x, dtype=np.float32), *self._kernel(), out)
             return out
         h = x
         for wk, bk, buf in zip(self.w32[:-1], self.b32[:-1], bufs):
@@ -227,9 +235,9 @@ class NumpyPredictor:
         ``method``: one of ``ENERGY_METHODS`` ("numpy" is the reference: ``fast`` per iteration).
         """
         if method == "auto":
-            method = "kernel" if _rollout_kernel is not None else "numpy"
+            method = "kernel" if _kernels()[1] is not None else "numpy"
         if method in ("kernel", "blas"):
-            _rollout_kernel(feat, v, w, *self._kernel(), off, k, level, use, method == "blas")
+            _kernels()[1](feat, v, w, *self._kernel(), off, k, level, use, method == "blas")
             return
         if method != "numpy":
             raise ValueError(f"method: must be one of {', '.join(ENERGY_METHODS)}, got {method!r}")

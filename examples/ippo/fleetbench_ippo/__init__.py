@@ -4,13 +4,18 @@ observation instead of the centralised state (a standard baseline against CTDE: 
 Everything else, the recurrent actor, PPO, GAE, ValueNorm, checkpoints, comes from MAPPO; the
 difference is one hook, ``inputs``. Registered through the entry point in pyproject.toml, so
 ``fleetbench train --algo ippo`` finds it once this package is installed.
+
+The registration names the class by reference (``target=``): listing the plugin or building its
+config imports this module only, and ``ippo.py`` (torch with it) loads when a run is built. A
+plugin may register with the decorator instead (``@register_algorithm("ippo", IPPOConfig)`` on
+the class); then ``fleetbench list`` pays for importing torch.
 """
 
 from dataclasses import dataclass
 
-from algorithms import MAPPO, EAMAPPOConfig, register_algorithm
+from algorithms import EAMAPPOConfig, register_algorithm
 
-__all__ = ["IPPO", "IPPOConfig"]
+__all__ = ["IPPOConfig"]
 
 
 @dataclass(frozen=True)
@@ -29,16 +34,4 @@ class IPPOConfig(EAMAPPOConfig):
             raise ConfigError(f"entropy_final: must be in [0, 1], got {self.entropy_final!r}")
 
 
-@register_algorithm("ippo", IPPOConfig)
-class IPPO(MAPPO):
-    """Decentralised critic: V(o_i) instead of V(s_i)."""
-
-    def inputs(self, obs, state):
-        obs, _ = super().inputs(obs, state)
-        return obs, obs
-
-    def entropy_coef_now(self) -> float:
-        if self.cfg.entropy_final == 1.0 or not self.budget_updates:
-            return self.cfg.entropy_coef
-        frac = min(1.0, self.updates_done / max(1, self.budget_updates - 1))
-        return self.cfg.entropy_coef * (1.0 - (1.0 - self.cfg.entropy_final) * frac)
+register_algorithm("ippo", IPPOConfig, target="fleetbench_ippo.ippo:IPPO")

@@ -1,0 +1,396 @@
+"""Run directories: the one module that reads and writes them.
+
+A run directory holds::
+
+    config.json      resolved algorithm / scenario / trainer config, package versions, config hash
+    metrics.jsonl    append-only, one row per update ("kind": "update") and per evaluation ("eval")
+    checkpoints/     ckpt_<update>.pt: everything needed to continue exactly (written atomically)
+    DONE             written when the requested steps are reached
+    .lock            held (flock) by the one process training in it; the kernel releases it on exit
+
+A shipped ("slim") policy is a folder with config.json and policy.pt only. The trainer, eval,
+render, export, the matrix and analysis all go through :class:`RunDir`, so they share one lock,
+one log repair, one checkpoint format and one fallback: the newest checkpoint that loads, a
+corrupt newer one skipped with a warning. Nothing here follows a symbolic link for writing.
+
+torch is imported only where checkpoints are read or written, so analysis stays light.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import pickle
+import sys
+from pathlib import Path
+from typing import Callable
+
+from . import ConfigError, atomic_write, atomic_write_bytes, atomic_write_text
+
+__all__ = ["RunDir", "read_metrics", "checkpoint_bytes", "read_checkpoint", "CHECKPOINT_FORMAT", "CHECKPOINT_MAGIC"]
+
+CONFIG, LOG, DONE, CHECKPOINTS, LOCK, TENSORBOARD, SLIM = (
+    "config.json", "metrics.jsonl", "DONE", "checkpoints", ".lock", "tensorboard", "policy.pt")
+#: What a run directory holds that fleetbench writes (the names a symlink may not take).
+ENTRIES = (LOCK, CONFIG, LOG, DONE, CHECKPOINTS, TENSORBOARD)
+#: Files that make a directory look like a run (so a missing or bad config.json is reported, not ignored).
+RUN_FILES = (CONFIG, LOG, DONE, CHECKPOINTS)
+
+CHECKPOINT_FORMAT = 1
+#: A checkpoint file is this line, the SHA-256 of the torch payload that follows, a newline, the payload.
+CHECKPOINT_MAGIC = b"fleetbench-checkpoint sha256 "
+KEEP_CHECKPOINTS = 2
+_NDARRAY = "__ndarray__"
+
+
+def _warn(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+class RunDir:
+    """One run directory (or shipped policy folder) and everything fleetbench does to its files."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.config_path = self.path / CONFIG
+        self.log_path = self.path / LOG
+        self.done_path = self.path / DONE
+        self.ckpt_dir = self.path / CHECKPOINTS
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    @property
+    def slim(self) -> bool:
+        """A shipped policy: config.json and policy.pt, no checkpoints folder."""
+        return (self.path / SLIM).is_file() and not self.ckpt_dir.is_dir()
+
+    # --- ownership ------------------------------------------------------------------------------
+
+    def refuse_links(self) -> None:
+        """The one-line error if anything fleetbench writes here is a symbolic link: writing
+        through it would change the file it points to (a copied or untrusted run directory)."""
+        names = [self.path / n for n in ENTRIES]
+        if self.ckpt_dir.is_dir() and not self.ckpt_dir.is_symlink():
+            names += sorted(self.ckpt_dir.iterdir())
+        for p in names:
+            if p.is_symlink():
+                raise ConfigError(f"run: {p} is a symbolic link; fleetbench writes only regular files in a run "
+                                  "directory (replace the link with a copy of its file)")
+
+    def lock(self, wait: bool = False):
+        """An exclusive lock for this process's lifetime (released on exit, also when the owner
+        dies: the kernel drops flock locks with the process). Returns the open lock file; a second
+        owner gets the one-line error, or waits with ``wait``."""
+        import fcntl
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.refuse_links()
+        try:  # O_NOFOLLOW: a link planted after the check is not followed either
+            f = os.fdopen(os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o666), "a+")
+        except OSError as exc:
+            raise ConfigError(f"run: cannot open {self.path / LOCK} ({exc.strerror})") from None
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            f.seek(0)
+            owner = f.read().strip() or "another process"
+            f.close()
+            raise ConfigError(f"run: {self.path} is in use by {owner}; wait for it (--wait) or use another --out") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}")
+        f.flush()
+        return f
+
+    def partial_start(self) -> bool:
+        """A start killed before its config.json landed (or an empty directory): only the lock, an
+        empty log and a checkpoints folder without a checkpoint. Safe to start again from scratch."""
+        for p in self.path.iterdir():
+            if p.name == LOCK:
+                continue
+            if p.name == LOG and p.is_file() and p.stat().st_size == 0:
+                continue
+            if p.name == CHECKPOINTS and p.is_dir() and all(q.name.startswith(".ckpt_") for q in p.iterdir()):
+                continue
+            return False
+        return True
+
+    # --- config and DONE ------------------------------------------------------------------------
+
+    def read_config(self) -> dict | None:
+        """config.json, or None if there is none; not JSON or not an object is the one-line error."""
+        if not self.config_path.is_file():
+            return None
+        try:
+            meta = json.loads(self.config_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise ConfigError(f"run: {self.config_path} is not valid JSON") from None
+        if not isinstance(meta, dict):
+            raise ConfigError(f"run: {self.config_path} is not a JSON object")
+        return meta
+
+    def start(self, meta: dict) -> None:
+        """A fresh start: the checkpoints folder, config.json (atomically, last of the start's
+        files to matter: before it lands the directory is a partial start) and an empty log (a
+        killed first run may have left rows)."""
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.config_path, json.dumps(meta, indent=2, default=str) + "\n")
+        open(self.log_path, "w").close()
+
+    def done(self) -> dict | None:
+        """DONE's contents ({} if it is unreadable), or None if the run is not marked done."""
+        if not self.done_path.is_file():
+            return None
+        try:
+            d = json.loads(self.done_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return {}
+        return d if isinstance(d, dict) else {}
+
+    def mark_done(self, counters: dict) -> None:
+        atomic_write_text(self.done_path, json.dumps({"env_steps": counters["env_steps"], "updates": counters["update"],
+                                                      "stopped_early": counters["stopped_early"]}) + "\n")
+
+    def clear_done(self) -> None:
+        self.done_path.unlink(missing_ok=True)
+
+    def write_slim(self, meta: dict, payload: dict) -> Path:
+        """A shipped policy: policy.pt (the actor's checkpoint), then config.json."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(self.path / SLIM, checkpoint_bytes(payload))
+        atomic_write_text(self.config_path, json.dumps(meta, indent=2, default=str) + "\n")
+        return self.path
+
+    # --- the log --------------------------------------------------------------------------------
+
+    def open_log(self):
+        """The log, opened for appending (rows are flushed as written; fsync at checkpoints)."""
+        return open(self.log_path, "a")
+
+    def log_size(self) -> int:
+        return os.path.getsize(self.log_path)
+
+    def cut_log(self, offset: int, echo=_warn) -> None:
+        """Cut the log back to a checkpoint's byte length. Never extend it: a log that lost bytes
+        the checkpoint had keeps its whole lines (a torn last line is dropped), with a warning."""
+        path = self.log_path
+        if not path.exists():
+            echo(f"warning: {path} is missing; its rows up to the checkpoint are lost, continuing with a new log")
+            path.touch()
+            return
+        size = path.stat().st_size
+        with open(path, "r+b") as f:
+            if size >= offset:
+                f.truncate(offset)
+                return
+            data = f.read()
+            keep = data.rfind(b"\n") + 1
+            f.truncate(keep)
+        echo(f"warning: {path} holds {size} of the checkpoint's {offset} bytes; kept its {keep} bytes of whole "
+             f"lines, the rows in between are lost")
+
+    def read_log(self) -> list[dict]:
+        return read_metrics(self.log_path)
+
+    def last_steps(self) -> int:
+        """The env steps the log has reached (0 if none yet), read from its end: cheap enough for
+        a progress display that polls every run."""
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(max(0, os.path.getsize(self.log_path) - 4096))
+                tail = f.read().decode(errors="replace").splitlines()
+        except OSError:
+            return 0
+        for line in reversed(tail):
+            try:
+                return int(json.loads(line).get("env_steps", 0))
+            except (json.JSONDecodeError, ValueError, TypeError, AttributeError):
+                continue
+        return 0
+
+    # --- checkpoints ----------------------------------------------------------------------------
+
+    def checkpoints(self) -> list[Path]:
+        """Finished checkpoints, newest first (a shipped policy's policy.pt)."""
+        if self.slim:
+            return [self.path / SLIM]
+        return sorted(self.ckpt_dir.glob("ckpt_*.pt"), reverse=True)
+
+    def drop_partial_checkpoints(self) -> None:
+        """Writes that were killed half-way: never renamed, never read."""
+        for stale in self.ckpt_dir.glob(".ckpt_*"):
+            stale.unlink()
+
+    def write_checkpoint(self, update: int, payload: dict) -> Path:
+        """Atomic (temporary file, fsync, rename) and checksummed; the newest two are kept, so one
+        bad checkpoint never loses the run."""
+        path = self.ckpt_dir / f"ckpt_{update:07d}.pt"
+        data = checkpoint_bytes(payload)
+
+        def w(tmp: str) -> None:
+            with open(tmp, "wb") as f:
+                f.write(data)
+            if os.environ.get("FLEETBENCH_CRASH_DURING_CHECKPOINT") == str(update):  # test hook: die mid-write
+                with open(tmp, "r+b") as f:
+                    f.truncate(os.path.getsize(tmp) // 2)
+                os._exit(17)
+
+        atomic_write(path, w)
+        for old in self.checkpoints()[KEEP_CHECKPOINTS:]:
+            old.unlink()
+        return path
+
+    def load_checkpoint(self, scenario: str, num_agents: int, accept: Callable[[dict, Path], None] | None = None,
+                        echo=_warn) -> tuple[dict, Path]:
+        """The newest checkpoint that is a fleetbench checkpoint of ``scenario`` at ``num_agents``
+        and that ``accept(ck, path)`` takes (it raises ConfigError otherwise; the caller loads the
+        weights there). A failing newer one falls back to the next with a warning."""
+        ckpts = self.checkpoints()
+        if not ckpts:
+            raise ConfigError(f"run: {self.path} has no finished checkpoint yet")
+        for k, path in enumerate(ckpts):
+            try:
+                ck = _checked(path, scenario, num_agents)
+                if accept is not None:
+                    accept(ck, path)
+                return ck, path
+            except ConfigError as exc:
+                if k == len(ckpts) - 1:
+                    if k == 0:
+                        raise
+                    raise ConfigError(f"run: {self.path} has no valid checkpoint left ({exc})") from None
+                echo(f"warning: {exc}; falling back to {ckpts[k + 1].name}")
+        raise AssertionError("unreachable")
+
+
+def _checked(path: Path, scenario: str, num_agents: int) -> dict:
+    try:
+        ck = read_checkpoint(path)
+        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a fleetbench checkpoint")
+    except Exception as exc:  # noqa: BLE001
+        why = str(exc) or type(exc).__name__
+        raise ConfigError(f"checkpoint: {path} is corrupted or not a fleetbench checkpoint ({why})") from None
+    if ck.get("num_agents") != num_agents or ck.get("scenario") != scenario:
+        raise ConfigError(f"checkpoint: {path} is from {ck.get('scenario')} (N = {ck.get('num_agents')}), "
+                          f"not {scenario} (N = {num_agents})")
+    return ck
+
+
+# --- the checkpoint format ----------------------------------------------------------------------
+
+def _to_plain(obj):
+    """numpy arrays -> tagged tensors, numpy scalars -> Python numbers: what ``torch.load(...,
+    weights_only=True)`` accepts, so loading a checkpoint never runs pickled code."""
+    import numpy as np
+    import torch
+
+    if isinstance(obj, np.ndarray):
+        if obj.dtype == object:
+            raise TypeError("a checkpoint cannot hold object arrays")
+        return {_NDARRAY: torch.from_numpy(np.ascontiguousarray(obj).copy())}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_to_plain(v) for v in obj)
+    return obj
+
+
+def _from_plain(obj):
+    if isinstance(obj, dict):
+        if len(obj) == 1 and _NDARRAY in obj:
+            return obj[_NDARRAY].numpy()
+        return {k: _from_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_from_plain(v) for v in obj)
+    return obj
+
+
+def checkpoint_bytes(payload: dict) -> bytes:
+    """A checkpoint file's bytes: the magic line with the SHA-256 of the torch payload, then the
+    payload (tensors and plain types only)."""
+    import torch
+
+    buf = io.BytesIO()
+    torch.save(_to_plain(payload), buf)
+    blob = buf.getvalue()
+    return CHECKPOINT_MAGIC + hashlib.sha256(blob).hexdigest().encode() + b"\n" + blob
+
+
+def read_checkpoint(path: Path) -> dict:
+    """The payload of a checkpoint file, its checksum verified, loaded with ``weights_only=True``
+    (tensors and plain types: a checkpoint from someone else's run directory cannot run code).
+    A file from before checksums loads only if it holds nothing but tensors and plain types."""
+    import warnings
+
+    import torch
+
+    raw = Path(path).read_bytes()
+    if not raw:
+        raise ValueError("it is empty")
+    if raw.startswith(CHECKPOINT_MAGIC):
+        head, _, blob = raw.partition(b"\n")
+        if hashlib.sha256(blob).hexdigest().encode() != head[len(CHECKPOINT_MAGIC):]:
+            raise ValueError("its contents do not match its checksum")
+        raw = blob
+    try:
+        with warnings.catch_warnings():  # torch warns about the refused globals before it refuses them
+            warnings.simplefilter("ignore")
+            return _from_plain(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True))
+    except pickle.UnpicklingError:
+        raise ValueError("it holds pickled objects other than tensors and plain types, which weights-only "
+                         "loading refuses (a file from an older fleetbench: `python -m bench.policy_io upgrade RUN` "
+                         "converts a run you trust)") from None
+
+
+def upgrade_checkpoints(run: str | os.PathLike) -> list[str]:
+    """Rewrite a run's checkpoints from before weights-only loading (pickled numpy) in the current
+    format. This unpickles them with ``weights_only=False``, which can run code: only for run
+    directories you made or trust."""
+    import torch
+
+    done = []
+    for path in RunDir(run).checkpoints():
+        raw = path.read_bytes()
+        blob = raw.partition(b"\n")[2] if raw.startswith(b"fleetbench-checkpoint") else raw
+        payload = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=False)
+        atomic_write_bytes(path, checkpoint_bytes(payload))
+        done.append(str(path))
+    return done
+
+
+# --- the log format -----------------------------------------------------------------------------
+
+def read_metrics(path: str | os.PathLike) -> list[dict]:
+    """metrics.jsonl rows. A last line cut off by a killed writer (no newline after it, no NUL
+    byte in it) is ignored; any other bad line raises, a last one that ends in a newline included
+    (the writer finished it: it is damage, not a torn write), and so do NUL bytes (a file system
+    that lost data), rows that are not JSON objects and update or eval rows without ``env_steps``."""
+    path = Path(path)
+    rows = []
+    text = path.read_text(errors="replace") if path.exists() else ""
+    lines = text.split("\n")
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        where = f"runs: {path} line {i + 1}"
+        if "\x00" in line:
+            raise ConfigError(f"{where} holds NUL bytes (a damaged file)")
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:  # the torn tail of an interrupted run: never got its newline
+                break
+            raise ConfigError(f"{where} is not valid JSON") from None
+        if not isinstance(row, dict):
+            raise ConfigError(f"{where} is not a JSON object")
+        steps = row.get("env_steps")
+        if row.get("kind") in ("update", "eval") and (not isinstance(steps, (int, float)) or isinstance(steps, bool)):
+            raise ConfigError(f"{where} is an {row['kind']} row without an env_steps number")
+        rows.append(row)
+    return rows

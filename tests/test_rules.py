@@ -1,0 +1,188 @@
+"""The report's rules (analysis/rules.py) on synthetic runs: one test per defect that the review of
+the v1 REPORT.md found (issue 26), each of which the v1 report would have failed. Defect 2 (flat
+across N) is tests/test_reproduce.py::test_flat_scaling_is_decided_between_plateaued_policies_whatever_their_level."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.report import answer, build_tables, claims
+from analysis.rules import TIE, best, difference, lagrangian_runs, phase_claim, plateau, ranking
+from analysis.runs import read_runs
+
+
+def _run(root: Path, algo: str, seed: int, goals, depl=None, *, scenario="navigation-n7", n=7, tag="", cum=None,
+         energy=None, length=None, battery=None, cost=None, lam=None, cost_limit=None, train_depl=None):
+    """A run directory with one update and one eval row per point of ``goals`` (1,000 steps apart)."""
+    k = len(goals)
+    depl = depl if depl is not None else [0.0] * k
+    train_depl = train_depl if train_depl is not None else depl
+    d = root / algo / scenario / (f"seed{seed}-{tag}" if tag else f"seed{seed}")
+    d.mkdir(parents=True)
+    cfg = {"algo": algo, "scenario": scenario, "seed": seed, "scenario_config": {"num_agents": n}, "algo_config": {}}
+    if cost_limit is not None:
+        cfg["algo_config"]["cost_limit"] = cost_limit
+    (d / "config.json").write_text(json.dumps(cfg))
+    rows, total = [], 0.0
+    for i in range(k):
+        total = cum[i] if cum is not None else total + train_depl[i] * 10 * n
+        rows.append({"kind": "update", "update": i + 1, "env_steps": 1000 * (i + 1), "cum_depletions": total,
+                     "episodes": 10, "train_goal_completion": goals[i], "train_depletion_rate": train_depl[i],
+                     "train_cost": None if cost is None else cost[i], "lambda": None if lam is None else lam[i]})
+        ev = {"kind": "eval", "update": i + 1, "env_steps": 1000 * (i + 1), "goal_completion": goals[i],
+              "depletion_rate": depl[i], "mean_battery": 0.7 if battery is None else battery[i],
+              "battery_variance": 0.01, "readiness": 1.0, "return": goals[i]}
+        if energy is not None:
+            ev["energy_used"] = energy[i]
+        if length is not None:
+            ev["length"] = length[i]
+        rows.append(ev)
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "DONE").write_text("{}")
+    return d
+
+
+def _seeds(root, algo, goals_fn, seeds=(0, 1, 2), **kw):
+    for s in seeds:
+        _run(root, algo, s, goals_fn(s), **{k: (v(s) if callable(v) else v) for k, v in kw.items()})
+
+
+def _claims(root):
+    runs = read_runs(root)
+    return {c: (v, e) for c, v, e in claims(runs, build_tables(runs))}, runs
+
+
+FLAT = lambda level: (lambda s: [level - 0.3, level - 0.1] + [level + 0.005 * (s - 1)] * 8)  # noqa: E731
+RISING = lambda top: (lambda s: [top * (k + 1) / 10 + 0.002 * s for k in range(10)])  # noqa: E731
+
+
+def test_defect1_the_plateau_rule_is_applied_to_every_arm(tmp_path):
+    """v1 applied it to the best arm only: SEA-MAPPO (+0.092 over the last 40%) was not named as
+    still rising. Now every arm's plateau is stated."""
+    _seeds(tmp_path, "mappo", FLAT(0.97))
+    _seeds(tmp_path, "sea-mappo", RISING(0.8))
+    _seeds(tmp_path, "mappo-lag", FLAT(0.7))
+    budget = [ln for ln in answer(read_runs(tmp_path)) if ln.startswith("- **Budget**")][0]
+    assert "`mappo` plateaued" in budget and "`mappo-lag` plateaued" in budget
+    assert "`sea-mappo` still rising" in budget
+
+
+def test_defect3_battery_ordering_is_by_energy_per_goal_not_by_the_battery_at_episode_end(tmp_path):
+    """v1 compared batteries at the end of episodes lasting 39 (MAPPO) against 98 steps (SEA). The
+    ordering is judged by energy per goal reached; the evidence states the episode lengths."""
+    ten = lambda x: [x] * 10  # noqa: E731
+    # by the battery at the end the claim would hold (0.80 > 0.75 > 0.70); per goal it is reversed
+    _seeds(tmp_path, "sea-mappo", lambda s: ten(0.6), energy=lambda s: ten(0.20 + 0.001 * s), battery=ten(0.80),
+           length=ten(98))
+    _seeds(tmp_path, "ea-mappo", lambda s: ten(0.9), energy=lambda s: ten(0.20 + 0.001 * s), battery=ten(0.75),
+           length=ten(60))
+    _seeds(tmp_path, "mappo", lambda s: ten(1.0), energy=lambda s: ten(0.19 + 0.001 * s), battery=ten(0.70),
+           length=ten(39))
+    c, _ = _claims(tmp_path)
+    verdict, evidence = c["Final battery ordering SEA-MAPPO > EA-MAPPO > MAPPO (Table 8)"]
+    assert verdict == "does not hold", (verdict, evidence)
+    assert "energy per goal reached" in evidence and "sea-mappo 98" in evidence and "mappo 39" in evidence
+
+
+def test_defect4_the_depletion_claim_is_restated_by_phase_and_against_the_mask_alone(tmp_path):
+    """v1: "93% fewer depletions holds", true only cumulatively (in the second half MAPPO depleted
+    0.005 per robot-episode against SEA's 0.007), and the mask alone already gave 83.9%."""
+    early = [0.5, 0.3, 0.1, 0.02, 0.005, 0.005, 0.005, 0.005, 0.005, 0.005]
+    sea = [0.02, 0.01, 0.008, 0.007, 0.007, 0.007, 0.007, 0.007, 0.007, 0.007]
+    _seeds(tmp_path, "mappo", FLAT(0.97), train_depl=lambda s: [x * (1 + 0.05 * s) for x in early])
+    _seeds(tmp_path, "sea-mappo", FLAT(0.9), train_depl=lambda s: [x * (1 + 0.05 * s) for x in sea])
+    _seeds(tmp_path, "ea-mappo", FLAT(0.96), tag="mask-only", train_depl=lambda s: [x * 1.5 * (1 + 0.05 * s) for x in sea])
+    c, runs = _claims(tmp_path)
+    verdict, evidence = c["SEA-MAPPO has 93% fewer cumulative training depletions than MAPPO"]
+    assert verdict == "holds cumulatively, not in the last half", (verdict, evidence)
+    assert "last half: `sea-mappo` 0.007" in evidence and "vs `mappo` 0.005" in evidence and "(more;" in evidence
+    assert "the mask alone (`ea-mappo/mask-only`) gives" in evidence
+
+
+def test_defect5_a_lowest_value_is_named_only_when_its_interval_excludes_a_tie(tmp_path):
+    """v1: "lowest end-of-training depletion: sea-mappo" although its interval overlapped the
+    invariant arm's."""
+    assert best({"a": [0.010, 0.012, 0.011], "b": [0.011, 0.013, 0.010], "c": [0.2, 0.21, 0.22]},
+                lower_is_better=True) == (None, ["a", "b"])
+    assert best({"a": [0.010, 0.012, 0.011], "c": [0.2, 0.21, 0.22]}, lower_is_better=True) == ("a", ["a"])
+    _seeds(tmp_path, "sea-mappo", FLAT(0.9), depl=lambda s: [0.010 + 0.002 * s] * 10)
+    _seeds(tmp_path, "sea-mappo", FLAT(0.9), tag="invariant", depl=lambda s: [0.011 + 0.002 * s] * 10)
+    _seeds(tmp_path, "mappo-lag", FLAT(0.9), depl=lambda s: [0.2 + 0.002 * s] * 10)
+    end = [ln for ln in answer(read_runs(tmp_path)) if ln.startswith("- **At the end of training**")][0]
+    assert TIE in end and "`sea-mappo`, `sea-mappo/invariant`" in end and "apart from every other arm" not in end
+
+
+def test_defect6_the_lagrangian_curve_says_whether_limits_were_met_lambda_settled_and_limits_separate(tmp_path):
+    """v1 drew three cost limits as a curve although their results were indistinguishable, lambda
+    grew linearly and never settled, and the measured cost met none of the limits."""
+    for lim, tag in ((0.005, "limit0.005"), (0.02, ""), (0.08, "limit0.08")):
+        _seeds(tmp_path, "mappo-lag", FLAT(0.75), tag=tag, cost_limit=lim, cost=[1.2] * 10,
+               lam=[0.2 * (k + 1) for k in range(10)], cum=lambda s: [300 * (k + 1) + 10 * s for k in range(10)])
+    _seeds(tmp_path, "sea-mappo", FLAT(0.7), cum=lambda s: [5 * (k + 1) + s for k in range(10)])
+    runs = read_runs(tmp_path)
+    lag = lagrangian_runs([r for r in runs if r.algo == "mappo-lag"])
+    assert len(lag) == 9 and not any(x["met"] for x in lag) and not any(x["settled"] for x in lag)
+    text = "\n".join(answer(runs))
+    assert "The limits do not separate the runs" in text and "0 of 9 runs met their limit" in text
+    assert "the multiplier settled in 0 of 9" in text and "not a Pareto front" in text
+
+
+def test_defect7_the_time_driven_contrast_ranks_by_both_metrics_and_says_which_changes(tmp_path):
+    """v1: "the answer does not change with the drain" held for depletions, but the completion
+    ranking flipped under the time-driven battery (MAPPO-Lag 0.968 > SEA 0.843)."""
+    _seeds(tmp_path, "sea-mappo", FLAT(0.95), cum=lambda s: [10 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "mappo-lag", FLAT(0.80), cum=lambda s: [300 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "sea-mappo", FLAT(0.84), tag="timedrain", cum=lambda s: [20 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "mappo-lag", FLAT(0.97), tag="timedrain", cum=lambda s: [400 * (k + 1) for k in range(10)])
+    text = "\n".join(answer(read_runs(tmp_path)))
+    assert "The ranking changes with what drives depletion, by goal completion at the end of training." in text
+
+
+def test_defect8_the_fixed_budget_verdict_applies_the_plateau_rule(tmp_path):
+    """v1 decided the fixed-budget claim without the convergence test the other verdicts apply."""
+    _seeds(tmp_path, "sea-mappo", RISING(0.99))
+    _seeds(tmp_path, "mappo", FLAT(0.8))
+    c, _ = _claims(tmp_path)
+    verdict, _ = c["At a fixed budget SEA-MAPPO reaches 100% goal completion vs 81.5% for MAPPO"]
+    assert verdict.startswith("inconclusive (not plateaued: `sea-mappo` still rising"), verdict
+    flat = tmp_path / "flat"
+    _seeds(flat, "sea-mappo", FLAT(0.97))
+    _seeds(flat, "mappo", FLAT(0.8))
+    assert _claims(flat)[0]["At a fixed budget SEA-MAPPO reaches 100% goal completion vs 81.5% for MAPPO"][0] == "holds"
+
+
+def test_rankings_name_their_metric_and_say_when_another_ranks_differently():
+    vals = {"goal completion": ({"a": [0.9, 0.91], "b": [0.8, 0.82]}, False),
+            "energy per goal reached": ({"a": [0.3, 0.31], "b": [0.2, 0.21]}, True),
+            "depletions": ({"a": [1, 2], "b": [5, 6]}, True)}
+    text = ranking(vals)
+    assert text.startswith("Ranked by goal completion (higher is better): `a` > `b`.")
+    assert "Ranked by energy per goal reached instead (lower is better): `b` > `a`." in text and "Depletions ranks them the same." in text
+
+
+def test_differences_are_ties_unless_the_interval_excludes_zero():
+    assert difference([1.0, 1.1, 0.9], [0.0, 0.1, -0.1]).tie is False
+    assert difference([1.0, 1.1, 0.9], [1.05, 0.95, 1.0]).tie is True
+    assert difference([1.0], [0.0]).tie is True  # one seed: no interval, no claim
+    assert TIE in difference([1.0], [0.0]).words()
+
+
+def test_phase_claim_and_plateau_on_runs_without_training_episodes(tmp_path):
+    """Robust to smoke-sized runs: no finished training episode (NaN phases) is a tie, not a crash."""
+    _seeds(tmp_path, "mappo", lambda s: [0.1, 0.2], seeds=(0,), train_depl=[np.nan, np.nan])
+    _seeds(tmp_path, "sea-mappo", lambda s: [0.1, 0.2], seeds=(0,), train_depl=[np.nan, np.nan])
+    runs = read_runs(tmp_path)
+    by = {r.algo: [r] for r in runs}
+    pc = phase_claim("sea-mappo", by["sea-mappo"], "mappo", by["mappo"])
+    assert all(d.tie for _, _, d in pc["phases"].values())
+    assert plateau("mappo", by["mappo"]).plateaued is None
+    assert answer(runs)  # the whole section renders
+
+
+@pytest.mark.parametrize("key", ["goal_completion"])
+def test_plateau_windows_are_shares_of_the_budget(tmp_path, key):
+    _seeds(tmp_path, "mappo", lambda s: [0.1] * 6 + [0.5, 0.5, 0.53, 0.53], seeds=(0,))
+    p = plateau("mappo", read_runs(tmp_path))
+    assert p.early == pytest.approx(0.5) and p.late == pytest.approx(0.53) and p.plateaued is False
