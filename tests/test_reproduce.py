@@ -206,7 +206,8 @@ def test_the_standard_layout_answers_every_question_of_the_report(tmp_path):
     assert "limit 0.08 (2 seeds)" in text and "limit 0.005 (2 seeds): cumulative training depletions 1,500" in text
     assert "the curve pays 1,500 depletions per run, more than every masking arm (the most, `sea-mappo/invariant`, pays 350)" in text
     assert "**Under the time-driven battery**" in text
-    assert "`mappo-lag` < `sea-mappo` under the time-driven battery" in text and "the answer changes" in text
+    assert "Ranked by cumulative training depletions: `mappo-lag` > `sea-mappo` under the time-driven battery" in text
+    assert "The ranking changes with what drives depletion, by cumulative training depletions and by goal completion" in text
     assert [row[0] for row in table10(runs).rows][:1] and table10(runs).data  # the scaling table is filled
     out = regenerate(root, tmp_path / "figs", deploy=None)
     assert out["stale"] == [] and (tmp_path / "figs" / "fig_pareto.pdf").is_file()
