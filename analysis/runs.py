@@ -90,7 +90,7 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
             continue
         m = re.fullmatch(r"seed\d+-(.+)", d.name)  # matrix variants live in seed<S>-<tag> directories
         tag = m.group(1) if m else ""
-        if "studies" in d.relative_to(root).parts:  # Optuna trials are not part of the comparison
+        if _trial(d, root):  # Optuna trials (A.2, fleetbench tune) are not part of the comparison
             tag = "study"
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
                         [r for r in rows if r.get("kind") == "eval"], rd.done() is not None,
@@ -100,12 +100,22 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
     unique = []
     for r in runs:
         key = (r.algo, r.scenario, r.seed, r.tag)
+        if r.tag == "study":  # a study's trials share algo, scenario and seed by design: none is a copy
+            unique.append(r)
+            continue
         if key in first:
             skipped.append((r.path, f"duplicate of {first[key]} (same algo, scenario, seed and tag)"))
         else:
             first[key] = r.path
             unique.append(r)
     return unique, skipped
+
+
+def _trial(d: Path, root: Path) -> bool:
+    """A trial of an Optuna study: under a ``studies`` folder (A.2), or a ``trial_NNN`` folder beside a
+    ``tune.journal`` (``fleetbench tune``)."""
+    return "studies" in d.relative_to(root).parts or (re.fullmatch(r"trial_\d+", d.name) is not None
+                                                      and (d.parent / "tune.journal").exists())
 
 
 def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None,

@@ -436,3 +436,20 @@ def test_train_eval_and_export_take_the_same_fallback_with_a_readable_reason(fin
     assert sum("falling back to ckpt_0000001.pt" in ln for ln in lines) == 2, err  # eval and export (train echoes quietly)
     assert all(why in ln for ln in lines if "falling back" in ln), err
     assert not any("Warning" in ln or "warn(" in ln for ln in lines), err
+
+
+def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_path):
+    """A study's trials share algo, scenario and seed by design (A.2 under studies/, fleetbench tune
+    beside its tune.journal): none is reported as a copy, and none counts as a seed of the arm."""
+    from analysis.tables import group
+
+    root = tmp_path / "runs"
+    shutil.copytree(finished, root / "mappo" / "navigation-n4" / "seed0")
+    for k in range(2):
+        shutil.copytree(finished, root / "studies" / f"trial_{k:03d}")
+        shutil.copytree(finished, root / "tune" / "mappo-navigation-n4" / f"trial_{k:03d}")
+    (root / "tune" / "mappo-navigation-n4" / "tune.journal").write_text("")
+    warned = []
+    runs = read_runs(root, warn=warned.append)
+    assert not warned and len(runs) == 5
+    assert [len(v) for v in group(runs, "navigation-n4").values()] == [1]
