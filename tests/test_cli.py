@@ -247,3 +247,20 @@ def test_the_a2_studys_signature_is_unchanged_so_its_journals_still_match():
     old = hashlib.sha256(json.dumps({"objective": OBJECTIVE, "space": SPACE, "scenario": "navigation-n7", "steps": 5,
                                      "overrides": {"a": "1"}}, sort_keys=True).encode()).hexdigest()[:16]
     assert objective_signature("navigation-n7", 5, {"a": "1"}) == old
+
+
+def test_every_tuning_space_names_real_fields_with_valid_ranges():
+    import dataclasses
+
+    import scenarios
+    from algorithms import algorithm_entry, algorithm_names
+
+    env_fields = {f.name for f in dataclasses.fields(scenarios.scenario_config("navigation-n7"))}
+    for name in algorithm_names():
+        cfg_cls = algorithm_entry(name)[1]
+        fields = {f.name for f in dataclasses.fields(cfg_cls)}
+        for key, (lo, hi, scale) in cfg_cls.tuning_space.items():
+            assert (key.removeprefix("env.") in env_fields) if key.startswith("env.") else key in fields, (name, key)
+            assert lo < hi and scale in ("linear", "log") and (scale == "linear" or lo > 0), (name, key)
+            default = getattr(cfg_cls(), key, None)
+            assert default is None or lo <= default <= hi, (name, key, default)  # the paper's value is inside
