@@ -267,11 +267,15 @@ _KERNEL_FAILED = 255  # _qp_kernel.FAILED (checked when the kernel loads)
 
 
 def _load_kernel():
-    """The compiled kernel, imported once."""
-    global _filter_kernel
-    if _filter_kernel is None:
-        from ._qp_kernel import FAILED, filter_batch
-
+    """The compiled kernel, imported once; None (and the numpy path from then on) if numba is
+    installed but does not import."""
+    global _filter_kernel, FAST_PATH
+    if _filter_kernel is None and FAST_PATH == "kernel":
+        try:
+            from ._qp_kernel import FAILED, filter_batch
+        except ImportError:  # pragma: no cover - a broken numba install
+            FAST_PATH = "numpy"
+            return None
         assert FAILED == _KERNEL_FAILED
         _filter_kernel = filter_batch
     return _filter_kernel
@@ -287,7 +291,7 @@ def _filter(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, method, warm
     ``warm`` ([B, M] uint8, M rows per env, or None) carries the compiled path's active rows from
     one call to the next; consecutive simulator iterations pass the same array. ``fixed`` ([B, N]
     bool or None): robots held still (velocity 0; the others keep clear of them)."""
-    if method == "auto" and FAST_PATH == "kernel":
+    if method == "auto" and FAST_PATH == "kernel" and _load_kernel() is not None:
         return _filter_compiled(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, warm, fixed)
     out = _filter_numpy(px, py, ux, uy, r_s, gamma, lim, boundary, bpts, bgain, "auto" if method == "numpy" else method)
     if fixed is not None and fixed.any():  # the portable path hands envs with held robots to Clarabel
