@@ -92,9 +92,10 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
         tag = m.group(1) if m else ""
         if _trial(d, root):  # Optuna trials (A.2, fleetbench tune) are not part of the comparison
             tag = "study"
+        done = rd.done()
         runs.append(Run(d, algo, scenario, seed, tag, cfg, [r for r in rows if r.get("kind") == "update"],
-                        [r for r in rows if r.get("kind") == "eval"], rd.done() is not None,
-                        bool((rd.done() or {}).get("stopped_early"))))
+                        [r for r in rows if r.get("kind") == "eval"], done is not None,
+                        bool((done or {}).get("stopped_early"))))
     # a copy of a run (a backup, a folder renamed) is not another seed: the first by path counts
     first: dict[tuple, Path] = {}
     unique = []

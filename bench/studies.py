@@ -39,15 +39,17 @@ TUNE_OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (m
 STALE_LOCK_S = 30
 
 
+def a2_score(ev: dict) -> float:
+    """The paper's A.2 objective of one greedy evaluation row."""
+    return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
+
+
 def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 0,
                      out_dir: Path | None = None, echo=print) -> dict:
     """The paper's A.2: SEA-MAPPO over SPACE, the objective from the last greedy evaluation."""
-    def last(ev: dict, rows: list[dict]) -> float:
-        return 0.4 * ev["goal_completion"] + 0.4 * ev["mean_battery"] - 0.2 * ev["depletion_rate"]
-
     return run_study(study_dir, "sea-mappo", scenario, {k: (lo, hi, "linear") for k, (lo, hi) in SPACE.items()},
                      n_trials, steps, overrides, seed=seed, out_dir=out_dir, echo=echo, name="sea-mappo-safety",
-                     journal="sea_safety.journal", objective=last, signature=objective_signature(scenario, steps, overrides),
+                     journal="sea_safety.journal", objective=lambda ev, rows: a2_score(ev), signature=objective_signature(scenario, steps, overrides),
                      title="A.2 study", figure="figA3_sensitivity")
 
 
@@ -69,8 +71,7 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
 
     def last3(ev: dict, rows: list[dict]) -> float:
         evs = [r for r in rows if r.get("kind") == "eval"][-3:]
-        return float(sum(0.4 * e["goal_completion"] + 0.4 * e["mean_battery"] - 0.2 * e["depletion_rate"]
-                         for e in evs) / len(evs))
+        return float(sum(a2_score(e) for e in evs) / len(evs))
 
     res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
                     out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
