@@ -60,12 +60,13 @@ def go_to_goal(env, seed):
 
 
 def task_greedy(env, seed):
-    """Go-to-goal regardless of the battery (the scripted GoToGoal; only the scenario's own mask
-    stops it). Where the constraint is slack it is the intended strategy; where it binds, the
-    unconstrained optimum the intended one must give up."""
+    """Go-to-goal regardless of the battery (the scripted GoToGoal, planning around parked robots
+    where the intended strategy does; only the scenario's own mask stops it). Where the constraint
+    is slack it is the intended strategy; where it binds, the unconstrained optimum the intended
+    one must give up."""
     from scenarios.policies import GoToGoal
 
-    return GoToGoal(seed=seed)
+    return GoToGoal(seed=seed, plan=getattr(_intended(env, seed), "plan", False))
 
 
 def go_to_goal_then_dither(env, seed):

@@ -322,10 +322,11 @@ class NavigationEnv:
         return self._battery.level if self._battery is not None else self._const_battery
 
     def scripted_policy(self, seed: int = 0):
-        """The scripted go-to-goal (scenarios/policies.py): the teacher of an imitation warm start."""
+        """The scripted go-to-goal with paths around parked robots (scenarios/policies.py): the
+        intended strategy of the reward audit and the teacher of an imitation warm start."""
         from scenarios.policies import GoToGoal
 
-        return GoToGoal(seed=seed)
+        return GoToGoal(seed=seed, plan=True)
 
     def candidate_waypoints(self) -> np.ndarray:
         """The waypoint each action would set, [E, N, 5, 2]."""

@@ -6,7 +6,97 @@ import numpy as np
 
 from .navigation import ACTIONS, NavigationEnv
 
-__all__ = ["GoToGoal", "ReserveKeeping", "random_actions"]
+__all__ = ["GoToGoal", "ReserveKeeping", "ParkedPlanner", "random_actions"]
+
+
+class ParkedPlanner:
+    """Shortest paths around parked robots: a distance-to-goal field per robot on a grid.
+
+    Under environment v2 a parked robot is a static obstacle, so at N = 14 a straight line to the
+    goal often runs into a parked robot, a pair of them closer than a robot can pass between, or
+    one against a wall; greedy moves then push into it for the rest of the episode. The field is
+    the geodesic distance to the robot's goal on an 8-connected grid over the waypoint region, with
+    the nodes within ``clearance`` of a parked robot's centre removed (the certificate keeps centres
+    about 0.18 m apart, so two parked robots closer than about 2 x ``clearance`` wall a passage
+    off). Obstacles change only when a robot parks, so an env's fields are recomputed (one
+    Dijkstra from all its goals, scipy's csgraph) only then.
+    """
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, cell: float = 0.05, clearance: float = 0.19,
+                 penalty: float = 20.0, projection: float = 0.0):
+        self.lo, self.cell, self.clearance, self.penalty = np.asarray(lo, float), cell, clearance, penalty
+        self.projection = projection
+        self.shape = tuple(int(k) for k in np.floor((np.asarray(hi) - self.lo) / cell + 1e-9) + 1)  # (nx, ny)
+        nx, ny = self.shape
+        ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        self.nodes = self.lo + cell * np.stack([ix.ravel(), iy.ravel()], axis=-1)  # [M, 2], node = ix * ny + iy
+        src, dst, w = [], [], []
+        for dx, dy in ((1, 0), (0, 1), (1, 1), (1, -1)):
+            ok = (ix + dx < nx) & (iy + dy >= 0) & (iy + dy < ny)
+            a = (ix * ny + iy)[ok]
+            b = ((ix + dx) * ny + iy + dy)[ok]
+            src += [a, b]
+            dst += [b, a]
+            w += [np.full(2 * a.size, cell * np.hypot(dx, dy))]
+        from scipy.sparse import csr_matrix
+
+        m = len(self.nodes)
+        g = csr_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(m, m))
+        self._csr = (g.data, g.indices, g.indptr)  # the grid once; per env only the weights change
+        self.fields = None  # [E, N, M] geodesic distance to each robot's goal
+        self._key = None  # (parked [E, N], goals [E, N, 2]) the fields were computed for
+
+    def node_of(self, p: np.ndarray) -> np.ndarray:
+        """Nearest grid node of points [..., 2] (clipped to the grid)."""
+        ij = np.rint((p - self.lo) / self.cell).astype(np.int64)
+        ij = np.clip(ij, 0, np.array(self.shape) - 1)
+        return ij[..., 0] * self.shape[1] + ij[..., 1]
+
+    def update(self, env) -> np.ndarray:
+        """The fields [E, N, M] for the env's current goals and parked robots."""
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        e, n = env.num_envs, env.num_agents
+        m = len(self.nodes)
+        if self.fields is None or self.fields.shape[:2] != (e, n):
+            self.fields = np.full((e, n, m), np.inf)
+            self.next = np.full((e, n, m), -9999, dtype=np.int32)
+            self._key = (np.zeros((e, n), bool), np.full((e, n, 2), np.nan))
+        parked, goals = env.parked, env.goals
+        stale = np.flatnonzero(np.any(parked != self._key[0], axis=1) | np.any(goals != self._key[1], axis=(1, 2)))
+        goal_nodes = self.node_of(goals)  # [E, N]
+        for k in stale:  # once per parking event or reset, not per step
+            th = env.poses[k, parked[k], 2]  # the barrier keeps the projected points apart
+            obst = env.poses[k, parked[k], :2] + self.projection * np.stack([np.cos(th), np.sin(th)], axis=-1)  # [P, 2]
+            blocked = np.zeros(m, bool)
+            if len(obst):
+                d2 = np.sum((self.nodes[:, None] - obst[None]) ** 2, axis=-1)  # [M, P]
+                blocked = d2.min(axis=1) < self.clearance ** 2
+            blocked[goal_nodes[k]] = False  # a goal is never walled off by the grid's coarseness
+            # entering a blocked node costs ``penalty`` x the edge: finite, so a robot that the
+            # barrier let closer than the clearance, or whose goal is walled off, still gets the way out
+            w, dst, indptr = self._csr
+            g = csr_matrix((w * np.where(blocked[dst], self.penalty, 1.0), dst, indptr), shape=(m, m))
+            todo = np.flatnonzero(~parked[k])
+            if len(todo):
+                # the graph is symmetric: from the goal, a node's predecessor is its next step toward it
+                self.fields[k, todo], self.next[k, todo] = dijkstra(g, directed=True, indices=goal_nodes[k, todo],
+                                                                     return_predecessors=True)
+        self._key = (parked.copy(), goals.copy())
+        return self.fields
+
+    def carrot(self, env, lookahead: int) -> np.ndarray:
+        """[E, N, 2] the point ``lookahead`` grid steps along each robot's shortest path (its goal
+        once closer than that)."""
+        self.update(env)
+        e, n = env.num_envs, env.num_agents
+        node = self.node_of(env.poses[..., :2])  # [E, N]
+        ei, ni = np.meshgrid(np.arange(e), np.arange(n), indexing="ij")
+        for _ in range(lookahead):
+            nxt = self.next[ei, ni, node]
+            node = np.where(nxt >= 0, nxt, node)  # -9999 at the goal node itself
+        return np.where(((node == self.node_of(env.goals)))[..., None], env.goals, self.nodes[node])
 
 
 class GoToGoal:
@@ -25,13 +115,27 @@ class GoToGoal:
     robots meeting head-on pass each other) or to a random side. Without the teammate condition, a
     robot that spends a step turning toward its next waypoint looks stuck too, and its detour
     sends it away.
+
+    ``plan``: the goal is pursued along the shortest path around parked robots (``ParkedPlanner``):
+    the allowed move whose landing point (from the clipped waypoint, so a move into a wall lands
+    where the robot stands) is closest to the point ``lookahead`` grid steps along the path, and a
+    detour takes the other side where the right one is worse by 0.1 m. It reads every parked
+    robot's position, which a learned actor does not observe (paper 3.4): at N = 14 it completes
+    0.92-0.94 against the greedy script's 0.89-0.90 (docs/scenarios.md). It is navigation's
+    intended strategy (the reward audit's, and formation's, which inherits it) and the teacher of
+    the imitation warm start.
     """
 
     def __init__(self, seed: int = 0, detour_steps: int = 2, patience: int = 2, near: float = 0.45,
-                 hold: float = 0.8, keep_right: bool = True, yield_: bool = True):
+                 hold: float = 0.8, keep_right: bool = True, yield_: bool = True, plan: bool = False,
+                 clearance: float = 0.19, lookahead: int = 3, cell: float = 0.05):
         self.rng = np.random.default_rng(seed)
         self.detour_steps, self.patience, self.near, self.hold = detour_steps, patience, near, hold
         self.keep_right, self.yield_ = keep_right, yield_
+        if plan and lookahead < 1:
+            raise ValueError(f"lookahead: must be >= 1 grid step, got {lookahead!r}")
+        self.plan, self.clearance, self.lookahead, self.cell = plan, clearance, lookahead, cell
+        self._planner = None
         self._last_d = None
         self._detour = None  # [E, N] action held, 0 = none
         self._left = None  # [E, N] steps left on the detour
@@ -47,6 +151,14 @@ class GoToGoal:
         pos = env.poses[..., :2]  # [E, N, 2]
         land = pos[..., None, :] + 0.5 * env.config.step_size * ACTIONS  # [E, N, 5, 2]
         d = np.sum((land - env.goals[..., None, :]) ** 2, axis=-1)  # [E, N, 5]
+        if self.plan:
+            if self._planner is None:
+                self._planner = ParkedPlanner(env._wp_lo, env._wp_hi, cell=self.cell, clearance=self.clearance,
+                                              projection=env.fleet.c.projection_distance)
+            # pure pursuit of a point on the path, from where the move really lands
+            wp = env.candidate_waypoints()  # [E, N, 5, 2], clipped inside the arena
+            land = pos[..., None, :] + 0.5 * (wp - pos[..., None, :])
+            d = np.sum((land - self._planner.carrot(env, self.lookahead)[..., None, :]) ** 2, axis=-1)
         if action_mask is not None:
             d = np.where(action_mask, d, np.inf)
         act = np.argmin(d, axis=-1)
@@ -55,12 +167,17 @@ class GoToGoal:
         fresh = env.t[:, None] == 0
         gap = np.sqrt(np.sum((pos[:, :, None] - pos[:, None]) ** 2, axis=-1))  # [E, N, N]
         gap[:, np.arange(n), np.arange(n)] = np.inf
-        crowded = gap.min(axis=-1) < self.near
+        crowded = gap.min(axis=-1) < self.near if self.near > 0 else np.ones((e, n), bool)  # near 0: blind
         no_progress = (~fresh) & (dist > env.config.goal_radius) & (dist > self._last_d - 0.002)
         self._idle = np.where(no_progress, self._idle + 1, 0)
         stuck = (self._idle >= self.patience) & crowded & (self._left == 0)
         if stuck.any():
             side = self._sideways(act)
+            if self.plan:  # the other side where the right one leads away (into a wall, a parked robot)
+                left = np.array([3, 3, 4, 2, 1])[act]
+                dd = d if action_mask is None else np.where(action_mask, d, np.inf)
+                worse = np.take_along_axis(dd, side[..., None], -1)[..., 0] > np.take_along_axis(dd, left[..., None], -1)[..., 0] + 0.1
+                side = np.where(worse, left, side)
             if self.yield_:  # of two stuck neighbours, the higher index waits while the other detours
                 nb = gap.argmin(axis=-1)  # [E, N] nearest teammate
                 other_busy = np.take_along_axis(dist > env.config.goal_radius, nb, axis=-1)

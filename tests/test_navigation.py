@@ -159,6 +159,50 @@ def test_scripted_go_to_goal_reaches_every_goal(n, seeds, finished):
     assert done == finished
 
 
+def test_planning_go_to_goal_goes_around_a_parked_robot_against_the_wall():
+    """A parked robot 0.16 m from the bottom wall blocks the straight way along it: the greedy script
+    pushes into it and detours into the wall for the rest of the episode (the N = 14 failure the
+    planner fixes), the planner (shortest path around parked robots) arrives."""
+    def arrive(plan: bool) -> int | None:
+        env = scenarios.make("navigation-n4", num_envs=1, seed=0, num_agents=3)
+        env.reset()
+        env.poses[0] = [[-0.5, -0.86, 0.0], [0.0, -0.84, 0.0], [1.0, 0.6, 0.0]]
+        env.goals[0] = [[0.5, -0.86], [0.0, -0.84], [1.0, 0.6]]
+        env.parked[0] = [False, True, True]
+        mask, policy = env.action_mask(), GoToGoal(seed=0, plan=plan)
+        env.mask_now = mask
+        for t in range(60):
+            r = env.step(policy(env, mask))
+            mask = r.action_mask
+            if r.terminated[0]:
+                return t + 1
+        return None
+
+    assert arrive(plan=False) is None
+    assert arrive(plan=True) is not None
+
+
+def test_parked_planner_field_is_a_detour_around_parked_robots():
+    from scenarios.policies import ParkedPlanner
+
+    env = scenarios.make("navigation-n4", num_envs=1, seed=0, num_agents=2)
+    env.reset()
+    env.poses[0] = [[-0.6, 0.0, 0.0], [0.0, 0.0, np.pi / 2]]
+    env.goals[0] = [[0.6, 0.0], [0.0, 0.0]]
+    env.parked[0] = [False, True]
+    planner = ParkedPlanner(env._wp_lo, env._wp_hi, clearance=0.19)
+    field = planner.update(env)[0, 0]  # robot 0's distance-to-goal field
+    start = planner.node_of(env.poses[0, 0, :2])
+    assert 1.2 + 1e-9 < field[start] < 1.2 + 0.4  # longer than the straight line, a short way around
+    mid = planner.node_of(np.array([0.0, 0.0]))
+    assert field[mid] > 3.0  # the parked robot's node costs the penalty
+    # the carrot is the point 3 grid steps along the path (at most 3 diagonal cells away)
+    assert np.linalg.norm(planner.carrot(env, 3)[0, 0] - env.poses[0, 0, :2]) <= 3 * 0.05 * np.sqrt(2) + 1e-9
+    env.parked[0] = [False, False]  # nothing parked: the field is the straight line again (recomputed)
+    field = planner.update(env)[0, 0]
+    assert field[start] == pytest.approx(1.2, abs=1e-9)
+
+
 def test_truncation_is_not_termination_and_final_obs_is_kept():
     env = scenarios.make("navigation-n4", num_envs=2, seed=0, horizon=5)
     r = env.reset()
