@@ -19,18 +19,21 @@ DEPLOY_DATA = Path("results") / "deploy.json"
 
 
 def regenerate(runs_dir, out_dir="paper_figures", profile: str | None = None, deploy: str | Path | None = DEPLOY_DATA,
-               strict: bool = False, finished_only: bool = False, extra=()) -> dict:
+               strict: bool = False, finished_only: bool = False, extra=(), scenarios=None) -> dict:
     """Tables, figures and REPORT.md from run directories; the Figure 8 / Table 9 analogues from
     the deployment data file where it exists. Unreadable runs are warned about on stderr and listed
     in REPORT.md's provenance section (``strict``: an error instead). ``finished_only``: see
     :func:`read_runs`. ``extra``: files the caller wrote into ``out_dir`` for this regeneration
-    (the A.3 study's figure), listed and not counted as stale.
+    (the A.3 study's figure), listed and not counted as stale. ``scenarios``: only the runs of these
+    (one scenario family of a profile that has several).
 
     REPORT.md lists the figures of this regeneration, not whatever lies in ``out_dir``; output
     files there that this regeneration did not write (an earlier profile's, say) are named in the
     result as ``stale``, never deleted."""
     skipped: list = []
     runs = read_runs(runs_dir, strict=strict, skipped_out=skipped, finished_only=finished_only)
+    if scenarios is not None:
+        runs = [r for r in runs if r.scenario in scenarios]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [Path(p).name for p in make_figures(runs, out)] + [Path(p).name for p in extra]

@@ -114,9 +114,10 @@ def scan_runs(root: str | Path) -> tuple[list[Run], list[tuple[Path, str]]]:
 
 def _trial(d: Path, root: Path) -> bool:
     """A trial of an Optuna study: under a ``studies`` folder (A.2), or a ``trial_NNN`` folder beside a
-    ``tune.journal`` (``fleetbench tune``)."""
+    ``tune.journal`` or a ``confirm/<candidate>/seed<S>`` run of its confirmation (``fleetbench tune``)."""
     return "studies" in d.relative_to(root).parts or (re.fullmatch(r"trial_\d+", d.name) is not None
-                                                      and (d.parent / "tune.journal").exists())
+                                                      and (d.parent / "tune.journal").exists()) or (
+        d.parent.parent.name == "confirm" and (d.parent.parent.parent / "tune.journal").exists())
 
 
 def read_runs(root: str | Path, strict: bool = False, warn=None, skipped_out: list | None = None,

@@ -128,8 +128,11 @@ def _cmd_testbed_compare(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from .reproduce import dumps, reproduce
+    from .reproduce import dumps, plan, profile, reproduce
 
+    if args.plan:
+        print(dumps(plan(profile(args.profile), args.runs)))
+        return 0
     print(dumps(reproduce(args.profile, args.runs, args.out, backend=args.backend, workers=args.workers,
                           echo=lambda s: print(s, file=sys.stderr))))
     return 0
@@ -169,24 +172,23 @@ def _cmd_tune(args) -> int:
 
     runs = args.runs or Path("runs") / "tune" / f"{args.algo}-{args.scenario}"
     res = tune(Path(runs), args.algo, args.scenario, args.trials, args.steps, _parse_overrides(args.set),
-               seed=args.seed, space=_parse_space(args.space), echo=lambda s: print(s, file=sys.stderr))
+               seed=args.seed, space=_parse_space(args.space), echo=lambda s: print(s, file=sys.stderr),
+               confirm_seeds=args.confirm_seeds, confirm_top=args.confirm_top)
     res.pop("all", None)
     print(json.dumps(res, indent=2))
     return 0
 
 
 def _cmd_figures(args) -> int:
-    from analysis import regenerate
-
-    from .reproduce import PROFILES, default_dirs
+    from .reproduce import PROFILES, default_dirs, figures_for
 
     # A profile's own runs folder gets that profile's name and figures folder (so this writes what
     # `reproduce --profile P` writes: for `standard`, paper_figures/); anything else gets its own.
     here = Path(args.runs).resolve()
     prof = next((p for p in PROFILES.values() if default_dirs(p)[0].resolve() == here), None)
     out = args.out or (default_dirs(prof)[1] if prof else Path(args.runs) / "figures")
-    print(json.dumps(regenerate(args.runs, out, profile=prof.name if prof else None, deploy=args.deploy,
-                                strict=args.strict, finished_only=args.finished_only), indent=2))
+    print(json.dumps(figures_for(prof, args.runs, out, deploy=args.deploy, strict=args.strict,
+                                 finished_only=args.finished_only), indent=2))
     return 0
 
 
@@ -535,6 +537,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="tables, figures and REPORT.md (default runs/PROFILE/figures; standard: paper_figures)")
     rp.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
     rp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
+    rp.add_argument("--plan", action="store_true",
+                    help="train nothing: print every job's status (done / partial / new) under --runs, counted")
     rp.set_defaults(func=_cmd_reproduce)
 
     sw = sub.add_parser("sweep", help="a grid of settings x seeds for one algorithm and scenario, through the matrix, "
@@ -565,6 +569,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="search this instead of the config's tuning_space (repeatable)")
     tu.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings shared by every trial")
     tu.add_argument("--runs", type=_out_dir, default=None, help="the study's folder (default runs/tune/ALGO-SCENARIO)")
+    tu.add_argument("--confirm-seeds", type=NONNEG, default=2,
+                    help="retrain the best trials and the untuned setting on this many further seeds; the best "
+                         "mean wins (0: no confirmation)")
+    tu.add_argument("--confirm-top", type=POSITIVE, default=2, help="how many of the best trials to confirm")
     tu.set_defaults(func=_cmd_tune)
 
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")

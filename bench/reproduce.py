@@ -1,4 +1,4 @@
-"""``fleetbench reproduce --profile smoke|quick|standard|paper``: run matrix, studies, tables, figures, REPORT.md.
+"""``fleetbench reproduce --profile smoke|quick|standard|answer|paper``: run matrix, studies, tables, figures, REPORT.md.
 
 Every profile writes the same kinds of outputs, each into its own folders by default (runs under
 ``runs/PROFILE``, tables and figures under ``runs/PROFILE/figures``), except ``standard``, whose
@@ -15,6 +15,9 @@ runs are the committed answer in ``results/standard`` and whose tables and figur
   SEA-MAPPO with the paper's mask and with the invariant mask, masking alone, MAPPO-Lag,
   MAPPO-PID-Lag), SEA-MAPPO (invariant) at N = 4 and 14 x 5 seeds, a MAPPO-Lag cost-limit sweep
   (3 limits x 3 seeds) and SEA-MAPPO / MAPPO-Lag under the time-driven battery (3 seeds).
+- ``answer``: the benchmark's answer v2 (issue 26): nine arms, each tuned (``results/tuning``), on
+  a slack and a binding constraint, with scaling arms, cost-limit sweeps and the time-driven
+  contrast on both; about 15 hours on the 2-core machine with 2 workers (docs/reproduction.md).
 - ``paper``: the paper's budgets (10 M steps, 5 seeds, all sizes, 4 x 3 grid at 5 M, 60-trial
   study), meant for a cluster (``--backend ray`` with ``RAY_ADDRESS``).
 """
@@ -58,6 +61,20 @@ class Profile:
     contrast: tuple = ()
     runs_dir: str = ""  # default: runs/<name>
     out_dir: str = ""  # default: <runs>/figures
+    #: more scenario families, each (main scenario, scaling scenarios): every arm, seed, scaling arm
+    #: and contrast runs on each as on (main_scenario, scaling_scenarios); each gets its own tables
+    #: and REPORT.md under <out>/<main scenario>/
+    more_families: tuple = ()
+    #: further arms at the scaling sizes, beside scaling_arm
+    more_scaling_arms: tuple = ()
+    #: further cost-limit sweeps: (algo, scenario, limits, seeds)
+    more_sweeps: tuple = ()
+    #: a folder of `fleetbench tune` studies (<algo>/tuning.json): every arm whose algorithm has a
+    #: tuning_space runs with its study's confirmed winner; a missing or unconfirmed study is an error
+    tuned_from: str = ""
+
+    def families(self) -> tuple:
+        return ((self.main_scenario, tuple(self.scaling_scenarios)),) + tuple(self.more_families)
 
 
 PROFILES = {
@@ -76,6 +93,27 @@ PROFILES = {
         sweep=("mappo-lag", (0.005, 0.08), (0, 1, 2)),
         contrast=(("sea-mappo", "mappo-lag"), (0, 1, 2)),
         runs_dir="results/standard", out_dir="paper_figures"),
+    # The benchmark's answer v2 (issue 26, environment v2): nine arms on a slack and a binding
+    # constraint, each arm with its confirmed tuning (results/tuning), the cheaper shared network
+    # of the sizing pilot. PROVISIONAL until its pilots decide them (docs/reproduction.md): the
+    # budget, the scaling arms (the best masking and the best Lagrangian arm: they run after every
+    # main run, so the main results can name them first) and the sweep's limits.
+    "answer": Profile(
+        "answer", "navigation-n7", (0, 1, 2, 3, 4), 204_800,
+        {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
+        ("navigation-n4", "navigation-n14"),
+        arms=(("mappo", "", {}), ("ea-mappo", "", {}), ("sea-mappo", "", {}),
+              ("sea-mappo", "invariant", {"env.mask": "invariant"}),
+              ("ea-mappo", "mask-only", {"use_mask": "true", "env.mask": "paper"}),
+              ("mappo-lag", "", {}), ("mappo-pidlag", "", {}), ("mappo-replace", "", {}),
+              ("mappo-replace-penalty", "", {})),
+        scaling_arm=("sea-mappo", "invariant", {"env.mask": "invariant"}), scaling_seeds=5,
+        more_scaling_arms=(("mappo-lag", "", {}),),
+        contrast=(("sea-mappo/invariant", "mappo-lag"), (0, 1, 2)),
+        more_families=(("navigation-scarce-n7", ("navigation-scarce-n4", "navigation-scarce-n14")),),
+        more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.05, 0.1), (0, 1, 2)),
+                     ("mappo-pidlag", "navigation-scarce-n7", (0.05, 0.1), (0, 1, 2))),
+        tuned_from="results/tuning", runs_dir="results/answer", out_dir="paper_figures/answer"),
     "paper": Profile("paper", "navigation-n7", (0, 1, 2, 3, 4), 10_000_000, {"train.early_stop_patience": "500"},
                      ("navigation-n4", "navigation-n14"), (0.1, 0.2, 0.4, 0.6), (0.1, 0.2, 0.3), 5_000_000, 60, 5_000_000),
 }
@@ -87,25 +125,67 @@ def profile(name: str) -> Profile:
     return PROFILES[name]
 
 
+def tuned_settings(p: Profile) -> dict[str, dict]:
+    """algo -> the confirmed winner of its `fleetbench tune` study under ``p.tuned_from``, for
+    every algorithm of the profile's arms that has a tuning_space. The study must have been run
+    with the profile's shared settings (its non-trainer ``--set`` values, apart from the arm's own
+    parameters), or its winner answers another question."""
+    if not p.tuned_from:
+        return {}
+    from algorithms import algorithm_entry
+
+    out = {}
+    arms = (p.arms or tuple((a, "", {}) for a in ALGOS)) + ((p.scaling_arm,) if p.scaling_arm else ()) + tuple(p.more_scaling_arms)
+    for algo in dict.fromkeys(a for a, _, _ in arms):
+        _, cfg_cls = algorithm_entry(algo)
+        if not cfg_cls.tuning_space:
+            continue
+        path = Path(p.tuned_from) / algo / "tuning.json"
+        try:
+            study = json.loads(path.read_text())
+            winner = study["confirmation"]["winner_params"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise ConfigError(f"tuned_from: {path} holds no confirmed tuning of {algo} (run `fleetbench tune --algo "
+                              f"{algo}` into {path.parent}; docs/algorithms.md, \"Tuning every arm alike\")") from None
+        shared = {k: str(v) for k, v in p.overrides.items() if not k.startswith("train.")}
+        theirs = {k: str(v) for k, v in (study.get("overrides") or {}).items()
+                  if not k.startswith("train.") and k not in winner}
+        if any(shared.get(k) != v for k, v in theirs.items()) or any(theirs.get(k) != v for k, v in shared.items()
+                                                                   if k not in winner):
+            raise ConfigError(f"tuned_from: {path} was tuned with settings {theirs}, the profile runs {shared}")
+        out[algo] = {k: str(v) for k, v in winner.items()}
+    return out
+
+
 def jobs_for(p: Profile) -> list:
     """Every run of a profile, seed-major (every arm's seed 0 first), so that a matrix stopped part
     of the way holds the same seeds for every arm."""
-    arms = p.arms or tuple((a, "", {}) for a in ALGOS)
+    tuned = tuned_settings(p)
+    arms = tuple((a, tag, {**tuned.get(a, {}), **over})
+                 for a, tag, over in (p.arms or tuple((a, "", {}) for a in ALGOS)))
+    scaling = tuple((a, tag, {**tuned.get(a, {}), **over})
+                    for a, tag, over in ((p.scaling_arm,) + tuple(p.more_scaling_arms)))
     jobs = []
+    families = p.families()
     for seed in p.seeds:
-        for algo, tag, over in arms:
-            jobs += expand([algo], [p.main_scenario], [seed], p.steps, p.overrides, {tag: over})
-    algo, tag, over = p.scaling_arm
+        for main, _ in families:
+            for algo, tag, over in arms:
+                jobs += expand([algo], [main], [seed], p.steps, p.overrides, {tag: over})
     for seed in p.seeds[:p.scaling_seeds]:
-        jobs += expand([algo], list(p.scaling_scenarios), [seed], p.steps, p.overrides, {tag: over})
-    if p.sweep:
-        algo, limits, seeds = p.sweep
-        jobs += expand([algo], [p.main_scenario], seeds, p.steps, p.overrides,
+        for _, sizes in families:
+            for algo, tag, over in scaling:
+                jobs += expand([algo], list(sizes), [seed], p.steps, p.overrides, {tag: over})
+    sweeps = ((p.sweep[0], p.main_scenario, *p.sweep[1:]),) if p.sweep else ()
+    for algo, scen, limits, seeds in sweeps + tuple(p.more_sweeps):
+        jobs += expand([algo], [scen], seeds, p.steps, {**p.overrides, **tuned.get(algo, {})},
                        {f"limit{lim:g}": {"cost_limit": lim} for lim in limits})
-    if p.contrast:
-        algos, seeds = p.contrast
-        jobs += expand(list(algos), [p.main_scenario], seeds, p.steps, p.overrides,
-                       {"timedrain": {"env.battery_drain": "total"}})
+    if p.contrast:  # arms named "algo" (the untagged arm) or "algo/tag"
+        names, seeds = p.contrast
+        for main, _ in families:
+            for algo, tag, over in arms:
+                if (f"{algo}/{tag}" if tag else algo) in names:
+                    jobs += expand([algo], [main], seeds, p.steps, p.overrides,
+                                   {f"timedrain-{tag}" if tag else "timedrain": {**over, "env.battery_drain": "total"}})
     if p.grid_beta:
         variants = {f"beta{b}-gammab{g}": {"w_energy": b, "w_balance": g} for b in p.grid_beta for g in p.grid_gamma_b}
         jobs += expand(["ea-mappo"], [p.main_scenario], p.seeds[:1], p.grid_steps, p.overrides, variants)
@@ -120,8 +200,6 @@ def default_dirs(p: Profile) -> tuple[Path, Path]:
 
 def reproduce(name: str, runs: str | None, out: str | None, backend: str = "process", workers: int | None = None,
               echo=print) -> dict:
-    from analysis import regenerate
-
     from .studies import run_safety_study
 
     p = profile(name)
@@ -132,11 +210,41 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
     if p.study_trials:
         study = run_safety_study(runs_dir / "studies", p.main_scenario, p.study_trials, p.study_steps, p.overrides,
                                  seed=0, out_dir=Path(out), echo=echo)
-    result = regenerate(runs_dir, out, profile=name, extra=(study or {}).get("figures", []))
+    result = figures_for(p, runs_dir, out, extra=(study or {}).get("figures", []))
     # "skipped" stays regenerate's count of unreadable runs; runs the matrix found finished are "already_done"
     result.update(ran=sum(r["status"] == "ran" for r in records),
                   already_done=sum(r["status"] != "ran" for r in records), study=study)
     return result
+
+
+def plan(p: Profile, runs: str | None) -> dict:
+    """What ``reproduce`` would do, without training: every job's status (done / partial / new)
+    under the runs folder, counted, with the env steps still to train (N = 7 equivalents are not
+    attempted: a N = 14 step costs about twice a N = 7 one)."""
+    from .matrix import job_status
+
+    runs_dir = Path(runs or default_dirs(p)[0])
+    jobs = jobs_for(p)
+    status = [job_status(j, runs_dir) for j in jobs]
+    left = [j for j, st in zip(jobs, status) if st != "done"]
+    by_scen: dict[str, int] = {}
+    for j in left:
+        by_scen[j.scenario] = by_scen.get(j.scenario, 0) + 1
+    return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs),
+            **{k: status.count(k) for k in ("done", "partial", "new")},
+            "env_steps_total": sum(j.steps for j in jobs), "left_by_scenario": by_scen,
+            "next": [str(j.run_dir(runs_dir)) for j in left[:5]]}
+
+
+def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
+    """``regenerate`` for a profile's runs: one REPORT.md, or with several scenario families one per
+    family, under ``<out>/<main scenario>/`` (each from that family's scenarios only)."""
+    from analysis import regenerate
+
+    if p is None or not p.more_families:
+        return regenerate(runs_dir, out, profile=p.name if p else None, **kw)
+    return {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
+            for main, sizes in p.families()}
 
 
 def dumps(d: dict) -> str:

@@ -53,11 +53,18 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
                      title="A.2 study", figure="figA3_sensitivity")
 
 
+def _last3(rows: list[dict]) -> float:
+    """``fleetbench tune``'s objective: A.2 averaged over a run's last three greedy evaluations."""
+    evs = [r for r in rows if r.get("kind") == "eval"][-3:]
+    return float(sum(a2_score(e) for e in evs) / len(evs))
+
+
 def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 1000,
-         space: dict | None = None, echo=print) -> dict:
+         space: dict | None = None, echo=print, confirm_seeds: int = 2, confirm_top: int = 2) -> dict:
     """``fleetbench tune``: TPE over the arm's ``tuning_space`` (or ``space``), the same objective and
     budget for every arm. ``seed`` is the trials' training seed and the sampler's: keep it apart
-    from the evaluation seeds (the matrices use 0-4), so that tuning never sees the test runs."""
+    from the evaluation seeds (the matrices use 0-4), so that tuning never sees the test runs.
+    Then the confirmation (``confirm``): a single seed's best is often a lucky seed."""
     from algorithms import algorithm_entry
 
     _, cfg_cls = algorithm_entry(algo)
@@ -69,13 +76,9 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
         if not (lo < hi) or scale not in ("linear", "log") or (scale == "log" and lo <= 0):
             raise ConfigError(f"space.{k}: needs low < high and scale linear or log (log: low > 0), got {(lo, hi, scale)}")
 
-    def last3(ev: dict, rows: list[dict]) -> float:
-        evs = [r for r in rows if r.get("kind") == "eval"][-3:]
-        return float(sum(a2_score(e) for e in evs) / len(evs))
-
     res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
                     out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
-                    objective=last3,
+                    objective=lambda ev, rows: _last3(rows),
                     signature=objective_signature(scenario, steps, overrides, space, TUNE_OBJECTIVE, algo),
                     title=f"tune {algo}", figure="tuning_sensitivity")
     from common import atomic_write_text
@@ -83,8 +86,65 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
     summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
                "objective": TUNE_OBJECTIVE, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
                "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"]}
+    if confirm_seeds:
+        summary["confirmation"] = confirm(Path(study_dir), algo, scenario, steps, overrides, seed, space, res["all"],
+                                          confirm_seeds, confirm_top, echo)
+        res["winner"] = summary["confirmation"]["winner"]
+        res["winner_params"] = summary["confirmation"]["winner_params"]
     atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
     return {**res, "written": str(Path(study_dir) / "tuning.json")}
+
+
+def default_params(algo: str, scenario: str, seed: int, overrides: dict, keys) -> dict:
+    """What a run without tuning uses for ``keys`` (the paper's setting, or what ``overrides`` set)."""
+    import dataclasses
+
+    import scenarios
+
+    from .trainer import resolve
+
+    spec = resolve(algo, scenario, seed, overrides)
+    scen = scenarios.scenario_config(scenario, **spec.env_overrides)
+    return {k: getattr(scen, k[4:]) if k.startswith("env.") else getattr(spec.algo_cfg, k) for k in keys
+            if k.startswith("env.") or k in {f.name for f in dataclasses.fields(spec.algo_cfg)}}
+
+
+def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: dict, seed: int, space: dict,
+            trials: list[dict], n_seeds: int, top: int, echo=print) -> dict:
+    """The protocol's second step: the ``top`` best trials and the untuned setting ("default": the
+    paper's) retrained on seeds ``seed + 1 .. seed + n_seeds``, the same budget; the best mean of
+    the objective wins, so a lucky tuning seed does not pick the setting. Runs live in
+    ``confirm/<candidate>/seed<S>``; a finished one (DONE) is read, not retrained, so a committed
+    study (no checkpoints) confirms again without training."""
+    from .trainer import resolve, train
+
+    ranked = sorted(trials, key=lambda t: -t["value"])[:top]
+    cands = [("default", default_params(algo, scenario, seed, overrides, space))]
+    cands += [(f"trial_{t['slot']:03d}", t["params"]) for t in ranked]
+    out = []
+    for name, params in cands:
+        scores = {}
+        for s in range(seed + 1, seed + 1 + n_seeds):
+            run = study_dir / "confirm" / name / f"seed{s}"
+            rd = RunDir(run)
+            spec = resolve(algo, scenario, s, {**overrides, **{k: str(v) for k, v in params.items()}})
+            done = rd.done()
+            fits = done is not None and spec.same_run(rd.read_config()) and (
+                done.get("env_steps", 0) >= steps or bool(done.get("stopped_early")))
+            if done is not None and not fits:
+                raise ConfigError(f"confirm: {run} holds a finished run of other settings or a smaller budget; "
+                                  "remove it or use another --runs directory")
+            if done is None:
+                echo(f"confirm: {name} on seed {s}")
+                train(spec, steps, run, progress=False, echo=lambda line: None)
+            scores[str(s)] = _last3(rd.read_log())
+        mean = sum(scores.values()) / len(scores)
+        out.append({"candidate": name, "params": params, "scores": scores, "mean": mean})
+        echo(f"confirm: {name}: mean {mean:.4f} over seeds {', '.join(scores)}")
+    win = max(out, key=lambda c: c["mean"])
+    return {"seeds": list(range(seed + 1, seed + 1 + n_seeds)), "top": top, "candidates": out,
+            "winner": win["candidate"], "winner_params": win["params"],
+            "rule": "the best mean objective over the confirmation seeds"}
 
 
 def run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials: int, steps: int, overrides: dict,

@@ -7,7 +7,9 @@ import sys
 
 import pytest
 
+from algorithms.config import MAPPOLagConfig
 from bench.cli import main
+from common.rundir import RunDir
 
 
 def test_demo_writes_metrics_and_png(tmp_path, capsys):
@@ -228,9 +230,22 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
     assert saved["seed"] == 1000 and len(saved["all"]) == 2 and saved["space"]["lambda_lr"] == [0.001, 0.5, "log"]
     assert all(0.001 <= t["params"]["lambda_lr"] <= 0.5 for t in saved["all"])
     assert (runs / "figures" / "tuning_sensitivity.png").is_file()
-    stamp = {p: p.stat().st_mtime_ns for p in runs.glob("trial_*/metrics.jsonl")}
+    # the confirmation: the two best trials and the untuned setting on seeds 1001-1002, best mean wins
+    conf = saved["confirmation"]
+    assert conf["seeds"] == [1001, 1002] and [c["candidate"] for c in conf["candidates"]][0] == "default"
+    assert conf["candidates"][0]["params"] == {"lambda_lr": MAPPOLagConfig.lambda_lr, "lambda_init": MAPPOLagConfig.lambda_init}
+    assert {c["candidate"] for c in conf["candidates"][1:]} == {f"trial_{t['slot']:03d}" for t in saved["all"]}
+    for c in conf["candidates"]:
+        for s, v in c["scores"].items():  # each score is the objective of that run's own log
+            evs = [r for r in RunDir(runs / "confirm" / c["candidate"] / f"seed{s}").read_log() if r["kind"] == "eval"][-3:]
+            assert v == pytest.approx(sum(0.4 * e["goal_completion"] + 0.4 * e["mean_battery"]
+                                          - 0.2 * e["depletion_rate"] for e in evs) / len(evs))
+        assert c["mean"] == pytest.approx(sum(c["scores"].values()) / 2)
+    assert conf["winner"] == max(conf["candidates"], key=lambda c: c["mean"])["candidate"] == res["winner"]
+    stamp = {p: p.stat().st_mtime_ns for p in runs.glob("**/metrics.jsonl")}
+    assert len(stamp) == 8
     assert main(argv) == 0 and json.loads(capsys.readouterr().out)["trials"] == 2
-    assert {p: p.stat().st_mtime_ns for p in runs.glob("trial_*/metrics.jsonl")} == stamp  # nothing retrained
+    assert {p: p.stat().st_mtime_ns for p in runs.glob("**/metrics.jsonl")} == stamp  # nothing retrained
     for bad, needle in ((["--algo", "mappo"], "mappo has no tuning_space"),
                         (["--algo", "mappo-lag", "--space", "lambda_lr=0.5"], "is not KEY=LOW:HIGH"),
                         (["--algo", "mappo-lag", "--space", "lambda_lr=0:1:log"], "space.lambda_lr")):

@@ -448,8 +448,9 @@ def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_p
     for k in range(2):
         shutil.copytree(finished, root / "studies" / f"trial_{k:03d}")
         shutil.copytree(finished, root / "tune" / "mappo-navigation-n4" / f"trial_{k:03d}")
+        shutil.copytree(finished, root / "tune" / "mappo-navigation-n4" / "confirm" / "default" / f"seed{1001 + k}")
     (root / "tune" / "mappo-navigation-n4" / "tune.journal").write_text("")
     warned = []
     runs = read_runs(root, warn=warned.append)
-    assert not warned and len(runs) == 5
+    assert not warned and len(runs) == 7
     assert [len(v) for v in group(runs, "navigation-n4").values()] == [1]

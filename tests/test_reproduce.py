@@ -444,6 +444,66 @@ def test_the_standard_profile_is_the_issue_16_matrix_and_profiles_keep_to_their_
     assert default_dirs(profile("smoke"))[1] != P("paper_figures")
 
 
+def _tuned(root, algo, winner, overrides):
+    (root / algo).mkdir(parents=True, exist_ok=True)
+    (root / algo / "tuning.json").write_text(json.dumps({"overrides": overrides, "confirmation": {
+        "winner": "trial_001", "winner_params": winner}}))
+
+
+def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
+    """Issue 26's matrix: nine arms x 5 seeds on the slack and the binding scenario, each tuned arm
+    with its study's confirmed winner (the mask-only arm and the invariant SEA arm with their
+    algorithm's), the scaling arms at N = 4 and 14 of both families, Lagrangian cost-limit sweeps on
+    the binding scenario and the time-driven contrast; an untuned or differently tuned study is an error."""
+    import dataclasses
+
+    from bench.reproduce import jobs_for, tuned_settings
+
+    shared = {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05", "train.torch_threads": "1"}
+    winners = {"ea-mappo": {"w_energy": 0.4, "w_balance": 0.2}, "sea-mappo": {"w_safety": 0.3, "env.b_mask": 0.2},
+               "mappo-lag": {"lambda_lr": 0.01, "lambda_init": 0.5},
+               "mappo-pidlag": {"pid_kp": 0.1, "pid_ki": 0.01, "pid_kd": 0.01, "lambda_init": 0.0},
+               "mappo-replace-penalty": {"w_intervene": 0.7}}
+    for algo, w in winners.items():
+        _tuned(tmp_path, algo, w, shared)
+    p = dataclasses.replace(profile("answer"), tuned_from=str(tmp_path))
+    jobs = jobs_for(p)
+    fams = {"navigation-n7": ("navigation-n4", "navigation-n14"),
+            "navigation-scarce-n7": ("navigation-scarce-n4", "navigation-scarce-n14")}
+    arms = {("mappo", ""), ("ea-mappo", ""), ("sea-mappo", ""), ("sea-mappo", "invariant"), ("ea-mappo", "mask-only"),
+            ("mappo-lag", ""), ("mappo-pidlag", ""), ("mappo-replace", ""), ("mappo-replace-penalty", "")}
+    for main, sizes in fams.items():
+        on = [j for j in jobs if j.scenario == main and not j.tag.startswith(("limit", "timedrain"))]
+        assert {(j.algo, j.tag) for j in on} == arms and len(on) == 9 * 5
+        assert {(j.algo, j.tag, j.scenario, j.seed) for j in jobs if j.scenario in sizes} == {
+            (a, t, s, k) for a, t in (("sea-mappo", "invariant"), ("mappo-lag", "")) for s in sizes for k in range(5)}
+        drain = [j for j in jobs if j.scenario == main and j.tag.startswith("timedrain")]
+        assert {(j.algo, j.tag) for j in drain} == {("sea-mappo", "timedrain-invariant"), ("mappo-lag", "timedrain")}
+        assert len(drain) == 6 and all(("env.battery_drain", "total") in j.overrides for j in drain)
+    sweep = [j for j in jobs if j.tag.startswith("limit")]
+    assert {(j.algo, j.scenario, j.tag) for j in sweep} == {
+        (a, "navigation-scarce-n7", f"limit{lim}") for a in ("mappo-lag", "mappo-pidlag") for lim in ("0.05", "0.1")}
+    assert len(sweep) == 12 and len(jobs) == 90 + 40 + 12 + 12 == len(set(jobs))
+    for j in jobs:  # every run of a tuned algorithm carries its winner; the others none of it
+        ov = dict(j.overrides)
+        assert all(ov[k] == str(v) for k, v in winners.get(j.algo, {}).items()), (j.algo, j.tag)
+        assert ov["hidden"] == "128" and ov["ppo_epochs"] == "5"
+    inv = next(j for j in jobs if j.tag == "invariant").spec()
+    assert inv.env_overrides == {"mask": "invariant", "b_mask": 0.2} and inv.algo_cfg.w_safety == 0.3
+    assert next(j for j in jobs if j.algo == "mappo").spec().algo_cfg.w_energy == 0  # untouched
+    from bench.reproduce import plan
+
+    left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet
+    assert (left["jobs"], left["new"], left["done"]) == (154, 154, 0) and not (tmp_path / "runs").exists()
+    # a study of other shared settings, or one without a confirmation, is refused in one line
+    _tuned(tmp_path, "mappo-lag", winners["mappo-lag"], {**shared, "hidden": "256"})
+    with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned with settings"):
+        tuned_settings(p)
+    (tmp_path / "mappo-lag" / "tuning.json").write_text(json.dumps({"overrides": shared, "best_params": {}}))
+    with pytest.raises(ConfigError, match=r"^tuned_from: .*holds no confirmed tuning of mappo-lag"):
+        jobs_for(p)
+
+
 def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):
     p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs)], capture_output=True,
                        text=True, cwd=Path(__file__).parents[1])
