@@ -95,11 +95,11 @@ PROFILES = {
         runs_dir="results/standard", out_dir="paper_figures"),
     # The benchmark's answer v2 (issue 26, environment v2): nine arms on a slack and a binding
     # constraint, each arm with its confirmed tuning (results/tuning), the cheaper shared network
-    # of the sizing pilot. PROVISIONAL until its pilots decide them (docs/reproduction.md): the
-    # budget, the scaling arms (the best masking and the best Lagrangian arm: they run after every
-    # main run, so the main results can name them first) and the sweep's limits.
+    # of the sizing pilot, 160 updates per run (the plateau pilot, docs/performance.md). PROVISIONAL
+    # until the main results name them (docs/reproduction.md): the scaling arms (the best masking
+    # and the best Lagrangian arm; they run after every main run) and the sweep's limits.
     "answer": Profile(
-        "answer", "navigation-n7", (0, 1, 2, 3, 4), 204_800,
+        "answer", "navigation-n7", (0, 1, 2, 3, 4), 256_000,
         {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
         ("navigation-n4", "navigation-n14"),
         arms=(("mappo", "", {}), ("ea-mappo", "", {}), ("sea-mappo", "", {}),

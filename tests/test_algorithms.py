@@ -275,7 +275,7 @@ def test_resume_matches_an_uninterrupted_run_exactly(tmp_path):
     assert summary["resumed"] and summary["env_steps"] == 120
 
 
-IMITATE = {"train.imitation_iters": "3", "train.imitation_rollouts": "2", "train.imitation_minibatches": "20",
+IMITATE = {"train.imitation_iters": "3", "train.imitation_rollouts": "2", "train.imitation_minibatches": "40",
            "train.imitation_batch": "8", "train.imitation_lr": "0.01"}
 
 

@@ -504,6 +504,23 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
         jobs_for(p)
 
 
+def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_runs(fixture_runs, tmp_path):
+    import dataclasses
+
+    from bench.reproduce import figures_for
+
+    for algo, seed in (("mappo", 0), ("mappo", 1), ("sea-mappo", 0), ("sea-mappo", 1)):
+        _write_run(fixture_runs, algo, "navigation-scarce-n7", seed, 7,
+                   [(0.1, 0.3, 0.2), (0.3, 0.2, 0.2), (0.5, 0.1, 0.2), (0.6, 0.1, 0.2)], 50)
+    p = dataclasses.replace(profile("quick"), more_families=(("navigation-scarce-n7", ()),))
+    res = figures_for(p, fixture_runs, tmp_path / "out", deploy=None)
+    assert set(res) == {"navigation-n7", "navigation-scarce-n7"}
+    assert res["navigation-n7"]["runs"] == 5 and res["navigation-scarce-n7"]["runs"] == 4
+    slack = (tmp_path / "out" / "navigation-n7" / "REPORT.md").read_text()
+    binding = (tmp_path / "out" / "navigation-scarce-n7" / "REPORT.md").read_text()
+    assert "navigation-scarce-n7" not in slack and "`navigation-scarce-n7`" in binding
+
+
 def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):
     p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs)], capture_output=True,
                        text=True, cwd=Path(__file__).parents[1])
