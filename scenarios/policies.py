@@ -15,11 +15,11 @@ class ParkedPlanner:
     Under environment v2 a parked robot is a static obstacle, so at N = 14 a straight line to the
     goal often runs into a parked robot, a pair of them closer than a robot can pass between, or
     one against a wall; greedy moves then push into it for the rest of the episode. The field is
-    the geodesic distance to the robot's goal on an 8-connected grid over the waypoint region, with
-    the nodes within ``clearance`` of a parked robot's centre removed (the certificate keeps centres
-    about 0.18 m apart, so two parked robots closer than about 2 x ``clearance`` wall a passage
-    off). Obstacles change only when a robot parks, so an env's fields are recomputed (one
-    Dijkstra from all its goals, scipy's csgraph) only then.
+    the shortest-path distance to the robot's goal on an 8-connected grid over the waypoint region,
+    entering a node within ``clearance`` of a parked robot's projected point costing ``penalty``
+    times more (the certificate keeps projected points 0.18 m apart, so two parked robots closer
+    than about 2 x ``clearance`` wall a passage off). Obstacles change only when a robot parks, so
+    an env's fields are recomputed (one Dijkstra from all its goals, scipy's csgraph) only then.
     """
 
     def __init__(self, lo: np.ndarray, hi: np.ndarray, cell: float = 0.05, clearance: float = 0.19,
@@ -43,7 +43,8 @@ class ParkedPlanner:
         m = len(self.nodes)
         g = csr_matrix((np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(m, m))
         self._csr = (g.data, g.indices, g.indptr)  # the grid once; per env only the weights change
-        self.fields = None  # [E, N, M] geodesic distance to each robot's goal
+        self.fields = None  # [E, N, M] path length to each robot's goal
+        self.next = None  # [E, N, M] each node's next node toward that goal (-9999: the goal itself)
         self._key = None  # (parked [E, N], goals [E, N, 2]) the fields were computed for
 
     def node_of(self, p: np.ndarray) -> np.ndarray:
@@ -80,7 +81,8 @@ class ParkedPlanner:
             g = csr_matrix((w * np.where(blocked[dst], self.penalty, 1.0), dst, indptr), shape=(m, m))
             todo = np.flatnonzero(~parked[k])
             if len(todo):
-                # the graph is symmetric: from the goal, a node's predecessor is its next step toward it
+                # every edge exists both ways: in the tree grown from the goal, a node's predecessor
+                # is its next step toward the goal
                 self.fields[k, todo], self.next[k, todo] = dijkstra(g, directed=True, indices=goal_nodes[k, todo],
                                                                      return_predecessors=True)
         self._key = (parked.copy(), goals.copy())
@@ -96,7 +98,7 @@ class ParkedPlanner:
         for _ in range(lookahead):
             nxt = self.next[ei, ni, node]
             node = np.where(nxt >= 0, nxt, node)  # -9999 at the goal node itself
-        return np.where(((node == self.node_of(env.goals)))[..., None], env.goals, self.nodes[node])
+        return np.where((node == self.node_of(env.goals))[..., None], env.goals, self.nodes[node])
 
 
 class GoToGoal:
@@ -114,7 +116,8 @@ class GoToGoal:
     detour for ``detour_steps`` steps: to the right of its greedy move (``keep_right``, so two
     robots meeting head-on pass each other) or to a random side. Without the teammate condition, a
     robot that spends a step turning toward its next waypoint looks stuck too, and its detour
-    sends it away.
+    sends it away. ``near = 0`` drops the teammate test: a script that uses only what a learned
+    actor observes (its own pose and goal).
 
     ``plan``: the goal is pursued along the shortest path around parked robots (``ParkedPlanner``):
     the allowed move whose landing point (from the clipped waypoint, so a move into a wall lands
