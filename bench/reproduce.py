@@ -76,6 +76,12 @@ class Profile:
     def families(self) -> tuple:
         return ((self.main_scenario, tuple(self.scaling_scenarios)),) + tuple(self.more_families)
 
+    def main_arms(self) -> tuple:
+        return self.arms or tuple((a, "", {}) for a in ALGOS)
+
+    def scaling_arms(self) -> tuple:
+        return ((self.scaling_arm,) if self.scaling_arm else ()) + tuple(self.more_scaling_arms)
+
 
 PROFILES = {
     "smoke": Profile("smoke", "navigation-n4", (0, 1), 240, TINY_NET, ("navigation-n7", "navigation-n14"),
@@ -135,8 +141,7 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
     from algorithms import algorithm_entry
 
     out = {}
-    arms = (p.arms or tuple((a, "", {}) for a in ALGOS)) + ((p.scaling_arm,) if p.scaling_arm else ()) + tuple(p.more_scaling_arms)
-    for algo in dict.fromkeys(a for a, _, _ in arms):
+    for algo in dict.fromkeys(a for a, _, _ in p.main_arms() + p.scaling_arms()):
         _, cfg_cls = algorithm_entry(algo)
         if not cfg_cls.tuning_space:
             continue
@@ -147,11 +152,11 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
         except (OSError, ValueError, KeyError, TypeError):
             raise ConfigError(f"tuned_from: {path} holds no confirmed tuning of {algo} (run `fleetbench tune --algo "
                               f"{algo}` into {path.parent}; docs/algorithms.md, \"Tuning every arm alike\")") from None
-        shared = {k: str(v) for k, v in p.overrides.items() if not k.startswith("train.")}
-        theirs = {k: str(v) for k, v in (study.get("overrides") or {}).items()
-                  if not k.startswith("train.") and k not in winner}
-        if any(shared.get(k) != v for k, v in theirs.items()) or any(theirs.get(k) != v for k, v in shared.items()
-                                                                   if k not in winner):
+        def fixed(over: dict) -> dict:  # the shared settings: not trainer fields, not the tuned ones
+            return {k: str(v) for k, v in over.items() if not k.startswith("train.") and k not in winner}
+
+        shared, theirs = fixed(p.overrides), fixed(study.get("overrides") or {})
+        if shared != theirs:
             raise ConfigError(f"tuned_from: {path} was tuned with settings {theirs}, the profile runs {shared}")
         out[algo] = {k: str(v) for k, v in winner.items()}
     return out
@@ -161,10 +166,8 @@ def jobs_for(p: Profile) -> list:
     """Every run of a profile, seed-major (every arm's seed 0 first), so that a matrix stopped part
     of the way holds the same seeds for every arm."""
     tuned = tuned_settings(p)
-    arms = tuple((a, tag, {**tuned.get(a, {}), **over})
-                 for a, tag, over in (p.arms or tuple((a, "", {}) for a in ALGOS)))
-    scaling = tuple((a, tag, {**tuned.get(a, {}), **over})
-                    for a, tag, over in ((p.scaling_arm,) + tuple(p.more_scaling_arms)))
+    arms = tuple((a, tag, {**tuned.get(a, {}), **over}) for a, tag, over in p.main_arms())
+    scaling = tuple((a, tag, {**tuned.get(a, {}), **over}) for a, tag, over in p.scaling_arms())
     jobs = []
     families = p.families()
     for seed in p.seeds:
@@ -219,20 +222,19 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
 
 def plan(p: Profile, runs: str | None) -> dict:
     """What ``reproduce`` would do, without training: every job's status (done / partial / new)
-    under the runs folder, counted, with the env steps still to train (N = 7 equivalents are not
-    attempted: a N = 14 step costs about twice a N = 7 one)."""
+    under the runs folder, counted, the unfinished ones per scenario and the next few to train."""
+    from collections import Counter
+
     from .matrix import job_status
 
     runs_dir = Path(runs or default_dirs(p)[0])
     jobs = jobs_for(p)
     status = [job_status(j, runs_dir) for j in jobs]
     left = [j for j, st in zip(jobs, status) if st != "done"]
-    by_scen: dict[str, int] = {}
-    for j in left:
-        by_scen[j.scenario] = by_scen.get(j.scenario, 0) + 1
     return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs),
             **{k: status.count(k) for k in ("done", "partial", "new")},
-            "env_steps_total": sum(j.steps for j in jobs), "left_by_scenario": by_scen,
+            "env_steps_total": sum(j.steps for j in jobs),
+            "left_by_scenario": dict(Counter(j.scenario for j in left)),
             "next": [str(j.run_dir(runs_dir)) for j in left[:5]]}
 
 

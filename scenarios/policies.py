@@ -152,16 +152,17 @@ class GoToGoal:
             self._idle = np.zeros((e, n), dtype=np.int64)
             self._last_d = np.full((e, n), np.inf)
         pos = env.poses[..., :2]  # [E, N, 2]
-        land = pos[..., None, :] + 0.5 * env.config.step_size * ACTIONS  # [E, N, 5, 2]
-        d = np.sum((land - env.goals[..., None, :]) ** 2, axis=-1)  # [E, N, 5]
-        if self.plan:
+        if self.plan:  # pure pursuit of a point on the path, from where the move really lands
             if self._planner is None:
                 self._planner = ParkedPlanner(env._wp_lo, env._wp_hi, cell=self.cell, clearance=self.clearance,
                                               projection=env.fleet.c.projection_distance)
-            # pure pursuit of a point on the path, from where the move really lands
             wp = env.candidate_waypoints()  # [E, N, 5, 2], clipped inside the arena
             land = pos[..., None, :] + 0.5 * (wp - pos[..., None, :])
-            d = np.sum((land - self._planner.carrot(env, self.lookahead)[..., None, :]) ** 2, axis=-1)
+            target = self._planner.carrot(env, self.lookahead)  # [E, N, 2]
+        else:
+            land = pos[..., None, :] + 0.5 * env.config.step_size * ACTIONS  # [E, N, 5, 2]
+            target = env.goals
+        d = np.sum((land - target[..., None, :]) ** 2, axis=-1)  # [E, N, 5]
         if action_mask is not None:
             d = np.where(action_mask, d, np.inf)
         act = np.argmin(d, axis=-1)
