@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -203,31 +204,92 @@ def _mci(xs) -> str:
     return f"{f(m)} [{f(lo)}, {f(hi)}]"
 
 
+@dataclass
+class Family:
+    """One scenario family's numbers, as the answer and the headline read them: per arm of its main
+    scenario the seed values of each metric, its plateau, and per arm run at several fleet sizes
+    its runs by N. ``con``: the constraint-handling arms."""
+    scen: str
+    runs: dict  # arm -> its runs on the main scenario
+    arms: list
+    con: list
+    cum: dict
+    dep: dict
+    gc: dict
+    s90: dict
+    epg: dict
+    plateaus: dict
+    by_n: dict
+    timedrain: dict
+
+
+def family(runs: list[Run], scen: str | None = None) -> Family:
+    from .tables import _algos, arm_of, constraint_arm, is_main_arm, steps_to, timedrain_group
+
+    scen = scen or main_scenario(runs)
+    g = group(runs, scen)
+    arms = _algos([r for v in g.values() for r in v])
+    by_n: dict = {}
+    for r in runs:
+        if r.evals and is_main_arm(r) and r.scenario.rsplit("-n", 1)[0] == scen.rsplit("-n", 1)[0]:
+            by_n.setdefault(arm_of(r), {}).setdefault(r.num_agents, []).append(r)
+    return Family(
+        scen, g, arms, [a for a in arms if constraint_arm(a)],
+        cum={a: [r.cum_depletions for r in g[a]] for a in arms},
+        dep={a: [converged(r, "depletion_rate") for r in g[a]] for a in arms},
+        gc={a: [converged(r, "goal_completion") for r in g[a]] for a in arms},
+        s90={a: [steps_to(r, 0.9) for r in g[a]] for a in arms},
+        epg={a: [energy_per_goal(r) for r in g[a]] for a in arms},
+        plateaus={a: plateau(a, g[a]) for a in arms},
+        by_n={a: ns for a, ns in by_n.items() if len(ns) > 1},
+        timedrain=timedrain_group(runs, scen))
+
+
+def end_verdict(f: Family) -> str:
+    """The constraint-handling arm with the lowest depletion rate at the end of training: a claim
+    about converged policies, so decided only when every one of them has plateaued."""
+    return converged_verdict([f.plateaus[a] for a in f.con],
+                             lambda: best_words({a: f.dep[a] for a in f.con}, "depletion rate", lower_is_better=True))
+
+
+def timedrain_changes(f: Family) -> tuple[list[str], list[str]] | None:
+    """The time-driven contrast: (its ranking sentences, the metrics whose ranking changes with
+    what drives depletion), or None without two contrasted arms that also ran motion-driven."""
+    both = [a for a in f.timedrain if a in f.gc]
+    if len(both) < 2:
+        return None
+    mean = lambda xs: float(np.nanmean(xs)) if len(xs) else float("nan")  # noqa: E731
+    lines, changed = [], []
+    for metric, key, lower in (("cumulative training depletions", None, True),
+                               ("goal completion at the end of training", "goal_completion", False)):
+        td = {a: [r.cum_depletions if key is None else converged(r, key) for r in f.timedrain[a]] for a in both}
+        mo = {a: (f.cum if key is None else f.gc)[a] for a in both}
+        o_td, o_mo = (sorted(both, key=lambda a, v=v: mean(v[a]) * (1 if lower else -1)) for v in (td, mo))
+        lines.append(f"  Ranked by {metric}: {' > '.join(f'`{a}`' for a in o_td)} under the time-driven battery, "
+                     f"{' > '.join(f'`{a}`' for a in o_mo)} under the motion-driven one.")
+        if o_td != o_mo:
+            changed.append(metric)
+    return lines, changed
+
+
 def answer(runs: list[Run]) -> list[str]:
     """The benchmark's answer in words, from the numbers: which arm handles the battery constraint
     best during training and at the end, at what price, across fleet sizes, and under a
     time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
     from .stats import bootstrap_mean_ci
-    from .tables import _algos, arm_of, constraint_arm, converged, masking_arm, scaling_arm, steps_to, sweep_points
+    from .tables import masking_arm, sweep_points
 
-    scen = main_scenario(runs)
-    g = group(runs, scen)
-    arms = _algos([r for v in g.values() for r in v])
-    con = [a for a in arms if constraint_arm(a)]
+    f = family(runs)
+    scen, arms, con, cum, dep, gc, s90, epg = f.scen, f.arms, f.con, f.cum, f.dep, f.gc, f.s90, f.epg
     if not con:
         return []
-    cum = {a: [r.cum_depletions for r in g[a]] for a in arms}
-    dep = {a: [converged(r, "depletion_rate") for r in g[a]] for a in arms}
-    gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
-    s90 = {a: [steps_to(r, 0.9) for r in g[a]] for a in arms}
     mean = lambda xs: bootstrap_mean_ci(xs)[0]  # noqa: E731
-    epg = {a: [energy_per_goal(r) for r in g[a]] for a in arms}
     lines = ["## The answer: masking versus Lagrangian constraints", ""]
     lines.append("- **During training**, by cumulative training depletion events per run (lower is better): "
                  + best_words({a: cum[a] for a in con}, "cumulative training depletions", lower_is_better=True)
                  + ". Each arm: " + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms) + ".")
     lines.append("- **At the end of training** (mean of the last 3 greedy evaluations), by depletion rate among the "
-                 "constraint-handling arms: " + best_words({a: dep[a] for a in con}, "depletion rate", lower_is_better=True)
+                 "constraint-handling arms: " + end_verdict(f)
                  + ". Each arm: " + ", ".join(f"`{a}` {_mci(dep[a])}" for a in con) + ".")
     rank_by = {"goal completion at the end of training": (gc, False)}
     if any(np.isfinite(v).any() for v in epg.values()):
@@ -238,12 +300,7 @@ def answer(runs: list[Run]) -> list[str]:
                  + best_words(gc, "goal completion") + ". " + ranking(rank_by))
     reach = ", ".join(f"`{a}` {_steps_reached(s90[a])}" for a in arms)
     lines.append(f"- **Sample efficiency**, environment steps to a greedy 90% goal completion: {reach}.")
-    arm = scaling_arm(runs)
-    by_n = {}
-    for r in runs:
-        if arm_of(r) == arm and r.evals:
-            by_n.setdefault(r.num_agents, []).append(r)
-    if len(by_n) > 1:
+    for arm, by_n in f.by_n.items():
         lines.append(f"- **Across fleet sizes** (`{arm}`): " + "; ".join(
             f"N = {n}: goal completion {_mci([converged(r, 'goal_completion') for r in rs])}, depletion rate "
             f"{_mci([converged(r, 'depletion_rate') for r in rs])}, cumulative training depletions "
@@ -276,35 +333,21 @@ def answer(runs: list[Run]) -> list[str]:
                          + (f"more than every masking arm (the most, `{worst}`, pays {mean(cum[worst]):,.0f})."
                             if least > mean(cum[worst]) else
                             f"not more than the masking arm that pays the most (`{worst}`, {mean(cum[worst]):,.0f})."))
-    td = group(runs, scen, tag="timedrain")
-    if td:
+    if f.timedrain:
         parts = []
-        for algo, rs in sorted(td.items()):
+        for a, rs in sorted(f.timedrain.items()):
             td_cum = _mci([r.cum_depletions for r in rs])
-            parts.append(f"`{algo}`: cumulative training depletions {td_cum} (motion-driven: {_mci(cum.get(algo, []))}), "
+            parts.append(f"`{a}`: cumulative training depletions {td_cum} (motion-driven: {_mci(cum.get(a, []))}), "
                          f"goal completion {_mci([converged(r, 'goal_completion') for r in rs])} "
-                         f"(motion-driven: {_mci(gc.get(algo, []))})" if algo in g else f"`{algo}`: {td_cum}")
+                         f"(motion-driven: {_mci(gc.get(a, []))})" if a in gc else f"`{a}`: {td_cum}")
         lines.append("- **Under the time-driven battery** (`battery_drain=total`, the contrast arm): " + "; ".join(parts) + ".")
-        both = [a for a in td if a in g]
-        if len(both) > 1:
-            changed = []
-            for metric, key, lower in (("cumulative training depletions", None, True),
-                                       ("goal completion at the end of training", "goal_completion", False)):
-                def vals(src, key=key):
-                    return {a: [r.cum_depletions if key is None else converged(r, key) for r in src[a]] for a in both}
-
-                def order(v, lower=lower):
-                    return sorted(both, key=lambda a: mean(v[a]) * (1 if lower else -1))
-
-                o_td, o_mo = order(vals(td)), order(vals(g))
-                lines.append(f"  Ranked by {metric}: {' > '.join(f'`{a}`' for a in o_td)} under the time-driven battery, "
-                             f"{' > '.join(f'`{a}`' for a in o_mo)} under the motion-driven one.")
-                if o_td != o_mo:
-                    changed.append(metric)
-            lines.append("  The ranking " + (f"changes with what drives depletion, by {' and by '.join(changed)}."
-                                             if changed else "does not change with what drives depletion, by either metric."))
+        tc = timedrain_changes(f)
+        if tc:
+            lines += tc[0]
+            lines.append("  The ranking " + (f"changes with what drives depletion, by {' and by '.join(tc[1])}."
+                                             if tc[1] else "does not change with what drives depletion, by either metric."))
     lines.append("- **Budget** (the plateau rule for every arm: goal completion, mean over seeds, between 60-80% "
-                 "and 80-100% of the budget, within 0.02): " + "; ".join(plateau(a, g[a]).words() for a in arms) + ".")
+                 "and 80-100% of the budget, within 0.02): " + "; ".join(f.plateaus[a].words() for a in arms) + ".")
     lines += ["", "Each number: mean over seeds [95% bootstrap CI]. Pairwise probabilities of improvement are in "
               "`table_probability_of_improvement`; the Pareto figure is `fig_pareto`.", ""]
     return lines
@@ -350,3 +393,128 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
               "With 2 seeds an interval says little; the standard and paper profiles run 5.", ""]
     lines += provenance(runs, skipped or [], root)
     return files + [atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")]
+
+
+# --- the headline across scenario families (a profile with a slack and a binding constraint) -------
+
+def _best_cell(values: dict[str, list[float]], lower: bool) -> tuple[str, set[str]]:
+    """(cell, the best group): the best arm with its mean [95% CI], or the arms tied with it."""
+    from .rules import best
+
+    winner, grp = best(values, lower_is_better=lower)
+    if not grp:
+        return "n/a", set()
+    if winner is not None:
+        return f"`{winner}` {_mci(values[winner])}", {winner}
+    return f"{TIE}: " + ", ".join(f"`{a}`" for a in grp), set(grp)
+
+
+def _family_cells(f: Family) -> dict[str, tuple[str, set[str] | None]]:
+    """Question -> (cell, the best group or None where the question has no winner) for one family."""
+    cells: dict[str, tuple[str, set[str] | None]] = {}
+    con = f.con
+    cells["train"] = _best_cell({a: f.cum[a] for a in con}, True)
+    not_yet = [f.plateaus[a] for a in con if not f.plateaus[a].plateaued]
+    cells["end"] = ((f"inconclusive (not plateaued: {', '.join(f'`{p.arm}`' for p in not_yet)})", None) if not_yet
+                    else _best_cell({a: f.dep[a] for a in con}, True))
+    cells["goal"] = _best_cell(f.gc, False)
+    if "mappo" in f.gc and cells["train"][1]:
+        parts = [f"`{a}` {difference(f.gc[a], f.gc['mappo']).words()}" for a in sorted(cells["train"][1]) if a != "mappo"]
+        cells["price"] = ("; ".join(parts) or "n/a", None)
+    if any(np.isfinite(v).any() for v in f.epg.values()):
+        cells["energy"] = _best_cell(f.epg, True)
+    top = max((np.nanmean(v) for v in f.gc.values() if np.isfinite(v).any()), default=float("nan"))
+    if np.isfinite(top):
+        from .tables import steps_to
+
+        thr = np.floor(0.9 * top * 100) / 100
+        steps = {}
+        for a in f.arms:
+            s = [steps_to(r, thr) for r in f.runs[a]]
+            if s and all(x is not None for x in s):
+                steps[a] = [float(x) for x in s]
+        cell, grp = _best_cell(steps, True) if steps else ("no arm reached it in every seed", set())
+        cells["speed"] = (f"{cell} (threshold {thr:.2f})", grp or None)
+    if f.by_n:
+        cells["sizes"] = ("; ".join(f"`{a}`: " + " / ".join(
+            f"N = {n} {np.nanmean([converged(r, 'goal_completion') for r in rs]):.3f}"
+            for n, rs in sorted(ns.items())) for a, ns in f.by_n.items()), None)
+    tc = timedrain_changes(f)
+    if tc is not None:
+        cells["timedrain"] = (("changes, by " + " and by ".join(tc[1])) if tc[1] else "unchanged by either metric", None)
+    rising = [f.plateaus[a] for a in f.arms if not f.plateaus[a].plateaued]
+    cells["budget"] = ("; ".join(p.words() for p in rising) if rising else "every arm plateaued", None)
+    return cells
+
+
+HEADLINE_ROWS = (
+    ("train", "Handles the constraint best **during training** (cumulative training depletions per run, lower; "
+              "constraint-handling arms)"),
+    ("end", "Handles it best **after convergence** (depletion rate, last 3 greedy evaluations, lower; decided only "
+            "when every constraint-handling arm has plateaued)"),
+    ("goal", "Task performance: goal completion at the end of training (higher; every arm)"),
+    ("price", "The price: goal completion of the best training-time arm(s) minus MAPPO's (95% interval)"),
+    ("energy", "Energy per goal reached (fractions of a battery, lower)"),
+    ("speed", "Sample efficiency: env steps to 90% of the family's best final goal completion (lower; arms "
+              "reaching it in every seed)"),
+    ("sizes", "Across fleet sizes: goal completion at the end (mean over seeds)"),
+    ("timedrain", "Under the time-driven battery, the contrast's ranking"),
+    ("budget", "Arms that have not plateaued (the plateau rule)"),
+)
+
+
+def headline(runs: list[Run], mains: list[str]) -> list[str]:
+    """The answer across scenario families: one row per question, one column per family (each cell
+    by the same rules as that family's REPORT.md), then, per question with a winner, whether the
+    answer changes between the families, and each paper claim's verdict per family."""
+    fams = {}
+    for m in mains:
+        rs = [r for r in runs if r.scenario.rsplit("-n", 1)[0] == m.rsplit("-n", 1)[0]]
+        if any(r.scenario == m for r in rs):
+            fams[m] = (family(rs, m), rs)
+    if not fams:
+        return []
+    cells = {m: _family_cells(f) for m, (f, _) in fams.items()}
+    lines = ["## The headline", "",
+             "| question | " + " | ".join(f"`{m}`" for m in fams) + " |", "|---|" + "---|" * len(fams)]
+    for key, label in HEADLINE_ROWS:
+        if any(key in c for c in cells.values()):
+            lines.append(f"| {label} | " + " | ".join(cells[m].get(key, ("not run", None))[0] for m in fams) + " |")
+    lines.append("")
+    if len(fams) > 1:
+        first, *others = list(fams)
+        lines += ["## Does the answer change with the constraint?", ""]
+        for key, label in HEADLINE_ROWS:
+            groups = {m: cells[m].get(key, ("", None))[1] for m in fams}
+            if groups[first] is None or any(groups[m] is None for m in others):
+                continue
+            short = label.split(" (")[0].replace("**", "")
+            same = all(groups[m] == groups[first] for m in others)
+            lines.append(f"- {short}: " + ("the same on every family (" + ", ".join(f"`{a}`" for a in sorted(groups[first]))
+                                           + ")" if same else "changes: " + "; ".join(
+                                               f"`{m}` " + ", ".join(f"`{a}`" for a in sorted(groups[m])) for m in fams)) + ".")
+        lines.append("")
+    verdicts = {m: {c: v for c, v, _ in claims(rs, build_tables(rs))} for m, (_, rs) in fams.items()}
+    names = list(dict.fromkeys(c for v in verdicts.values() for c in v))
+    if names:
+        lines += ["## The paper's claims, by family (evidence in each family's REPORT.md)", "",
+                  "| claim | " + " | ".join(f"`{m}`" for m in fams) + " |", "|---|" + "---|" * len(fams)]
+        lines += [f"| {c} | " + " | ".join(verdicts[m].get(c, "n/a") for m in fams) + " |" for c in names]
+        lines.append("")
+    return lines
+
+
+def write_headline(runs: list[Run], mains: list[str], out_dir: Path, profile: str | None = None) -> Path:
+    """``out_dir``/REPORT.md for a profile with several scenario families: the headline across them,
+    pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md)."""
+    from common import atomic_write_text
+
+    lines = ["# fleetbench: the benchmark's answer", "",
+             f"Generated from {len(runs)} run directories ({sum(r.done for r in runs)} finished)"
+             + (f", profile `{profile}`" if profile else "") + ". One column per scenario family; each family's "
+             "tables, figures and evidence: " + ", ".join(f"[`{m}`]({m}/REPORT.md)" for m in mains) + ".", ""]
+    lines += headline(runs, mains)
+    lines += [VERDICT_RULES, "",
+              "Each cell: mean over seeds [95% bootstrap CI]; a best arm is named only when the 95% intervals of its "
+              "differences from every other arm exclude 0, otherwise the arms it ties with are named with it.", ""]
+    return atomic_write_text(Path(out_dir) / "REPORT.md", "\n".join(lines) + "\n")

@@ -110,6 +110,17 @@ def group(runs: list[Run], scenario: str | None = None, tag: str | None = None) 
     return g
 
 
+def timedrain_group(runs: list[Run], scenario: str) -> dict[str, list[Run]]:
+    """The time-driven contrast's runs by the arm they contrast: tag ``timedrain`` is the arm
+    ``algo``, ``timedrain-<t>`` the arm ``algo/<t>`` (``sea-mappo/invariant`` under the time-driven battery)."""
+    g = defaultdict(list)
+    for r in runs:
+        if r.scenario == scenario and r.evals and (r.tag == "timedrain" or r.tag.startswith("timedrain-")):
+            t = r.tag[len("timedrain-"):]
+            g[f"{r.algo}/{t}" if t else r.algo].append(r)
+    return g
+
+
 def steps_to(run: Run, thr: float) -> int | None:
     for e in run.evals:
         if e["goal_completion"] >= thr:

@@ -240,13 +240,21 @@ def plan(p: Profile, runs: str | None) -> dict:
 
 def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     """``regenerate`` for a profile's runs: one REPORT.md, or with several scenario families one per
-    family, under ``<out>/<main scenario>/`` (each from that family's scenarios only)."""
+    family, under ``<out>/<main scenario>/`` (each from that family's scenarios only), and
+    ``<out>/REPORT.md``, the headline across the families (``headline``: its path)."""
     from analysis import regenerate
+    from analysis.report import write_headline
+    from analysis.runs import read_runs
 
     if p is None or not p.more_families:
         return regenerate(runs_dir, out, profile=p.name if p else None, **kw)
-    return {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
-            for main, sizes in p.families()}
+    res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
+           for main, sizes in p.families()}
+    families = {s for main, sizes in p.families() for s in (main, *sizes)}
+    runs = [r for r in read_runs(runs_dir, warn=lambda line: None, finished_only=kw.get("finished_only", False))
+            if r.scenario in families]  # unreadable runs were warned about (and listed) by each family's report
+    res["headline"] = str(write_headline(runs, [main for main, _ in p.families()], Path(out), p.name))
+    return res
 
 
 def dumps(d: dict) -> str:

@@ -514,11 +514,14 @@ def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_run
                    [(0.1, 0.3, 0.2), (0.3, 0.2, 0.2), (0.5, 0.1, 0.2), (0.6, 0.1, 0.2)], 50)
     p = dataclasses.replace(profile("quick"), more_families=(("navigation-scarce-n7", ()),))
     res = figures_for(p, fixture_runs, tmp_path / "out", deploy=None)
-    assert set(res) == {"navigation-n7", "navigation-scarce-n7"}
+    assert set(res) == {"navigation-n7", "navigation-scarce-n7", "headline"}
     assert res["navigation-n7"]["runs"] == 5 and res["navigation-scarce-n7"]["runs"] == 4
     slack = (tmp_path / "out" / "navigation-n7" / "REPORT.md").read_text()
     binding = (tmp_path / "out" / "navigation-scarce-n7" / "REPORT.md").read_text()
     assert "navigation-scarce-n7" not in slack and "`navigation-scarce-n7`" in binding
+    both = Path(res["headline"]).read_text()  # the headline across the families, beside their folders
+    assert Path(res["headline"]) == tmp_path / "out" / "REPORT.md"
+    assert "| question | `navigation-n7` | `navigation-scarce-n7` |" in both and "Generated from 9 run directories" in both
 
 
 def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):

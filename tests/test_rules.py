@@ -186,3 +186,50 @@ def test_plateau_windows_are_shares_of_the_budget(tmp_path, key):
     _seeds(tmp_path, "mappo", lambda s: [0.1] * 6 + [0.5, 0.5, 0.53, 0.53], seeds=(0,))
     p = plateau("mappo", read_runs(tmp_path))
     assert p.early == pytest.approx(0.5) and p.late == pytest.approx(0.53) and p.plateaued is False
+
+
+def test_the_end_of_training_verdict_waits_for_every_constraint_arm_to_plateau(tmp_path):
+    """A claim about converged policies: with one constraint-handling arm still rising, the
+    lowest end-of-training depletion is not named, however far apart the values are."""
+    _seeds(tmp_path, "sea-mappo", FLAT(0.9), depl=lambda s: [0.001 * s] * 10)
+    _seeds(tmp_path, "mappo-lag", RISING(0.9), depl=lambda s: [0.2 + 0.002 * s] * 10)
+    end = [ln for ln in answer(read_runs(tmp_path)) if ln.startswith("- **At the end of training**")][0]
+    assert "inconclusive (not plateaued: `mappo-lag` still rising" in end and "apart from every other arm" not in end
+
+
+def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_the_constraint(tmp_path):
+    """Two families: on the slack one masking and the Lagrangian tie on training depletions, on the
+    binding one masking wins; the Lagrangian is still rising on the binding one, so its
+    after-convergence cell is inconclusive; the time-driven contrast (tag ``timedrain-invariant``
+    names the arm ``sea-mappo/invariant``) flips the completion ranking on the slack family."""
+    from analysis.report import headline, write_headline
+
+    cum = lambda per, spread=3: (lambda s: [per * (k + 1) + spread * s for k in range(10)])  # noqa: E731
+    _seeds(tmp_path, "mappo", FLAT(0.95), cum=cum(60))
+    _seeds(tmp_path, "sea-mappo", FLAT(0.93), tag="invariant", cum=cum(10, 20), depl=lambda s: [0.001 * s] * 10)
+    _seeds(tmp_path, "mappo-lag", FLAT(0.90), cum=cum(10.5, 20), depl=lambda s: [0.05 + 0.001 * s] * 10)
+    _seeds(tmp_path, "sea-mappo", FLAT(0.80), tag="timedrain-invariant", cum=cum(10))
+    _seeds(tmp_path, "mappo-lag", FLAT(0.92), tag="timedrain", cum=cum(30))
+    for n in (4, 14):
+        _seeds(tmp_path, "sea-mappo", FLAT(0.99 - 0.01 * n), tag="invariant", scenario=f"navigation-n{n}", n=n)
+    binding = {"scenario": "navigation-scarce-n7"}
+    _seeds(tmp_path, "mappo", FLAT(0.60), cum=cum(400), **binding)
+    _seeds(tmp_path, "sea-mappo", FLAT(0.55), tag="invariant", cum=cum(5), **binding)
+    _seeds(tmp_path, "mappo-lag", RISING(0.5), cum=cum(300), **binding)
+    runs = read_runs(tmp_path)
+    text = "\n".join(headline(runs, ["navigation-n7", "navigation-scarce-n7"]))
+    row = lambda start: [ln for ln in text.splitlines() if ln.startswith(start)][0]  # noqa: E731
+    train = row("| Handles the constraint best **during training**")
+    assert f"{TIE}: `mappo-lag`, `sea-mappo/invariant`" in train or f"{TIE}: `sea-mappo/invariant`, `mappo-lag`" in train
+    assert train.rstrip(" |").split(" | ")[-1].startswith("`sea-mappo/invariant` ")
+    end = row("| Handles it best **after convergence**")
+    assert "`sea-mappo/invariant` 0.001 [" in end and "inconclusive (not plateaued: `mappo-lag`)" in end
+    assert "N = 4 0.950 / N = 7 0.930 / N = 14 0.850" in row("| Across fleet sizes")
+    assert row("| Under the time-driven battery").split(" | ")[1] == "changes, by goal completion at the end of training"
+    assert "`mappo-lag` still rising" in row("| Arms that have not plateaued")
+    assert ("- Handles the constraint best during training: changes: `navigation-n7` `mappo-lag`, "
+            "`sea-mappo/invariant`; `navigation-scarce-n7` `sea-mappo/invariant`.") in text
+    assert "- Task performance: goal completion at the end of training: the same on every family (`mappo`)." in text
+    assert "| Goal completion stays flat across N = 4/7/14 |" in text
+    out = write_headline(runs, ["navigation-n7", "navigation-scarce-n7"], tmp_path / "figs", "answer")
+    assert "[`navigation-scarce-n7`](navigation-scarce-n7/REPORT.md)" in out.read_text()
