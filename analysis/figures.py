@@ -146,6 +146,49 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
         plt.close(fig)
     written += _scaling_figures(plt, runs, out_dir)
     written += _constraint_figures(plt, runs, g, arms, scen, out_dir)
+    written += _lagrangian_figure(plt, runs, scen, out_dir)
+    return written
+
+
+def _lagrangian_figure(plt, runs: list[Run], scen: str, out_dir: Path) -> list[str]:
+    """The Lagrangian runs' training cost against their limits (dashed) and their multipliers, one
+    curve per algorithm and cost limit (the default limit and the sweep's)."""
+    groups: dict[tuple[str, float], list[Run]] = {}
+    for r in runs:
+        lim = r.config.get("algo_config", {}).get("cost_limit")
+        if r.scenario == scen and r.updates and lim is not None and (not r.tag or r.tag.startswith("limit")) \
+                and any(u.get("lambda") is not None for u in r.updates):
+            groups.setdefault((r.algo, float(lim)), []).append(r)
+    if not groups:
+        return []
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12.5, 4.4))
+    cmap = plt.cm.viridis(np.linspace(0.1, 0.85, len(groups)))
+    for c, ((algo, lim), rs) in zip(cmap, sorted(groups.items())):
+        ls = style(algo)["ls"] if algo == "mappo-lag" else ":"
+        label = f"{algo}, limit {lim:g}"
+        for axis, key in ((ax, "train_cost"), (bx, "lambda")):
+            b = band(rs, key, kind="update")
+            if b is None:
+                continue
+            x, m, lo, hi, k = b
+            axis.plot(x, m, color=c, ls=ls, lw=1.5, label=f"{label} ({k} seed{'s' if k > 1 else ''})")
+            if k > 1:
+                axis.fill_between(x, lo, hi, color=c, alpha=0.13, lw=0)
+        ax.axhline(lim * rs[0].num_agents, color=c, ls="--", lw=0.9)
+    ax.set_ylabel("training depletion events per episode (dashed: the limit, per robot-episode x N)", fontsize=8)
+    ax.set_title("The cost the Lagrangian runs reach against their limits", fontsize=9)
+    bx.set_ylabel("Lagrange multiplier lambda", fontsize=8)
+    bx.set_title("The multiplier over training", fontsize=9)
+    from matplotlib.ticker import FuncFormatter
+
+    for axis in (ax, bx):
+        axis.set_xlabel("environment steps")
+        axis.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))  # half-width panels
+        axis.grid(alpha=0.3)
+        _legend(axis, fontsize=7)
+    fig.suptitle(f"Lagrangian constraint handling, {scen}; {BAND}", fontsize=9)
+    written = _save(fig, out_dir, "fig_lagrangian")
+    plt.close(fig)
     return written
 
 

@@ -174,10 +174,10 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
 
 def build_tables(runs: list[Run]) -> dict[str, Table]:
     """Every table that the runs support, by name."""
-    from .rules import answer_table
+    from .rules import answer_table, lagrangian_table
 
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian,
-              table_probability_of_improvement, table_a1_grid, answer_table]
+              table_probability_of_improvement, table_a1_grid, answer_table, lagrangian_table]
     return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
 
 

@@ -33,7 +33,7 @@ from .stats import RANDOM_STATE
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
-           "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "LAMBDA_SETTLED"]
+           "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
 
 PLATEAU_TOLERANCE = 0.02
 TIE = "tie at this number of seeds"
@@ -277,3 +277,26 @@ def answer_table(runs: list[Run]):
            f"runs from before energy_used was recorded). Interventions: moves the battery mask turned into null, "
            f"per robot-episode, at the end. Plateau: goal completion between 60-80% and 80-100% of the budget")
     return Table("table_answer_metrics", cap, cols, rows, data)
+
+
+def lagrangian_table(runs: list[Run]):
+    """Every Lagrangian run of the main scenario (its default limit, the sweep's, the time-driven
+    contrast's): the cost it
+    reached in the last quarter of training against its limit, whether it met it, and its
+    multiplier's trajectory (first, at 75%, last) and whether it settled; None without such runs."""
+    from .tables import Table, main_scenario
+
+    scen = main_scenario(runs)
+    lag = lagrangian_runs([r for r in runs if r.scenario == scen and r.evals])
+    if not lag:
+        return None
+    lag.sort(key=lambda x: (x["run"].algo, x["run"].tag.startswith("timedrain"), x["limit"], x["run"].seed))
+    cols = ["algorithm", "variant", "seed", "cost limit (per robot-episode)", "limit per episode (x N)",
+            "training cost per episode, last quarter", "met", "lambda: first -> 75% -> last", "settled"]
+    rows = [[x["run"].algo, x["run"].tag or "-", str(x["run"].seed), f"{x['limit']:g}", f"{x['limit_per_episode']:.2f}",
+             f"{x['cost']:.3f}", "yes" if x["met"] else "no",
+             " -> ".join(f"{v:.3f}" for v in x["lambda"]), "yes" if x["settled"] else "no"] for x in lag]
+    cap = (f"The Lagrangian runs ({scen}): the depletion cost each reached against its limit and its multiplier "
+           f"(cost: depletion events per episode of the training rollouts, mean over the last quarter of the updates; "
+           f"settled: lambda moved by at most {100 * LAMBDA_SETTLED:.0f}% of its value over the last quarter)")
+    return Table("table_lagrangian_runs", cap, cols, rows, {"runs": [{k: v for k, v in x.items() if k != "run"} for x in lag]})

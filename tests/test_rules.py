@@ -127,6 +127,10 @@ def test_defect6_the_lagrangian_curve_says_whether_limits_were_met_lambda_settle
     text = "\n".join(answer(runs))
     assert "The limits do not separate the runs" in text and "0 of 9 runs met their limit" in text
     assert "the multiplier settled in 0 of 9" in text and "not a Pareto front" in text
+    table = build_tables(runs)["table_lagrangian_runs"]  # every run: its cost against its limit, its lambda
+    assert [(r[1], r[3], r[6], r[8]) for r in table.rows] == [(t, f"{lim:g}", "no", "no") for lim, t in (
+        (0.005, "limit0.005"), (0.02, "-"), (0.08, "limit0.08")) for _ in range(3)]
+    assert all(r[5] == "1.200" and r[7] == "0.200 -> 1.400 -> 2.000" for r in table.rows)
 
 
 def test_defect7_the_time_driven_contrast_ranks_by_both_metrics_and_says_which_changes(tmp_path):
