@@ -60,6 +60,13 @@ class MAPPOLag(EAMAPPO):
         lam = self.multiplier.value
         return (adv_r - lam * adv_c) / (1.0 + lam)
 
+    def entropy_coef_now(self) -> float:
+        """The entropy bonus is on the reward side of the Lagrangian, so it is scaled by 1 / (1 + lambda)
+        like A_r. Unscaled, a growing multiplier turned the bonus up instead of pricing depletion: on the
+        binding scenario at lambda 12 the policy stayed near uniform (entropy 1.4 of ln 5 = 1.61) and its
+        cost did not move (docs/algorithms.md, "The entropy bonus under a growing multiplier")."""
+        return super().entropy_coef_now() / (1.0 + self.multiplier.value)
+
     def after_rollout(self, episode_costs: list[float]) -> dict:
         """Once per iteration: update lambda from the mean cost of the episodes that finished."""
         if episode_costs:

@@ -253,7 +253,8 @@ def answer_table(runs: list[Run]):
 
     cols = ["arm", "seeds", "goal completion (end)", "depletions / robot-episode, first quarter",
             "depletions / robot-episode, last half", "cumulative depletions", "energy per goal reached",
-            "interventions / robot-episode (end)", "steps to 90% (reached/seeds)", "plateau"]
+            "interventions / robot-episode (end)", "mask restricted / robot-episode (end)",
+            "steps to 90% (reached/seeds)", "plateau"]
     rows, data = [], {}
     for a in arms:
         rs = g[a]
@@ -264,18 +265,21 @@ def answer_table(runs: list[Run]):
              "first_quarter": [phase_mean(r, "train_depletion_rate", 0.0, 0.25) for r in rs],
              "last_half": [phase_mean(r, "train_depletion_rate", 0.5, 1.0) for r in rs],
              "cum": [r.cum_depletions for r in rs], "energy_per_goal": [energy_per_goal(r) for r in rs],
-             "interventions": [converged(r, "mask_interventions") / n for r in rs], "steps90": s90,
+             "interventions": [converged(r, "mask_interventions") / n for r in rs],
+             "restricted": [converged(r, "mask_restricted") / n for r in rs], "steps90": s90,
              "plateau": plateau(a, rs)}
         data[a] = d
         rows.append([a, str(len(rs)), cell(d["goal"]), cell(d["first_quarter"], 4), cell(d["last_half"], 4),
-                     cell(d["cum"], 0), cell(d["energy_per_goal"]), cell(d["interventions"], 2),
+                     cell(d["cum"], 0), cell(d["energy_per_goal"]), cell(d["interventions"], 2), cell(d["restricted"], 2),
                      (f"{np.mean(hit):,.0f} ({len(hit)}/{len(s90)})" if hit else f"not reached (0/{len(s90)})"),
                      d["plateau"].words().split("` ", 1)[-1]])
     cap = (f"The answer's metrics ({scen}, {_seeds(g)}; mean over seeds [95% bootstrap CI]). Goal completion: the "
            f"last 3 greedy evaluations. Depletions: the training rollouts, by phase of training (share of updates). "
            f"Energy per goal reached: battery used per robot over goal completion (fractions of a battery; n/a for "
-           f"runs from before energy_used was recorded). Interventions: moves the battery mask turned into null, "
-           f"per robot-episode, at the end. Plateau: goal completion between 60-80% and 80-100% of the budget")
+           f"runs from before energy_used was recorded). Interventions: moves the battery mask turned into null "
+           f"(the replacement arms'), per robot-episode, at the end; mask restricted: the steps at which the battery "
+           f"mask removed a move from an acting robot's choice (the masking arms' counterpart; n/a for runs from "
+           f"before it was recorded). Plateau: goal completion between 60-80% and 80-100% of the budget")
     return Table("table_answer_metrics", cap, cols, rows, data)
 
 

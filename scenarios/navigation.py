@@ -43,7 +43,7 @@ NUM_ACTIONS = 5
 REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery", "battery_variance",
                    "readiness", "energy_used", "length", "collisions", "boundary_violations", "solver_fallbacks",
-                   "solver_brakes", "mask_interventions", "cost")
+                   "solver_brakes", "mask_interventions", "mask_restricted", "cost")
 HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness")
 
 
@@ -259,6 +259,7 @@ class NavigationEnv:
         self.t = np.zeros(e, dtype=np.int64)
         self._ep = IterationStats.zeros(e)  # per-episode counters
         self._interventions = np.zeros(e, dtype=np.int64)  # per episode: moves the battery mask turned into null
+        self._restricted = np.zeros(e, dtype=np.int64)  # per episode: robot-steps the battery mask removed a move
         self._battery_start = np.zeros((e, n))  # each robot's battery when its episode began (energy_used)
         self._needs_reset = True
 
@@ -293,6 +294,7 @@ class NavigationEnv:
                     self._ep.solver_brakes):
             arr[idx] = 0
         self._interventions[idx] = 0
+        self._restricted[idx] = 0
         self._battery_start[idx] = self.battery[idx]
         self.parked[idx] = self._at_goal()[idx]
         self.reached[idx] = self.parked[idx]
@@ -387,7 +389,7 @@ class NavigationEnv:
 
     # --- exact resume ----------------------------------------------------------------------------
     _STATE = ("poses", "goals", "lost", "parked", "reached", "lost_dist", "velocities", "t", "mask_now",
-              "safety_mask_now", "_interventions", "_battery_start")
+              "safety_mask_now", "_interventions", "_restricted", "_battery_start")
 
     def get_state(self) -> dict:
         """Everything that evolves: arrays, episode counters, every env's RNG, the battery."""
@@ -406,6 +408,9 @@ class NavigationEnv:
         for k in self._STATE:
             if k == "_battery_start" and k not in st:  # a checkpoint from before energy_used was recorded:
                 continue  # set below from the battery (the episode under way undercounts its energy)
+            if k == "_restricted" and k not in st:  # from before mask_restricted: the episode under way undercounts
+                self._restricted[:] = 0
+                continue
             setattr(self, k, st[k].copy())
         for k, v in st["episode_counters"].items():
             getattr(self._ep, k)[:] = v
@@ -457,8 +462,12 @@ class NavigationEnv:
         e = self.num_envs
         # The safety layer enforces its own mask: a masked move becomes null. Moves the battery mask
         # refused are its interventions (counted); a parked or lost robot's action is ignored.
+        # The masking arms' counterpart (they never send a refused move): the robot-steps at which
+        # the battery mask removed a move from an acting robot's choice.
         overridden = ~np.take_along_axis(self.mask_now, a[..., None], axis=-1)[..., 0]
-        intervened = overridden & ~(self.parked | self.lost)
+        acting = ~(self.parked | self.lost)
+        intervened = overridden & acting
+        self._restricted += (~self.safety_mask_now[..., 1:].all(axis=-1) & acting).sum(axis=1)
         if overridden.any():
             a = np.where(overridden, 0, a)
         wp = self.waypoints_for(a)
@@ -575,6 +584,7 @@ class NavigationEnv:
             "solver_fallbacks": self._ep.solver_fallbacks.copy(),
             "solver_brakes": self._ep.solver_brakes.copy(),
             "mask_interventions": self._interventions.copy(),
+            "mask_restricted": self._restricted.copy(),
             "cost": self.lost.sum(axis=1).astype(np.float64),  # depletion events (a robot depletes once)
             "done": done.copy(),
         }

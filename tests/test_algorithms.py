@@ -103,6 +103,27 @@ def test_cost_advantage_is_centred_not_scaled_and_the_limit_is_per_robot():
     assert algo14.multiplier.cost_limit == pytest.approx(0.05 * 14)
 
 
+@pytest.mark.parametrize("algo_name", ["mappo-lag", "mappo-pidlag"])
+def test_the_lagrangian_scales_its_entropy_bonus_with_the_reward_side(algo_name):
+    """The policy maximises (A_r - lambda A_c) / (1 + lambda) + c H: with c fixed, a growing
+    multiplier turned the bonus up relative to everything else. The bonus is on the reward side,
+    c / (1 + lambda), so the loss's reward : entropy ratio is the same at every lambda."""
+    from bench.trainer import build
+
+    _, algo = build(resolve(algo_name, "navigation-n4", 0, dict(TINY)), "cpu")
+    base = algo.cfg.entropy_coef
+    assert base > 0
+    for lam in (0.0, 1.0, 12.0):
+        if algo_name == "mappo-lag":
+            with torch.no_grad():
+                algo.multiplier.param.fill_(lam)
+        else:
+            algo.multiplier.load_state_dict({**algo.multiplier.state_dict(), "value": lam})
+        assert algo.multiplier.value == lam and algo.entropy_coef_now() == pytest.approx(base / (1.0 + lam))
+    adv_r, adv_c = torch.tensor([1.0, -1.0]), torch.tensor([0.0, 0.0])
+    assert torch.allclose(algo.policy_advantage(adv_r, adv_c), adv_r / 13.0)
+
+
 def test_masked_actions_are_never_sampled_nor_given_probability():
     torch.manual_seed(0)
     logits = torch.randn(2000, 5) * 3

@@ -168,3 +168,31 @@ def test_a_run_trained_on_environment_v1_is_never_taken_for_a_v2_run():
     assert not spec.same_run(meta)
     same_but_v2 = {**meta, "versions": {**meta["versions"], "environment": 2}}
     assert "environment v1" in other_env(meta) and other_env(same_but_v2) == ""
+
+
+def test_the_safety_layer_counts_its_refusals_and_the_steps_it_restricts_a_choice():
+    """``mask_interventions``: refused moves an acting robot sent anyway (a replacement arm's);
+    ``mask_restricted``: robot-steps at which the battery mask removed a move from an acting robot
+    (a masking arm's counterpart, which a policy that obeys the mask never turns into an intervention)."""
+    def episode(obey: bool):
+        env = scenarios.make("navigation-n4", num_envs=2, seed=3, mask="paper", horizon=20)
+        env.reset()
+        env._battery.level[:, 0] = env.config.b_crit + 5e-4  # robot 0 at its reserve: the mask refuses its moves
+        r = env.step(np.zeros((2, 4), dtype=int))  # the masks now see the low battery
+        refused = restricted = 0
+        for _ in range(19):
+            a = np.ones((2, 4), dtype=int)
+            if obey:
+                a = np.where(r.action_mask[..., 1], a, 0)
+            acting = ~(env.parked | env.lost)
+            refused += int((~np.take_along_axis(r.action_mask, a[..., None], -1)[..., 0] & acting).sum())
+            restricted += int((~env.safety_mask_now[..., 1:].all(-1) & acting).sum())
+            r = env.step(a)
+        return r.info["episode"], refused, restricted
+
+    m_obey, refused_obey, restricted_obey = episode(True)
+    m_send, refused_send, restricted_send = episode(False)
+    assert refused_obey == 0 and m_obey["mask_interventions"].sum() == 0
+    assert restricted_obey >= 2 * 19 and m_obey["mask_restricted"].sum() == restricted_obey
+    assert refused_send >= 2 * 19 and m_send["mask_interventions"].sum() == refused_send
+    assert m_send["mask_restricted"].sum() >= refused_send
