@@ -85,6 +85,13 @@ def _cmd_eval(args) -> int:
     return 0
 
 
+def _cmd_advantages(args) -> int:
+    from .advantages import advantage_bands
+
+    print(json.dumps(advantage_bands(args.run, device=args.device), indent=2))
+    return 0
+
+
 def _cmd_render(args) -> int:
     from pathlib import Path
 
@@ -496,6 +503,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=_out_file, default=None,
                     help="JSON with per-episode metrics and spread (default: RUN/eval.json, or eval_SCENARIO.json here for a shipped policy)")
     ev.set_defaults(func=_cmd_eval)
+    adv = sub.add_parser("advantages", help="a constrained run's advantages by battery margin and action "
+                                            "(does its cost signal reach the policy?)")
+    adv.add_argument("--run", required=True, help="run directory of a Lagrangian arm (with its checkpoints)")
+    device(adv)
+    adv.set_defaults(func=_cmd_advantages)
 
     rd = sub.add_parser("render", help="an episode of a run's policy: trajectories and batteries (PNG) and an animation (GIF)")
     rd.add_argument("--run", required=True, help="run directory, or pretrained:SCENARIO for a shipped policy")

@@ -124,6 +124,31 @@ def test_the_lagrangian_scales_its_entropy_bonus_with_the_reward_side(algo_name)
     assert torch.allclose(algo.policy_advantage(adv_r, adv_c), adv_r / 13.0)
 
 
+def test_advantages_decompose_a_lagrangian_runs_signal_by_battery_and_action(tmp_path):
+    """`fleetbench advantages`: one rollout from the checkpoint, nothing trained; the bands partition
+    the acting robots' samples, and each band's policy advantage is (A_r - lambda A_c) / (1 + lambda)
+    of its own means (the hook is linear). A run without a cost critic is a one-line error."""
+    from bench.advantages import advantage_bands
+    from common import ConfigError
+
+    _, run = _train(tmp_path, "mappo-lag", scenario="navigation-scarce-n4", steps=40, lambda_init="0.7")
+    before = (run / "metrics.jsonl").read_bytes(), sorted(p.name for p in (run / "checkpoints").iterdir())
+    res = advantage_bands(run)
+    assert ((run / "metrics.jsonl").read_bytes(), sorted(p.name for p in (run / "checkpoints").iterdir())) == before
+    assert res["samples"] == sum(b["samples"] for b in res["bands"]) > 0
+    lam = res["lambda"]
+    assert lam > 0 and res["entropy_coef"] == pytest.approx(0.01 / (1 + lam))
+    for b in res["bands"]:
+        assert b["samples"] == b["null"]["samples"] + b["move"]["samples"]
+        for k in ("null", "move"):
+            if b[k]["samples"]:
+                assert b[k]["comb"] == pytest.approx((b[k]["a_r"] - lam * b[k]["a_c"]) / (1 + lam), abs=1e-5)
+    assert -1 <= res["corr_policy_advantage_with_minus_cost"] <= 1
+    _, plain = _train(tmp_path, "mappo", steps=20, name="plain")
+    with pytest.raises(ConfigError, match="no cost critic"):
+        advantage_bands(plain)
+
+
 def test_masked_actions_are_never_sampled_nor_given_probability():
     torch.manual_seed(0)
     logits = torch.randn(2000, 5) * 3
