@@ -101,9 +101,11 @@ PROFILES = {
         runs_dir="results/standard", out_dir="paper_figures"),
     # The benchmark's answer v2 (issue 26, environment v2): nine arms on a slack and a binding
     # constraint, each arm with its confirmed tuning (results/tuning), the cheaper shared network
-    # of the sizing pilot, 160 updates per run (the plateau pilot, docs/performance.md). PROVISIONAL
-    # until the main results name them (docs/reproduction.md): the scaling arms (the best masking
-    # and the best Lagrangian arm; they run after every main run) and the sweep's limits.
+    # of the sizing pilot, 160 updates per run (the plateau pilot, docs/performance.md). The sweep's
+    # limits bracket what the limit pilot reached (0.365 per robot-episode at limit 0.05 after
+    # 256,000 steps; docs/algorithms.md): the default 0.02 and 0.2 below it, 0.3 and 0.4 around it.
+    # PROVISIONAL until the main results name them (docs/reproduction.md): the scaling arms (the best
+    # masking and the best Lagrangian arm; they run after every main run).
     "answer": Profile(
         "answer", "navigation-n7", (0, 1, 2, 3, 4), 256_000,
         {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
@@ -117,8 +119,8 @@ PROFILES = {
         more_scaling_arms=(("mappo-lag", "", {}),),
         contrast=(("sea-mappo/invariant", "mappo-lag"), (0, 1, 2)),
         more_families=(("navigation-scarce-n7", ("navigation-scarce-n4", "navigation-scarce-n14")),),
-        more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.05, 0.1), (0, 1, 2)),
-                     ("mappo-pidlag", "navigation-scarce-n7", (0.05, 0.1), (0, 1, 2))),
+        more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2)),
+                     ("mappo-pidlag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2))),
         tuned_from="results/tuning", runs_dir="results/answer", out_dir="paper_figures/answer"),
     "paper": Profile("paper", "navigation-n7", (0, 1, 2, 3, 4), 10_000_000, {"train.early_stop_patience": "500"},
                      ("navigation-n4", "navigation-n14"), (0.1, 0.2, 0.4, 0.6), (0.1, 0.2, 0.3), 5_000_000, 60, 5_000_000),

@@ -482,8 +482,8 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
         assert len(drain) == 6 and all(("env.battery_drain", "total") in j.overrides for j in drain)
     sweep = [j for j in jobs if j.tag.startswith("limit")]
     assert {(j.algo, j.scenario, j.tag) for j in sweep} == {
-        (a, "navigation-scarce-n7", f"limit{lim}") for a in ("mappo-lag", "mappo-pidlag") for lim in ("0.05", "0.1")}
-    assert len(sweep) == 12 and len(jobs) == 90 + 40 + 12 + 12 == len(set(jobs))
+        (a, "navigation-scarce-n7", f"limit{lim}") for a in ("mappo-lag", "mappo-pidlag") for lim in ("0.2", "0.3", "0.4")}
+    assert len(sweep) == 18 and len(jobs) == 90 + 40 + 18 + 12 == len(set(jobs))
     for j in jobs:  # every run of a tuned algorithm carries its winner; the others none of it
         ov = dict(j.overrides)
         assert all(ov[k] == str(v) for k, v in winners.get(j.algo, {}).items()), (j.algo, j.tag)
@@ -494,7 +494,7 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     from bench.reproduce import plan
 
     left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet
-    assert (left["jobs"], left["new"], left["done"]) == (154, 154, 0) and not (tmp_path / "runs").exists()
+    assert (left["jobs"], left["new"], left["done"]) == (160, 160, 0) and not (tmp_path / "runs").exists()
     # a study of other shared settings, or one without a confirmation, is refused in one line
     _tuned(tmp_path, "mappo-lag", winners["mappo-lag"], {**shared, "hidden": "256"})
     with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned with settings"):
