@@ -558,8 +558,8 @@ def test_paper_figures_are_what_the_committed_runs_regenerate_byte_for_byte(tmp_
         assert (committed / name).is_file() and (committed / name).read_bytes() == (out / name).read_bytes(), (
             f"paper_figures/{name} is not what results/standard regenerates: "
             "run `fleetbench figures --runs results/standard --finished-only` and commit paper_figures/")
-    others = [p.name for p in committed.iterdir() if p.name not in written]
-    assert all(n == "README.md" or n.startswith("parity_") for n in others), others
+    others = [p.name for p in committed.iterdir() if p.name not in written and not (p.name == "answer" and p.is_dir())]
+    assert all(n == "README.md" or n.startswith("parity_") for n in others), others  # answer/: the v2 profile's
 
 
 def test_bad_input(tmp_path):
@@ -663,3 +663,36 @@ def test_identical_curves_are_drawn_so_that_every_arm_shows(tmp_path):
     _curves(ax, group(runs, "navigation-n7"), "depletion_rate", ["mappo", "ea-mappo", "mappo-lag", "mappo-pidlag"])
     widths = [line.get_linewidth() for line in ax.get_lines()]
     assert widths[0] == widths[3] and widths[1] > widths[2] > widths[3], widths
+
+
+def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte(tmp_path):
+    """Issue 26, item 6: paper_figures/answer/ (one folder per scenario family and the headline
+    REPORT.md) is exactly what `fleetbench figures --runs results/answer --finished-only` writes from
+    the finished runs git holds. Skipped, saying so, until the first answer runs are committed."""
+    from bench.reproduce import figures_for
+
+    root = Path(__file__).parents[1]
+    src, runs = root / "results" / "answer", tmp_path / "answer"
+    try:
+        listed = subprocess.run(["git", "ls-files", "results/answer"], cwd=root, capture_output=True, text=True,
+                                check=True).stdout.split()
+        dones = [root / f for f in listed if f.endswith("/DONE")]
+    except (OSError, subprocess.CalledProcessError):
+        dones = sorted(src.glob("**/DONE"))
+    if not dones:
+        pytest.skip("no finished answer run is committed yet (results/answer)")
+    for done in dones:
+        d = runs / done.parent.relative_to(src)
+        d.mkdir(parents=True)
+        for name in ("config.json", "metrics.jsonl", "DONE"):
+            shutil.copyfile(done.parent / name, d / name)
+    out = tmp_path / "figs"
+    figures_for(profile("answer"), runs, out, deploy=root / "results" / "deploy.json", finished_only=True)
+    committed = root / "paper_figures" / "answer"
+    written = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert Path("REPORT.md") in written
+    for rel in written:
+        assert (committed / rel).is_file() and (committed / rel).read_bytes() == (out / rel).read_bytes(), (
+            f"paper_figures/answer/{rel} is not what results/answer regenerates: run `fleetbench figures --runs "
+            "results/answer --finished-only` and commit paper_figures/answer/")
+    assert sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file()) == written
