@@ -397,13 +397,13 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
 
 # --- the headline across scenario families (a profile with a slack and a binding constraint) -------
 
-def _best_cell(values: dict[str, list[float]], lower: bool) -> tuple[str, set[str]]:
+def _best_cell(values: dict[str, list[float]], lower: bool) -> tuple[str, set[str] | None]:
     """(cell, the best group): the best arm with its mean [95% CI], or the arms tied with it."""
     from .rules import best
 
     winner, grp = best(values, lower_is_better=lower)
-    if not grp:
-        return "n/a", set()
+    if not grp:  # no arm has a value: nothing to compare across families either
+        return "n/a", None
     if winner is not None:
         return f"`{winner}` {_mci(values[winner])}", {winner}
     return f"{TIE}: " + ", ".join(f"`{a}`" for a in grp), set(grp)
@@ -479,14 +479,21 @@ def headline(runs: list[Run], mains: list[str]) -> list[str]:
              "| question | " + " | ".join(f"`{m}`" for m in fams) + " |", "|---|" + "---|" * len(fams)]
     for key, label in HEADLINE_ROWS:
         if any(key in c for c in cells.values()):
-            lines.append(f"| {label} | " + " | ".join(cells[m].get(key, ("not run", None))[0] for m in fams) + " |")
+            lines.append(f"| {label} | " + " | ".join(cells[m].get(key, ("n/a", None))[0] for m in fams) + " |")
     lines.append("")
     if len(fams) > 1:
         first, *others = list(fams)
-        lines += ["## Does the answer change with the constraint?", ""]
+        common = set.intersection(*(set(f.arms) for f, _ in fams.values()))
+        lines += ["## Does the answer change with the constraint?", "",
+                  "Per question with a winner, among the arms run on every family (" + ", ".join(
+                      f"`{a}`" for a in sorted(common)) + "):", ""]
         for key, label in HEADLINE_ROWS:
+            # among the arms every family ran: an arm missing from one family is not a change of answer
             groups = {m: cells[m].get(key, ("", None))[1] for m in fams}
-            if groups[first] is None or any(groups[m] is None for m in others):
+            if any(g is None for g in groups.values()):
+                continue
+            groups = {m: g & common for m, g in groups.items()}
+            if not all(groups.values()):
                 continue
             short = label.split(" (")[0].replace("**", "")
             same = all(groups[m] == groups[first] for m in others)
