@@ -250,12 +250,15 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
 
     if p is None or not p.more_families:
         return regenerate(runs_dir, out, profile=p.name if p else None, **kw)
+    # unreadable runs are warned about (and listed) by each family's report, not here
+    runs = read_runs(runs_dir, warn=lambda line: None, finished_only=kw.get("finished_only", False))
+    present = {r.scenario for r in runs}
+    fams = [(main, sizes) for main, sizes in p.families() if main in present]  # a matrix part of the way: not yet every family
     res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
-           for main, sizes in p.families()}
-    families = {s for main, sizes in p.families() for s in (main, *sizes)}
-    runs = [r for r in read_runs(runs_dir, warn=lambda line: None, finished_only=kw.get("finished_only", False))
-            if r.scenario in families]  # unreadable runs were warned about (and listed) by each family's report
-    res["headline"] = str(write_headline(runs, [main for main, _ in p.families()], Path(out), p.name))
+           for main, sizes in fams}
+    scen = {s for main, sizes in fams for s in (main, *sizes)}
+    res["headline"] = str(write_headline([r for r in runs if r.scenario in scen], [main for main, _ in fams],
+                                         Path(out), p.name))
     return res
 
 

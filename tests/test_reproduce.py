@@ -509,10 +509,12 @@ def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_run
 
     from bench.reproduce import figures_for
 
+    p = dataclasses.replace(profile("quick"), more_families=(("navigation-scarce-n7", ()),))
+    early = figures_for(p, fixture_runs, tmp_path / "early", deploy=None)  # a matrix part of the way
+    assert set(early) == {"navigation-n7", "headline"} and not (tmp_path / "early" / "navigation-scarce-n7").exists()
     for algo, seed in (("mappo", 0), ("mappo", 1), ("sea-mappo", 0), ("sea-mappo", 1)):
         _write_run(fixture_runs, algo, "navigation-scarce-n7", seed, 7,
                    [(0.1, 0.3, 0.2), (0.3, 0.2, 0.2), (0.5, 0.1, 0.2), (0.6, 0.1, 0.2)], 50)
-    p = dataclasses.replace(profile("quick"), more_families=(("navigation-scarce-n7", ()),))
     res = figures_for(p, fixture_runs, tmp_path / "out", deploy=None)
     assert set(res) == {"navigation-n7", "navigation-scarce-n7", "headline"}
     assert res["navigation-n7"]["runs"] == 5 and res["navigation-scarce-n7"]["runs"] == 4
