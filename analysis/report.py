@@ -463,15 +463,12 @@ HEADLINE_ROWS = (
 )
 
 
-def headline(runs: list[Run], mains: list[str]) -> list[str]:
-    """The answer across scenario families: one row per question, one column per family (each cell
-    by the same rules as that family's REPORT.md), then, per question with a winner, whether the
-    answer changes between the families, and each paper claim's verdict per family."""
-    fams = {}
-    for m in mains:
-        rs = [r for r in runs if r.scenario.rsplit("-n", 1)[0] == m.rsplit("-n", 1)[0]]
-        if any(r.scenario == m for r in rs):
-            fams[m] = (family(rs, m), rs)
+def headline(families: dict[str, list[Run]]) -> list[str]:
+    """The answer across scenario families (main scenario -> the runs of the family's scenarios):
+    one row per question, one column per family (each cell by the same rules as that family's
+    REPORT.md), then, per question with a winner, whether the answer changes between the
+    families, and each paper claim's verdict per family."""
+    fams = {m: (family(rs, m), rs) for m, rs in families.items() if any(r.scenario == m for r in rs)}
     if not fams:
         return []
     cells = {m: _family_cells(f) for m, (f, _) in fams.items()}
@@ -511,16 +508,17 @@ def headline(runs: list[Run], mains: list[str]) -> list[str]:
     return lines
 
 
-def write_headline(runs: list[Run], mains: list[str], out_dir: Path, profile: str | None = None) -> Path:
+def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str | None = None) -> Path:
     """``out_dir``/REPORT.md for a profile with several scenario families: the headline across them,
     pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md)."""
     from common import atomic_write_text
 
+    runs, mains = [r for rs in families.values() for r in rs], list(families)
     lines = ["# fleetbench: the benchmark's answer", "",
              f"Generated from {len(runs)} run directories ({sum(r.done for r in runs)} finished)"
              + (f", profile `{profile}`" if profile else "") + ". One column per scenario family; each family's "
              "tables, figures and evidence: " + ", ".join(f"[`{m}`]({m}/REPORT.md)" for m in mains) + ".", ""]
-    lines += headline(runs, mains)
+    lines += headline(families)
     lines += [VERDICT_RULES, "",
               "Each cell: mean over seeds [95% bootstrap CI]; a best arm is named only when the 95% intervals of its "
               "differences from every other arm exclude 0, otherwise the arms it ties with are named with it.", ""]

@@ -252,13 +252,11 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
         return regenerate(runs_dir, out, profile=p.name if p else None, **kw)
     # unreadable runs are warned about (and listed) by each family's report, not here
     runs = read_runs(runs_dir, warn=lambda line: None, finished_only=kw.get("finished_only", False))
-    present = {r.scenario for r in runs}
-    fams = [(main, sizes) for main, sizes in p.families() if main in present]  # a matrix part of the way: not yet every family
+    families = {main: [r for r in runs if r.scenario in {main, *sizes}] for main, sizes in p.families()}
+    families = {m: rs for m, rs in families.items() if any(r.scenario == m for r in rs)}  # a matrix part of the way
     res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
-           for main, sizes in fams}
-    scen = {s for main, sizes in fams for s in (main, *sizes)}
-    res["headline"] = str(write_headline([r for r in runs if r.scenario in scen], [main for main, _ in fams],
-                                         Path(out), p.name))
+           for main, sizes in p.families() if main in families}
+    res["headline"] = str(write_headline(families, Path(out), p.name))
     return res
 
 

@@ -221,7 +221,9 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     _seeds(tmp_path, "sea-mappo", FLAT(0.55), tag="invariant", cum=cum(5), **binding)
     _seeds(tmp_path, "mappo-lag", RISING(0.5), cum=cum(300), **binding)
     runs = read_runs(tmp_path)
-    text = "\n".join(headline(runs, ["navigation-n7", "navigation-scarce-n7"]))
+    scen = {"navigation-n7": ("navigation-n4", "navigation-n7", "navigation-n14"), "navigation-scarce-n7": ("navigation-scarce-n7",)}
+    families = {m: [r for r in runs if r.scenario in ss] for m, ss in scen.items()}
+    text = "\n".join(headline(families))
     row = lambda start: [ln for ln in text.splitlines() if ln.startswith(start)][0]  # noqa: E731
     train = row("| Handles the constraint best **during training**")
     assert f"{TIE}: `mappo-lag`, `sea-mappo/invariant`" in train or f"{TIE}: `sea-mappo/invariant`, `mappo-lag`" in train
@@ -235,5 +237,5 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
             "`sea-mappo/invariant`; `navigation-scarce-n7` `sea-mappo/invariant`.") in text
     assert "- Task performance: goal completion at the end of training: the same on every family (`mappo`)." in text
     assert "| Goal completion stays flat across N = 4/7/14 |" in text
-    out = write_headline(runs, ["navigation-n7", "navigation-scarce-n7"], tmp_path / "figs", "answer")
+    out = write_headline(families, tmp_path / "figs", "answer")
     assert "[`navigation-scarce-n7`](navigation-scarce-n7/REPORT.md)" in out.read_text()
