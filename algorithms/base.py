@@ -58,6 +58,11 @@ class Algorithm:
 
     name: str = ""  # set by register_algorithm
     uses_cost: bool = False  # trains on the scenario's cost signal too
+    #: The arm's code revision. Bump it (and say why in docs/algorithms.md, "Revisions") when a change
+    #: alters what the arm learns: a run records it, and a run or a ``fleetbench tune`` study of another
+    #: revision is not this arm's (a resume or a matrix refuses the run, a profile's ``tuned_from`` the
+    #: study). Runs and studies made before revisions were recorded read as 1.
+    revision: int = 1
 
     def __init__(self, cfg, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         self.cfg, self.spec, self.num_envs = cfg, spec, num_envs

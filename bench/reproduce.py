@@ -142,9 +142,11 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
         return {}
     from algorithms import algorithm_entry
 
+    from .trainer import algorithm_revision
+
     out = {}
     for algo in dict.fromkeys(a for a, _, _ in p.main_arms() + p.scaling_arms()):
-        _, cfg_cls = algorithm_entry(algo)
+        algo_cls, cfg_cls = algorithm_entry(algo)
         if not cfg_cls.tuning_space:
             continue
         path = Path(p.tuned_from) / algo / "tuning.json"
@@ -154,6 +156,9 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
         except (OSError, ValueError, KeyError, TypeError):
             raise ConfigError(f"tuned_from: {path} holds no confirmed tuning of {algo} (run `fleetbench tune --algo "
                               f"{algo}` into {path.parent}; docs/algorithms.md, \"Tuning every arm alike\")") from None
+        if algorithm_revision(study) != algo_cls.revision:
+            raise ConfigError(f"tuned_from: {path} tuned revision {algorithm_revision(study)} of {algo}, this fleetbench "
+                              f"runs revision {algo_cls.revision} (docs/algorithms.md, \"Revisions\"); tune it again")
         def fixed(over: dict) -> dict:  # the shared settings: not trainer fields, not the tuned ones
             return {k: str(v) for k, v in over.items() if not k.startswith("train.") and k not in winner}
 

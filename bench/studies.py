@@ -67,7 +67,7 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
     Then the confirmation (``confirm``): a single seed's best is often a lucky seed."""
     from algorithms import algorithm_entry
 
-    _, cfg_cls = algorithm_entry(algo)
+    algo_cls, cfg_cls = algorithm_entry(algo)
     space = dict(cfg_cls.tuning_space if space is None else space)
     if not space:
         raise ConfigError(f"space: {algo} has no tuning_space of its own (its config class declares none); "
@@ -85,7 +85,8 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
 
     summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
                "objective": TUNE_OBJECTIVE, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
-               "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"]}
+               "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"],
+               "versions": {"algorithm_revision": algo_cls.revision}}  # its trials' and confirmations' code
     if confirm_seeds:
         summary["confirmation"] = confirm(Path(study_dir), algo, scenario, steps, overrides, seed, space, res["all"],
                                           confirm_seeds, confirm_top, echo)

@@ -70,6 +70,8 @@ class RunSpec:
         while changing a value, or a default a run used, does not."""
         if env_version(meta) != ENV_VERSION:  # another environment's episodes: never the same run
             return False
+        if algorithm_revision(meta) != algorithm_entry(self.algo)[0].revision:  # another arm's code
+            return False
         if meta.get("config_hash") == self.config_hash():
             return True
         cur = self.to_json()
@@ -157,10 +159,26 @@ def env_version(meta: dict) -> int:
     return int(versions.get("environment", 1)) if isinstance(versions, dict) else 1
 
 
+def algorithm_revision(meta: dict) -> int:
+    """The revision of its algorithm's code a run (config.json) or a study (tuning.json) was made
+    with (1 before it was recorded)."""
+    versions = meta.get("versions") if isinstance(meta, dict) else None
+    return int(versions.get("algorithm_revision", 1)) if isinstance(versions, dict) else 1
+
+
 def other_env(meta: dict) -> str:
-    """`` (trained on environment vK; this is vN)`` where that is why a run is not this one, else ''."""
+    """`` (trained on environment vK; this is vN)`` or `` (trained by revision K of ALGO ...)`` where
+    that is why a run is not this one, else ''."""
     v = env_version(meta)
-    return "" if v == ENV_VERSION else f" (trained on environment v{v}; this fleetbench is v{ENV_VERSION}, docs/scenarios.md)"
+    if v != ENV_VERSION:
+        return f" (trained on environment v{v}; this fleetbench is v{ENV_VERSION}, docs/scenarios.md)"
+    try:
+        cur = algorithm_entry(str(meta.get("algo")))[0].revision
+    except ConfigError:
+        return ""
+    r = algorithm_revision(meta)
+    return "" if r == cur else (f" (trained by revision {r} of {meta.get('algo')}; this fleetbench's is {cur}, "
+                                "docs/algorithms.md, \"Revisions\")")
 
 
 def _versions() -> dict:
@@ -269,7 +287,8 @@ def _open_run(spec: RunSpec, rd: RunDir) -> str:
 
 def _start(spec: RunSpec, rd: RunDir, h: str, env, algo, device: str, steps_per_update: int) -> dict:
     """A fresh run: config.json, an empty log, the first observation."""
-    rd.start(dict(spec.to_json(), config_hash=h, versions=_versions(), device=device, steps_per_update=steps_per_update))
+    versions = dict(_versions(), algorithm_revision=algorithm_entry(spec.algo)[0].revision)
+    rd.start(dict(spec.to_json(), config_hash=h, versions=versions, device=device, steps_per_update=steps_per_update))
     result = env.reset()
     algo.begin(result)
     return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,

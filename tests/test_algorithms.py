@@ -301,6 +301,51 @@ def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path
     assert not spec.same_run(meta)
 
 
+def test_a_run_or_study_of_another_revision_of_its_arm_is_not_this_arms(tmp_path, monkeypatch):
+    """A change to what an arm learns bumps its revision (docs/algorithms.md, "Revisions"): its old
+    runs are then refused by a resume, a matrix and a profile's tuned_from, each in one line, and
+    the runs known to predate the Lagrangian entropy fix are stamped as revision 0."""
+    import dataclasses
+
+    from algorithms.variants import MAPPOLag
+    from bench.matrix import Job, job_status
+    from bench.reproduce import profile, tuned_settings
+    from bench.trainer import algorithm_revision
+
+    _, run = _train(tmp_path, algo="mappo-lag", steps=40)
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["versions"]["algorithm_revision"] == algorithm_revision(meta) == MAPPOLag.revision == 1
+    spec = resolve("mappo-lag", "navigation-n4", 0, TINY)
+    assert spec.same_run(meta)
+    old = {**meta, "versions": {k: v for k, v in meta["versions"].items() if k != "algorithm_revision"}}
+    assert algorithm_revision(old) == 1 and spec.same_run(old)  # made before revisions were recorded
+    shared = {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"}
+    for algo in ("ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag", "mappo-replace-penalty"):
+        (tmp_path / "t" / algo).mkdir(parents=True)
+        (tmp_path / "t" / algo / "tuning.json").write_text(json.dumps({
+            "overrides": shared, "confirmation": {"winner_params": {}}, "versions": {"algorithm_revision": 1}}))
+    p = dataclasses.replace(profile("answer"), tuned_from=str(tmp_path / "t"))
+    assert set(tuned_settings(p)) == {"ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag", "mappo-replace-penalty"}
+
+    monkeypatch.setattr(MAPPOLag, "revision", 2)  # the arm changed (MAPPO-PID-Lag inherits it)
+    assert not spec.same_run(meta)
+    with pytest.raises(ConfigError, match=r"^run: .*\(trained by revision 1 of mappo-lag; this fleetbench's is 2"):
+        _train(tmp_path, algo="mappo-lag", steps=60)
+    job = Job("mappo-lag", "navigation-n4", 0, 40, tuple(sorted(TINY.items())))
+    (tmp_path / "m" / "mappo-lag" / "navigation-n4").mkdir(parents=True)
+    run.rename(tmp_path / "m" / "mappo-lag" / "navigation-n4" / "seed0")
+    with pytest.raises(ConfigError, match=r"^matrix: .*revision 1 of mappo-lag"):
+        job_status(job, tmp_path / "m")
+    with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json tuned revision 1 of mappo-lag, "
+                                          r"this fleetbench runs revision 2"):
+        tuned_settings(p)
+    monkeypatch.undo()
+    root = Path(__file__).parents[1] / "results"
+    stamped = [json.loads(f.read_text()) for d in ("tuning-unscaled-entropy", "pilot-limits-unscaled-entropy")
+               for f in sorted((root / d).rglob("*.json")) if f.name in ("config.json", "tuning.json")]
+    assert len(stamped) == 25 and {algorithm_revision(m) for m in stamped} == {0}
+
+
 def test_same_seed_same_metrics_other_seed_differs(tmp_path):
     _, a = _train(tmp_path, seed=3, name="a")
     _, b = _train(tmp_path, seed=3, name="b")

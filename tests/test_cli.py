@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from algorithms.config import MAPPOLagConfig
+from algorithms.variants import MAPPOLag
 from bench.cli import main
 from common.rundir import RunDir
 
@@ -229,6 +230,7 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
     saved = json.loads((runs / "tuning.json").read_text())
     assert saved["seed"] == 1000 and len(saved["all"]) == 2 and saved["space"]["lambda_lr"] == [0.001, 0.5, "log"]
     assert all(0.001 <= t["params"]["lambda_lr"] <= 0.5 for t in saved["all"])
+    assert saved["versions"] == {"algorithm_revision": MAPPOLag.revision}  # what tuned_from checks
     assert (runs / "figures" / "tuning_sensitivity.png").is_file()
     # the confirmation: the two best trials and the untuned setting on seeds 1001-1002, best mean wins
     conf = saved["confirmation"]
