@@ -72,6 +72,10 @@ class Profile:
     #: a folder of `fleetbench tune` studies (<algo>/tuning.json): every arm whose algorithm has a
     #: tuning_space runs with its study's confirmed winner; a missing or unconfirmed study is an error
     tuned_from: str = ""
+    #: roles the main results fill: (role, candidate arm names "algo" or "algo/tag" of the main arms).
+    #: A scaling arm whose algo is "@role", or a contrast name "@role", stands for the role's pick
+    #: (``picks``): its runs wait until every main run of every candidate has finished
+    picks: tuple = ()
 
     def families(self) -> tuple:
         return ((self.main_scenario, tuple(self.scaling_scenarios)),) + tuple(self.more_families)
@@ -104,8 +108,8 @@ PROFILES = {
     # of the sizing pilot, 160 updates per run (the plateau pilot, docs/performance.md). The sweep's
     # limits bracket what the limit pilot reached (0.365 per robot-episode at limit 0.05 after
     # 256,000 steps; docs/algorithms.md): the default 0.02 and 0.2 below it, 0.3 and 0.4 around it.
-    # PROVISIONAL until the main results name them (docs/reproduction.md): the scaling arms (the best
-    # masking and the best Lagrangian arm; they run after every main run).
+    # The scaling and contrast arms are the best masking and the best Lagrangian arm, picked from the
+    # main runs by the tuning objective once they have all finished (``picks``, docs/reproduction.md).
     "answer": Profile(
         "answer", "navigation-n7", (0, 1, 2, 3, 4), 256_000,
         {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
@@ -115,9 +119,10 @@ PROFILES = {
               ("ea-mappo", "mask-only", {"use_mask": "true", "env.mask": "paper"}),
               ("mappo-lag", "", {}), ("mappo-pidlag", "", {}), ("mappo-replace", "", {}),
               ("mappo-replace-penalty", "", {})),
-        scaling_arm=("sea-mappo", "invariant", {"env.mask": "invariant"}), scaling_seeds=5,
-        more_scaling_arms=(("mappo-lag", "", {}),),
-        contrast=(("sea-mappo/invariant", "mappo-lag"), (0, 1, 2)),
+        picks=(("masking", ("sea-mappo", "sea-mappo/invariant", "ea-mappo/mask-only")),
+               ("lagrangian", ("mappo-lag", "mappo-pidlag"))),
+        scaling_arm=("@masking", "", {}), scaling_seeds=5, more_scaling_arms=(("@lagrangian", "", {}),),
+        contrast=(("@masking", "@lagrangian"), (0, 1, 2)),
         more_families=(("navigation-scarce-n7", ("navigation-scarce-n4", "navigation-scarce-n14")),),
         more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2)),
                      ("mappo-pidlag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2))),
@@ -145,7 +150,7 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
     from .trainer import algorithm_revision
 
     out = {}
-    for algo in dict.fromkeys(a for a, _, _ in p.main_arms() + p.scaling_arms()):
+    for algo in dict.fromkeys(a for a, _, _ in p.main_arms() + p.scaling_arms() if not a.startswith("@")):
         algo_cls, cfg_cls = algorithm_entry(algo)
         if not cfg_cls.tuning_space:
             continue
@@ -169,12 +174,89 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
     return out
 
 
-def jobs_for(p: Profile) -> list:
+def arm_name(algo: str, tag: str) -> str:
+    return f"{algo}/{tag}" if tag else algo
+
+
+#: What a role's pick maximises: the tuning objective (``fleetbench tune``'s, the same for every arm).
+PICK_RULE = ("the candidate with the highest mean, over every seed of every family's main scenario, of the "
+             "tuning objective (0.4 goal completion + 0.4 mean battery - 0.2 depletion rate, mean of a run's "
+             "last 3 greedy evaluations); the first listed wins a tie")
+
+
+def picks(p: Profile, runs_dir, record: bool = False) -> dict:
+    """role -> the arm name it stands for, or None while a main run of a candidate is unfinished.
+
+    A pick is the best candidate by ``PICK_RULE`` on the profile's own main runs (the role asks for
+    "the best masking arm"; a pick is a choice of what to run, not a claim: the report compares the
+    candidates with intervals). Once made it is kept in ``<runs>/picks.json`` (written with
+    ``record``), so more seeds or runs later never move the arms already trained at other sizes."""
+    from common import atomic_write_text
+    from common.rundir import RunDir
+
+    from .matrix import job_status
+    from .studies import _last3
+
+    if not p.picks:
+        return {}
+    path = Path(runs_dir) / "picks.json"
+    try:
+        kept = json.loads(path.read_text())
+    except OSError:
+        kept = {}
+    except ValueError:
+        raise ConfigError(f"picks: {path} is not JSON; remove it and the picks are made again from the runs") from None
+    tuned = tuned_settings(p)
+    arms = {arm_name(a, tag): (a, tag, {**tuned.get(a, {}), **over}) for a, tag, over in p.main_arms()}
+    out, changed = {}, False
+    for role, cands in p.picks:
+        bad = [c for c in cands if c not in arms]
+        if bad:
+            raise ConfigError(f"picks.{role}: {bad[0]!r} is not a main arm of profile {p.name} ({', '.join(arms)})")
+        if role in kept:
+            if kept[role].get("arm") not in cands:
+                raise ConfigError(f"picks: {path} picks {kept[role].get('arm')!r} for {role}, not one of {list(cands)}")
+            out[role] = kept[role]["arm"]
+            continue
+        scores, ready = {}, True
+        for c in cands:
+            algo, tag, over = arms[c]
+            jobs = [j for main, _ in p.families() for j in expand([algo], [main], p.seeds, p.steps, p.overrides, {tag: over})]
+            if any(job_status(j, runs_dir) != "done" for j in jobs):
+                ready = False
+                break
+            scores[c] = sum(_last3(RunDir(j.run_dir(runs_dir)).read_log()) for j in jobs) / len(jobs)
+        if not ready:
+            out[role] = None
+            continue
+        best = max(cands, key=lambda c: (scores[c], -cands.index(c)))
+        kept[role] = {"arm": best, "scores": scores, "rule": PICK_RULE}
+        out[role], changed = best, True
+    if changed and record:
+        atomic_write_text(path, json.dumps(kept, indent=2, sort_keys=True) + "\n")
+    return out
+
+
+def jobs_for(p: Profile, runs_dir=None, record: bool = False) -> list:
     """Every run of a profile, seed-major (every arm's seed 0 first), so that a matrix stopped part
-    of the way holds the same seeds for every arm."""
+    of the way holds the same seeds for every arm. A scaling or contrast arm that stands for a role
+    (``Profile.picks``) is in the list once ``picks`` has made its pick under ``runs_dir``
+    (``waiting`` counts the runs that are not yet)."""
     tuned = tuned_settings(p)
     arms = tuple((a, tag, {**tuned.get(a, {}), **over}) for a, tag, over in p.main_arms())
-    scaling = tuple((a, tag, {**tuned.get(a, {}), **over}) for a, tag, over in p.scaling_arms())
+    by_name = {arm_name(a, tag): (a, tag, over) for a, tag, over in arms}
+    picked = picks(p, runs_dir, record) if runs_dir is not None else {role: None for role, _ in p.picks}
+
+    def fill(name: str):  # an arm name, or a role -> its pick's name; None while it waits
+        return picked.get(name[1:]) if name.startswith("@") else name
+
+    scaling = []
+    for a, tag, over in p.scaling_arms():
+        if a.startswith("@"):
+            if fill(a) is not None:
+                scaling.append(by_name[fill(a)])
+        else:
+            scaling.append((a, tag, {**tuned.get(a, {}), **over}))
     jobs = []
     families = p.families()
     for seed in p.seeds:
@@ -189,17 +271,28 @@ def jobs_for(p: Profile) -> list:
     for algo, scen, limits, seeds in sweeps + tuple(p.more_sweeps):
         jobs += expand([algo], [scen], seeds, p.steps, {**p.overrides, **tuned.get(algo, {})},
                        {f"limit{lim:g}": {"cost_limit": lim} for lim in limits})
-    if p.contrast:  # arms named "algo" (the untagged arm) or "algo/tag"
+    if p.contrast:  # arms named "algo" (the untagged arm), "algo/tag" or "@role"
         names, seeds = p.contrast
+        names = {fill(n) for n in names} - {None}
         for main, _ in families:
             for algo, tag, over in arms:
-                if (f"{algo}/{tag}" if tag else algo) in names:
+                if arm_name(algo, tag) in names:
                     jobs += expand([algo], [main], seeds, p.steps, p.overrides,
                                    {f"timedrain-{tag}" if tag else "timedrain": {**over, "env.battery_drain": "total"}})
     if p.grid_beta:
         variants = {f"beta{b}-gammab{g}": {"w_energy": b, "w_balance": g} for b in p.grid_beta for g in p.grid_gamma_b}
         jobs += expand(["ea-mappo"], [p.main_scenario], p.seeds[:1], p.grid_steps, p.overrides, variants)
     return jobs
+
+
+def waiting(p: Profile, picked: dict) -> int:
+    """How many runs of the profile stand for a role not picked yet (not in ``jobs_for``'s list)."""
+    unpicked = {f"@{role}" for role, arm in picked.items() if arm is None}
+    sizes = sum(len(s) for _, s in p.families())
+    n = sum(len(p.seeds[:p.scaling_seeds]) * sizes for a, _, _ in p.scaling_arms() if a in unpicked)
+    if p.contrast:
+        n += sum(len(p.contrast[1]) * len(p.families()) for name in set(p.contrast[0]) if name in unpicked)
+    return n
 
 
 def default_dirs(p: Profile) -> tuple[Path, Path]:
@@ -215,15 +308,24 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
     p = profile(name)
     d_runs, d_out = default_dirs(p)
     runs_dir, out = Path(runs or d_runs), Path(out or d_out)
-    records = run_matrix(jobs_for(p), runs_dir, backend=backend, workers=workers, echo=echo)
+    jobs = jobs_for(p, runs_dir, record=True)
+    records = run_matrix(jobs, runs_dir, backend=backend, workers=workers, echo=echo)
+    ran = sum(r["status"] == "ran" for r in records)
+    while True:  # the main runs just finished may fill a role: its runs follow in the same sitting
+        more = jobs_for(p, runs_dir, record=True)
+        if len(more) == len(jobs):
+            break
+        echo(f"picks: {picks(p, runs_dir)}; {len(more) - len(jobs)} more runs")
+        jobs, records = more, run_matrix(more, runs_dir, backend=backend, workers=workers, echo=echo)
+        ran += sum(r["status"] == "ran" for r in records)
     study = None
     if p.study_trials:
         study = run_safety_study(runs_dir / "studies", p.main_scenario, p.study_trials, p.study_steps, p.overrides,
                                  seed=0, out_dir=Path(out), echo=echo)
     result = figures_for(p, runs_dir, out, extra=(study or {}).get("figures", []))
     # "skipped" stays regenerate's count of unreadable runs; runs the matrix found finished are "already_done"
-    result.update(ran=sum(r["status"] == "ran" for r in records),
-                  already_done=sum(r["status"] != "ran" for r in records), study=study)
+    result.update(ran=ran, already_done=len(records) - ran, study=study, picks=picks(p, runs_dir),
+                  waiting=waiting(p, picks(p, runs_dir)))
     return result
 
 
@@ -235,12 +337,14 @@ def plan(p: Profile, runs: str | None) -> dict:
     from .matrix import job_status
 
     runs_dir = Path(runs or default_dirs(p)[0])
-    jobs = jobs_for(p)
+    jobs = jobs_for(p, runs_dir)
     status = [job_status(j, runs_dir) for j in jobs]
     left = [j for j, st in zip(jobs, status) if st != "done"]
-    return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs),
-            **{k: status.count(k) for k in ("done", "partial", "new")},
-            "env_steps_total": sum(j.steps for j in jobs),
+    picked = picks(p, runs_dir)
+    return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs) + waiting(p, picked),
+            **{k: status.count(k) for k in ("done", "partial", "new")}, "waiting": waiting(p, picked),
+            **({"picks": picked} if picked else {}),
+            "env_steps_total": sum(j.steps for j in jobs) + waiting(p, picked) * p.steps,
             "left_by_scenario": dict(Counter(j.scenario for j in left)),
             "next": [str(j.run_dir(runs_dir)) for j in left[:5]]}
 

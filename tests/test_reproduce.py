@@ -467,7 +467,16 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     for algo, w in winners.items():
         _tuned(tmp_path, algo, w, shared)
     p = dataclasses.replace(profile("answer"), tuned_from=str(tmp_path))
-    jobs = jobs_for(p)
+    from bench.reproduce import plan
+
+    left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet, so nothing picked
+    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (160, 108, 52, 0)
+    assert left["picks"] == {"masking": None, "lagrangian": None} and not (tmp_path / "runs").exists()
+    assert len(jobs_for(p, tmp_path / "runs")) == 108 and not any(j.scenario.endswith(("n4", "n14")) for j in jobs_for(p))
+    (tmp_path / "runs").mkdir()  # as the main runs would pick them (test_picks_...)
+    (tmp_path / "runs" / "picks.json").write_text(json.dumps({"masking": {"arm": "sea-mappo/invariant"},
+                                                              "lagrangian": {"arm": "mappo-lag"}}))
+    jobs = jobs_for(p, tmp_path / "runs")
     fams = {"navigation-n7": ("navigation-n4", "navigation-n14"),
             "navigation-scarce-n7": ("navigation-scarce-n4", "navigation-scarce-n14")}
     arms = {("mappo", ""), ("ea-mappo", ""), ("sea-mappo", ""), ("sea-mappo", "invariant"), ("ea-mappo", "mask-only"),
@@ -491,10 +500,8 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     inv = next(j for j in jobs if j.tag == "invariant").spec()
     assert inv.env_overrides == {"mask": "invariant", "b_mask": 0.2} and inv.algo_cfg.w_safety == 0.3
     assert next(j for j in jobs if j.algo == "mappo").spec().algo_cfg.w_energy == 0  # untouched
-    from bench.reproduce import plan
-
-    left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet
-    assert (left["jobs"], left["new"], left["done"]) == (160, 160, 0) and not (tmp_path / "runs").exists()
+    left = plan(p, str(tmp_path / "runs"))
+    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (160, 160, 0, 0)
     # a study of other shared settings, or one without a confirmation, is refused in one line
     _tuned(tmp_path, "mappo-lag", winners["mappo-lag"], {**shared, "hidden": "256"})
     with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned with settings"):
@@ -502,6 +509,62 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     (tmp_path / "mappo-lag" / "tuning.json").write_text(json.dumps({"overrides": shared, "best_params": {}}))
     with pytest.raises(ConfigError, match=r"^tuned_from: .*holds no confirmed tuning of mappo-lag"):
         jobs_for(p)
+
+
+def _finish(job, root: Path, objective: float):
+    """A finished run of ``job`` (the config its spec writes) whose last three greedy evaluations
+    score ``objective`` on the tuning objective (goal completion = battery = objective / 0.8)."""
+    from bench.trainer import _versions
+    from common.rundir import RunDir
+
+    spec, rd = job.spec(), RunDir(job.run_dir(root))
+    rd.path.mkdir(parents=True)
+    rd.start(dict(spec.to_json(), config_hash=spec.config_hash(), versions=_versions()))
+    x = objective / 0.8
+    rows = [{"kind": "eval", "update": k, "env_steps": 10 * k, "goal_completion": x, "mean_battery": x,
+             "depletion_rate": 0.0} for k in (1, 2, 3)]
+    (rd.path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    rd.mark_done({"env_steps": job.steps, "update": 3, "stopped_early": False})
+
+
+def test_picks_fill_the_scaling_and_contrast_arms_from_the_finished_main_runs_once(tmp_path):
+    """The answer's scaling and contrast arms are "the best masking arm" and "the best Lagrangian
+    arm": a role waits until every main run of its candidates (every seed, every family) has
+    finished, then the best mean tuning objective wins, and the pick is kept (picks.json), so a
+    later run does not move it; a candidate that is not a main arm is a one-line error."""
+    import dataclasses
+
+    from bench.reproduce import Profile, jobs_for, picks, plan, waiting
+
+    p = Profile("t", "navigation-n4", (0, 1), 40, TINY, ("navigation-n7",),
+                arms=(("mappo", "", {}), ("ea-mappo", "", {}), ("sea-mappo", "inv", {"env.mask": "invariant"})),
+                picks=(("best", ("ea-mappo", "sea-mappo/inv")),), scaling_arm=("@best", "", {}), scaling_seeds=1,
+                contrast=(("@best", "mappo"), (0,)), more_families=(("navigation-scarce-n4", ("navigation-scarce-n7",)),))
+    root = tmp_path / "runs"
+    main = jobs_for(p, root)
+    assert len(main) == 3 * 2 * 2 + 2 and waiting(p, picks(p, root)) == 2 + 2  # mappo's contrast does not wait
+    score = {("ea-mappo", 0): 0.70, ("ea-mappo", 1): 0.50, ("sea-mappo", 0): 0.62, ("sea-mappo", 1): 0.62}
+    for j in main:
+        if not j.tag.startswith("timedrain") and not (j.algo == "sea-mappo" and j.seed == 1 and "scarce" in j.scenario):
+            _finish(j, root, score.get((j.algo, j.seed), 0.3))
+    assert picks(p, root, record=True) == {"best": None} and not (root / "picks.json").exists()  # one still to run
+    last = next(j for j in main if j.algo == "sea-mappo" and j.seed == 1 and "scarce" in j.scenario)
+    _finish(last, root, 0.62)
+    assert plan(p, str(root))["picks"] == {"best": "sea-mappo/inv"} and not (root / "picks.json").exists()
+    jobs = jobs_for(p, root, record=True)  # 0.62 on average against ea-mappo's 0.60, though it won seed 0
+    kept = json.loads((root / "picks.json").read_text())
+    assert kept["best"]["arm"] == "sea-mappo/inv" and kept["best"]["scores"]["ea-mappo"] == pytest.approx(0.6)
+    added = [j for j in jobs if j not in main]
+    assert {(j.algo, j.tag, j.scenario, j.seed) for j in added} == {
+        ("sea-mappo", "inv", "navigation-n7", 0), ("sea-mappo", "inv", "navigation-scarce-n7", 0),
+        ("sea-mappo", "timedrain-inv", "navigation-n4", 0), ("sea-mappo", "timedrain-inv", "navigation-scarce-n4", 0)}
+    assert all(("env.mask", "invariant") in j.overrides for j in added)
+    assert waiting(p, picks(p, root)) == 0 and plan(p, str(root))["jobs"] == len(jobs) == len(main) + 4
+    (root / "ea-mappo" / "navigation-n4" / "seed1" / "metrics.jsonl").write_text(json.dumps(
+        {"kind": "eval", "goal_completion": 1.0, "mean_battery": 1.0, "depletion_rate": 0.0}) + "\n")
+    assert picks(p, root) == {"best": "sea-mappo/inv"}  # kept, whatever a run says later
+    with pytest.raises(ConfigError, match=r"^picks\.best: 'mappo-lag' is not a main arm of profile t"):
+        picks(dataclasses.replace(p, picks=(("best", ("mappo-lag",)),)), root)
 
 
 def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_runs(fixture_runs, tmp_path):
