@@ -88,6 +88,10 @@ class Diff:
         return not (self.lo > 0 or self.hi < 0)
 
     def words(self, digits: int = 3) -> str:
+        if not np.isfinite(self.d):
+            return f"{TIE} (no value on one side)"
+        if not (np.isfinite(self.lo) and np.isfinite(self.hi)):  # one seed: no interval to read
+            return f"{TIE} ({self.d:+.{digits}f}, no interval from one seed)"
         ci = f"{self.d:+.{digits}f} [{self.lo:+.{digits}f}, {self.hi:+.{digits}f}]"
         return f"{TIE} ({ci})" if self.tie else ci
 
@@ -179,8 +183,8 @@ def phase_claim(a: str, runs_a: list[Run], b: str, runs_b: list[Run]) -> dict:
         phases[name] = (_nanmean(da), _nanmean(db), difference(da, db))
     parts = []
     for name, (ma, mb, d) in phases.items():
-        how = ("fewer" if d.hi < 0 else "more") if not d.tie else TIE
-        parts.append(f"{name}: `{a}` {ma:.4f} vs `{b}` {mb:.4f} per robot-episode ({how}; {d.words(4)})")
+        how = "" if d.tie else ("fewer; " if d.hi < 0 else "more; ")  # a tie's words say so
+        parts.append(f"{name}: `{a}` {ma:.4f} vs `{b}` {mb:.4f} per robot-episode ({how}{d.words(4)})")
     words = (f"cumulative training depletions {np.mean(ca):,.0f} vs {np.mean(cb):,.0f} "
              f"(reduction {100 * red:.1f}%); by phase, " + "; ".join(parts))
     return {"reduction": red, "phases": phases, "words": words}

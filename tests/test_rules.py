@@ -170,7 +170,8 @@ def test_differences_are_ties_unless_the_interval_excludes_zero():
     assert difference([1.0, 1.1, 0.9], [0.0, 0.1, -0.1]).tie is False
     assert difference([1.0, 1.1, 0.9], [1.05, 0.95, 1.0]).tie is True
     assert difference([1.0], [0.0]).tie is True  # one seed: no interval, no claim
-    assert TIE in difference([1.0], [0.0]).words()
+    assert difference([1.0], [0.0]).words() == f"{TIE} (+1.000, no interval from one seed)"  # not [-inf, +inf]
+    assert difference([], [0.0]).words() == f"{TIE} (no value on one side)"
 
 
 def test_phase_claim_and_plateau_on_runs_without_training_episodes(tmp_path):
@@ -181,6 +182,7 @@ def test_phase_claim_and_plateau_on_runs_without_training_episodes(tmp_path):
     by = {r.algo: [r] for r in runs}
     pc = phase_claim("sea-mappo", by["sea-mappo"], "mappo", by["mappo"])
     assert all(d.tie for _, _, d in pc["phases"].values())
+    assert f"{TIE}; {TIE}" not in pc["words"] and "inf" not in pc["words"]  # said once, no infinite interval
     assert plateau("mappo", by["mappo"]).plateaued is None
     assert answer(runs)  # the whole section renders
 
