@@ -201,6 +201,8 @@ def _mci(xs) -> str:
     if not np.isfinite(m):
         return "n/a"
     f = (lambda v: f"{v:,.0f}") if abs(m) >= 100 else (lambda v: f"{v:.3g}")  # noqa: E731
+    if sum(1 for x in xs if x is not None and np.isfinite(x)) == 1:  # no interval from one seed
+        return f"{f(m)} (1 seed)"
     return f"{f(m)} [{f(lo)}, {f(hi)}]"
 
 
@@ -508,9 +510,11 @@ def headline(families: dict[str, list[Run]]) -> list[str]:
     return lines
 
 
-def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str | None = None) -> Path:
+def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str | None = None,
+                   picks: dict | None = None) -> Path:
     """``out_dir``/REPORT.md for a profile with several scenario families: the headline across them,
-    pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md)."""
+    pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md). ``picks``: the
+    profile's roles (``bench.reproduce.picks``: role -> {arm, scores, rule}), said with their scores."""
     from common import atomic_write_text
 
     runs, mains = [r for rs in families.values() for r in rs], list(families)
@@ -519,6 +523,12 @@ def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str |
              + (f", profile `{profile}`" if profile else "") + ". One column per scenario family; each family's "
              "tables, figures and evidence: " + ", ".join(f"[`{m}`]({m}/REPORT.md)" for m in mains) + ".", ""]
     lines += headline(families)
+    if picks:
+        rule = next(iter(picks.values())).get("rule", "")
+        lines += ["The scaling and time-driven contrast arms were picked from the finished main runs, by one rule (" + rule
+                  + "): " + "; ".join(f"the best {role} arm `{v['arm']}` (" + ", ".join(
+                      f"`{a}` {x:.3f}" for a, x in sorted(v.get("scores", {}).items(), key=lambda t: -t[1])) + ")"
+                      for role, v in sorted(picks.items())) + ". A pick chooses what to run, not a winner.", ""]
     lines += [VERDICT_RULES, "",
               "Each cell: mean over seeds [95% bootstrap CI]; a best arm is named only when the 95% intervals of its "
               "differences from every other arm exclude 0, otherwise the arms it ties with are named with it.", ""]

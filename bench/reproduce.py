@@ -365,7 +365,11 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     families = {m: rs for m, rs in families.items() if any(r.scenario == m for r in rs)}  # a matrix part of the way
     res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
            for main, sizes in p.families() if main in families}
-    res["headline"] = str(write_headline(families, Path(out), p.name))
+    try:  # the roles picked so far (``picks``), as recorded
+        kept = json.loads((Path(runs_dir) / "picks.json").read_text())
+    except (OSError, ValueError):
+        kept = {}
+    res["headline"] = str(write_headline(families, Path(out), p.name, picks=kept))
     return res
 
 

@@ -587,6 +587,12 @@ def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_run
     both = Path(res["headline"]).read_text()  # the headline across the families, beside their folders
     assert Path(res["headline"]) == tmp_path / "out" / "REPORT.md"
     assert "| question | `navigation-n7` | `navigation-scarce-n7` |" in both and "Generated from 9 run directories" in both
+    assert "picked from the finished main runs" not in both  # nothing picked yet
+    (fixture_runs / "picks.json").write_text(json.dumps({"masking": {"arm": "sea-mappo", "rule": "the rule",
+                                                                     "scores": {"sea-mappo": 0.7, "mappo": 0.61}}}))
+    both = Path(figures_for(p, fixture_runs, tmp_path / "out", deploy=None)["headline"]).read_text()
+    assert "picked from the finished main runs, by one rule (the rule): the best masking arm `sea-mappo` " \
+           "(`sea-mappo` 0.700, `mappo` 0.610)" in both
 
 
 def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):
@@ -685,6 +691,9 @@ def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
     labels = [row[0] for row in t7.rows]
     assert "greedy evaluations" in labels[0] and "greedy evaluations" in labels[1] and "training rollouts" in labels[2]
     assert "greedy evaluations made during training" in t7.caption and "training rollouts" in t7.caption
+    from analysis.report import _mci
+
+    assert _mci([912]) == "912 (1 seed)" and _mci([0.5, 0.7]).startswith("0.6 [")  # the report's bullets too
 
 
 def test_pareto_count_axis_starts_at_zero_and_the_legend_is_outside(tmp_path):
