@@ -58,7 +58,8 @@ class Progress:
         eta = (self.total - self.n) / rate if rate > 0 else float("inf")
         extra = "".join(f"  {k} {v:.3g}" if isinstance(v, float) else f"  {k} {v}" for k, v in postfix.items())
         pct = 100 * self.n / self.total if self.total else 100.0
-        print(f"[{self.label}] {self.n:,.0f}/{self.total:,.0f} {self.unit}s ({pct:.0f}%)  {rate:,.1f} {self.unit}s/s  "
+        per = f"{rate:,.1f} {self.unit}s/s" if rate >= 0.1 or rate == 0 else f"{3600 * rate:,.1f} {self.unit}s/h"  # slow units: per hour
+        print(f"[{self.label}] {self.n:,.0f}/{self.total:,.0f} {self.unit}s ({pct:.0f}%)  {per}  "
               f"elapsed {_fmt_s(el)}  ETA {_fmt_s(eta)}{extra}", file=self.stream, flush=True)
 
     def close(self, **postfix) -> None:

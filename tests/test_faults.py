@@ -454,3 +454,18 @@ def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_p
     runs = read_runs(root, warn=warned.append)
     assert not warned and len(runs) == 7
     assert [len(v) for v in group(runs, "navigation-n4").values()] == [1]
+
+
+def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkeypatch):
+    """A matrix finishes a run every few minutes: "0.0 runs/s" said nothing; the line says runs/h."""
+    import io
+
+    from common import progress
+
+    clock = iter([0.0, 1800.0, 1800.0])  # start, then half an hour later
+    monkeypatch.setattr(progress.time, "perf_counter", lambda: next(clock))
+    out = io.StringIO()
+    bar = progress.Progress("matrix", 160, unit="run", stream=out, every_s=0)
+    bar.update(4.5)
+    line = out.getvalue()
+    assert "4/160 runs (3%)  9.0 runs/h  elapsed 30m00s  ETA 17h16m" in line, line
