@@ -20,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 import scenarios
-from algorithms import algorithm_config
+from algorithms import algorithm_config, algorithm_entry
 from common import ConfigError
 from common.rundir import RunDir
 
@@ -225,7 +225,10 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
             train(spec, steps, Path(d) / "b", progress=False, echo=quiet, stop_after=1)
             train(spec, steps, Path(d) / "b", progress=False, echo=quiet)
             assert _rows(Path(d) / "b") == rows, "a resumed run's metrics differ from an uninterrupted run's"
-            return f"log-prob check on {len(lp)} updates" if lp else "no log-prob statistic reported"
+            rev = algorithm_entry(name)[0].revision  # what tells its runs from another code's (docs/algorithms.md)
+            assert isinstance(rev, int) and not isinstance(rev, bool) and rev >= 0, f"revision: an int >= 0, got {rev!r}"
+            assert RunDir(Path(d) / "a").read_config()["versions"]["algorithm_revision"] == rev, "config.json's revision"
+            return (f"log-prob check on {len(lp)} updates" if lp else "no log-prob statistic reported") + f"; revision {rev}"
 
     def masks_respected() -> str:
         spec = resolve(name, scenario, 0, over)

@@ -50,6 +50,13 @@ def test_the_kit_catches_a_broken_plugin():
     assert not checks[0].ok and "resumed" in checks[0].detail, checks[0].line()
     assert all(c.ok for c in checks[1:])
 
+    @register_algorithm("text-revision-mappo", MAPPOConfig)
+    class TextRevision(MAPPO):
+        revision = "2"  # an int, or its runs cannot be told apart from another code's
+
+    first = check_algorithm("text-revision-mappo")[0]
+    assert not first.ok and "revision" in first.detail, first.line()
+
 
 def test_one_mask_setting_the_scenarios():
     spec = resolve("sea-mappo", "navigation-n4", 0, {"env.mask": "threshold"})
