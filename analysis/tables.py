@@ -19,7 +19,7 @@ from .stats import bootstrap_mean_ci, fmt_ci, fmt_mean_std, mean_std, stratified
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "constraint_arm", "masking_arm", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
+           "Table", "arm_of", "constraint_arm", "masking_arm", "replacement_arm", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
            "PHASES"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
@@ -32,9 +32,17 @@ def masking_arm(arm: str) -> bool:
     return algo == "sea-mappo" or tag == "mask-only"
 
 
+#: Action replacement (Krasowski et al.'s taxonomy): the safety layer replaces a rejected move.
+REPLACEMENT_SET = ["mappo-replace", "mappo-replace-penalty"]
+
+
+def replacement_arm(arm: str) -> bool:
+    return arm.partition("/")[0] in REPLACEMENT_SET
+
+
 def constraint_arm(arm: str) -> bool:
-    """An arm that handles the battery constraint: by masking or by a Lagrange multiplier."""
-    return masking_arm(arm) or arm.partition("/")[0] in LAGRANGE_SET
+    """An arm that handles the battery constraint: by masking, by replacement or by a Lagrange multiplier."""
+    return masking_arm(arm) or replacement_arm(arm) or arm.partition("/")[0] in LAGRANGE_SET
 
 
 class Table:
@@ -369,8 +377,11 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
                 f"{_fmt_steps(np.mean([v for v in s90[a] if v is not None])) if any(v is not None for v in s90[a]) else 'not reached'}"
                 f" ({sum(v is not None for v in s90[a])}/{len(s90[a])})" for a in algos],
             ["Final Lambda"] + ["-" if not np.isfinite(lam[a][0]) else f"{lam[a][0]:.3f}" for a in algos]]
-    cap = (f"Masking versus Lagrangian constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
-           f"terms except SEA-MAPPO's safety shaping)")
+    kinds = ("Masking, replacement and Lagrangian" if any(replacement_arm(a) for a in algos)
+             else "Masking versus Lagrangian")
+    cap = (f"{kinds} constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
+           f"terms except SEA-MAPPO's safety shaping" + (" and the replacement penalty"
+                                                         if any(a.startswith("mappo-replace-penalty") for a in algos) else "") + ")")
     return Table("table_masking_vs_lagrangian", cap, ["Metric"] + algos, rows,
                  {"cum": cum, "satisfaction": sat, "return": ret, "steps90": s90, "lambda": lam})
 

@@ -241,3 +241,26 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     assert "| Goal completion stays flat across N = 4/7/14 |" in text
     out = write_headline(families, tmp_path / "figs", "answer")
     assert "[`navigation-scarce-n7`](navigation-scarce-n7/REPORT.md)" in out.read_text()
+
+
+def test_every_kind_of_the_taxonomy_is_a_constraint_handling_arm(tmp_path):
+    """Masking, action replacement (with or without its penalty) and the Lagrangians answer the
+    headline's question; an arm with none of them (MAPPO, EA-MAPPO) does not. Replacement was left
+    out once, so the headline's "handles the constraint best" never looked at it."""
+    from analysis.report import headline
+    from analysis.tables import constraint_arm, replacement_arm
+
+    assert all(constraint_arm(a) for a in ("sea-mappo", "sea-mappo/invariant", "ea-mappo/mask-only", "mappo-replace",
+                                           "mappo-replace-penalty", "mappo-lag", "mappo-pidlag"))
+    assert not any(constraint_arm(a) for a in ("mappo", "ea-mappo")) and not replacement_arm("mappo-lag")
+    cum = lambda per: (lambda s: [per * (k + 1) + s for k in range(10)])  # noqa: E731
+    _seeds(tmp_path, "mappo", FLAT(0.9), cum=cum(60))
+    _seeds(tmp_path, "mappo-lag", FLAT(0.9), cum=cum(30))
+    _seeds(tmp_path, "mappo-replace-penalty", FLAT(0.9), cum=cum(1))
+    runs = read_runs(tmp_path)
+    text = "\n".join(headline({"navigation-n7": runs}))
+    train = [ln for ln in text.splitlines() if ln.startswith("| Handles the constraint best **during training**")][0]
+    assert train.endswith("| `mappo-replace-penalty` 11 [10, 12] |"), train  # apart from mappo-lag's 300
+    from analysis.report import answer
+
+    assert "## The answer: masking, replacement and Lagrangian constraints" in "\n".join(answer(runs))
