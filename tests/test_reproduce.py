@@ -770,3 +770,25 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
             f"paper_figures/answer/{rel} is not what results/answer regenerates: run `fleetbench figures --runs "
             "results/answer --finished-only` and commit paper_figures/answer/")
     assert sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file()) == written
+
+
+def test_reproduce_trains_the_picked_arm_in_the_same_sitting(tmp_path, monkeypatch):
+    """The real loop (tiny runs): the main runs train, the role is picked from them by the tuning
+    objective, its scaling run follows in the same call, and nothing is left to train."""
+    from bench import reproduce as rp
+    from bench.studies import _last3
+    from common.rundir import RunDir
+
+    p = rp.Profile("picktest", "navigation-n4", (0,), 40, TINY, ("navigation-n7",),
+                   arms=(("ea-mappo", "", {}), ("sea-mappo", "", {})), picks=(("best", ("ea-mappo", "sea-mappo")),),
+                   scaling_arm=("@best", "", {}), scaling_seeds=1)
+    monkeypatch.setitem(rp.PROFILES, "picktest", p)
+    runs, out = tmp_path / "runs", tmp_path / "figs"
+    res = rp.reproduce("picktest", str(runs), str(out), workers=1, echo=lambda line: None)
+    score = {a: _last3(RunDir(runs / a / "navigation-n4" / "seed0").read_log()) for a in ("ea-mappo", "sea-mappo")}
+    best = max(("ea-mappo", "sea-mappo"), key=lambda a: (score[a], a == "ea-mappo"))
+    assert res["picks"] == {"best": best} and res["waiting"] == 0 and res["ran"] == 3
+    assert json.loads((runs / "picks.json").read_text())["best"]["scores"] == pytest.approx(score)
+    assert RunDir(runs / best / "navigation-n7" / "seed0").done() is not None
+    left = rp.plan(p, str(runs))  # what a second call would train: nothing
+    assert (left["jobs"], left["done"], left["new"], left["partial"], left["waiting"]) == (3, 3, 0, 0, 0)
