@@ -544,13 +544,16 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="run a profile's matrix and regenerate every table, figure and REPORT.md")
     rp.add_argument("--profile", default="quick", choices=list(PROFILES), help="budget profile (docs/reproduction.md)")
     rp.add_argument("--runs", type=_out_dir, default=None,
-                    help="run directories (default runs/PROFILE; standard: results/standard, the committed answer)")
+                    help="run directories (default runs/PROFILE; standard: results/standard, the v1 answer; answer: "
+                         "results/answer, the v2 answer)")
     rp.add_argument("--out", type=_out_dir, default=None,
-                    help="tables, figures and REPORT.md (default runs/PROFILE/figures; standard: paper_figures)")
+                    help="tables, figures and REPORT.md (default runs/PROFILE/figures; standard: paper_figures; answer: "
+                         "paper_figures/answer)")
     rp.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
     rp.add_argument("--workers", type=POSITIVE, default=None, help="parallel runs (default: the CPU count)")
     rp.add_argument("--plan", action="store_true",
-                    help="train nothing: print every job's status (done / partial / new) under --runs, counted")
+                    help="train nothing: print every job's status (done / partial / new) under --runs, counted, and "
+                         "the runs waiting for a pick (a role the main runs fill)")
     rp.set_defaults(func=_cmd_reproduce)
 
     sw = sub.add_parser("sweep", help="a grid of settings x seeds for one algorithm and scenario, through the matrix, "
