@@ -514,10 +514,11 @@ def headline(families: dict[str, list[Run]]) -> list[str]:
 
 
 def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str | None = None,
-                   picks: dict | None = None) -> Path:
+                   picks: dict | None = None, deploy: list[str] | None = None) -> Path:
     """``out_dir``/REPORT.md for a profile with several scenario families: the headline across them,
     pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md). ``picks``: the
-    profile's roles (``bench.reproduce.picks``: role -> {arm, scores, rule}), said with their scores."""
+    profile's roles (``bench.reproduce.picks``: role -> {arm, scores, rule}), said with their scores;
+    ``deploy``: the names of the deployment outputs written beside it, linked."""
     from common import atomic_write_text
 
     runs, mains = [r for rs in families.values() for r in rs], list(families)
@@ -532,6 +533,10 @@ def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str |
                   + "): " + "; ".join(f"the best {role} arm `{v['arm']}` (" + ", ".join(
                       f"`{a}` {x:.3f}" for a, x in sorted(v.get("scores", {}).items(), key=lambda t: -t[1])) + ")"
                       for role, v in sorted(picks.items())) + ". A pick chooses what to run, not a winner.", ""]
+    md = [n for n in deploy or [] if n.endswith(".md")]
+    if md:
+        lines += ["The shipped policies run on the official Robotarium simulator (one study, not a family's "
+                  "evidence): " + ", ".join(f"[`{n}`]({n})" for n in sorted(md)) + ".", ""]
     lines += [VERDICT_RULES, "",
               "Each cell: mean over seeds [95% bootstrap CI]; a best arm is named only when the 95% intervals of its "
               "differences from every other arm exclude 0, otherwise the arms it ties with are named with it.", ""]

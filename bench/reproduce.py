@@ -353,7 +353,7 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     """``regenerate`` for a profile's runs: one REPORT.md, or with several scenario families one per
     family, under ``<out>/<main scenario>/`` (each from that family's scenarios only), and
     ``<out>/REPORT.md``, the headline across the families (``headline``: its path)."""
-    from analysis import regenerate
+    from analysis import DEPLOY_DATA, regenerate
     from analysis.report import write_headline
     from analysis.runs import read_runs
 
@@ -363,13 +363,21 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     runs = read_runs(runs_dir, warn=lambda line: None, finished_only=kw.get("finished_only", False))
     families = {main: [r for r in runs if r.scenario in {main, *sizes}] for main, sizes in p.families()}
     families = {m: rs for m, rs in families.items() if any(r.scenario == m for r in rs)}  # a matrix part of the way
-    res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, **kw)
+    # the shipped policies' deployment is one study, no family's evidence: once, beside the headline
+    deploy = kw.pop("deploy", DEPLOY_DATA)
+    res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, deploy=None, **kw)
            for main, sizes in p.families() if main in families}
+    if deploy is not None and Path(deploy).is_file():
+        from analysis.deploy import make_deploy_outputs, read_compare
+
+        Path(out).mkdir(parents=True, exist_ok=True)
+        res["deploy"] = [str(f) for f in make_deploy_outputs(read_compare(deploy), Path(out))]
     try:  # the roles picked so far (``picks``), as recorded
         kept = json.loads((Path(runs_dir) / "picks.json").read_text())
     except (OSError, ValueError):
         kept = {}
-    res["headline"] = str(write_headline(families, Path(out), p.name, picks=kept))
+    res["headline"] = str(write_headline(families, Path(out), p.name, picks=kept,
+                                         deploy=[Path(f).name for f in res.get("deploy", [])]))
     return res
 
 

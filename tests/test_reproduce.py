@@ -770,6 +770,10 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
             f"paper_figures/answer/{rel} is not what results/answer regenerates: run `fleetbench figures --runs "
             "results/answer --finished-only` and commit paper_figures/answer/")
     assert sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file()) == written
+    # the deployment of the shipped policies is written once, beside the headline, not into a family
+    assert Path("table9_deploy.md") in written and not any(r.name.startswith(("fig8", "table9")) for r in written
+                                                            if len(r.parts) > 1)
+    assert "[`table9_deploy.md`](table9_deploy.md)" in (committed / "REPORT.md").read_text()
 
 
 def test_reproduce_trains_the_picked_arm_in_the_same_sitting(tmp_path, monkeypatch):
