@@ -227,7 +227,7 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
             assert _rows(Path(d) / "b") == rows, "a resumed run's metrics differ from an uninterrupted run's"
             rev = algorithm_entry(name)[0].revision  # what tells its runs from another code's (docs/algorithms.md)
             assert isinstance(rev, int) and not isinstance(rev, bool) and rev >= 0, f"revision: an int >= 0, got {rev!r}"
-            assert RunDir(Path(d) / "a").read_config()["versions"]["algorithm_revision"] == rev, "config.json's revision"
+            assert RunDir(Path(d) / "a").read_config()["versions"]["algorithm_revision"] == rev, "the run's recorded revision"
             return (f"log-prob check on {len(lp)} updates" if lp else "no log-prob statistic reported") + f"; revision {rev}"
 
     def masks_respected() -> str:
