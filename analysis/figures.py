@@ -14,7 +14,7 @@ import numpy as np
 
 from .runs import Run
 from .stats import bootstrap_mean_ci
-from .tables import _algos, constraint_arm, group, main_scenario, replacement_arm, scaling_arm, arm_of, sweep_points
+from .tables import _algos, constraint_arm, constraint_kinds, group, main_scenario, scaling_arm, arm_of, sweep_points
 
 COLORS = {"mappo": "#d62728", "ea-mappo": "#ff7f0e", "sea-mappo": "#2ca02c", "mappo-lag": "#1f77b4",
           "mappo-pidlag": "#9467bd", "mappo-replace": "#8c564b", "mappo-replace-penalty": "#e377c2",
@@ -242,9 +242,9 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
         bx.set_ylabel("depletion rate (fraction of the fleet lost per episode)", fontsize=8)
         bx.set_title("Constraint at greedy evaluation", fontsize=9)
         _legend(bx, fontsize=7)
-        kinds = ("Masking, replacement and Lagrangian" if any(replacement_arm(a) for a in con)
-                 else "Predictive masking versus Lagrangian")
-        fig.suptitle(f"{kinds} constraints, {scen}; {BAND}", fontsize=9)
+        kinds = constraint_kinds(con)
+        title = kinds[0].upper() + kinds[1:] if "replacement" in kinds else f"Predictive {kinds}"
+        fig.suptitle(f"{title} constraints, {scen}; {BAND}", fontsize=9)
         written += _save(fig, out_dir, "fig_masking_vs_lagrangian")
         plt.close(fig)
         # constraint violations during training, over time (the training episodes of each update)

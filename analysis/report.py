@@ -286,10 +286,9 @@ def answer(runs: list[Run]) -> list[str]:
     if not con:
         return []
     mean = lambda xs: bootstrap_mean_ci(xs)[0]  # noqa: E731
-    from .tables import replacement_arm
+    from .tables import constraint_kinds
 
-    kinds = "masking, replacement and Lagrangian" if any(replacement_arm(a) for a in con) else "masking versus Lagrangian"
-    lines = [f"## The answer: {kinds} constraints", ""]
+    lines = [f"## The answer: {constraint_kinds(con)} constraints", ""]
     lines.append("- **During training**, by cumulative training depletion events per run (lower is better): "
                  + best_words({a: cum[a] for a in con}, "cumulative training depletions", lower_is_better=True)
                  + ". Each arm: " + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms) + ".")

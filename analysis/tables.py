@@ -19,7 +19,7 @@ from .stats import bootstrap_mean_ci, fmt_ci, fmt_mean_std, mean_std, stratified
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "constraint_arm", "masking_arm", "replacement_arm", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
+           "Table", "arm_of", "constraint_arm", "masking_arm", "replacement_arm", "constraint_kinds", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
            "PHASES"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
@@ -38,6 +38,12 @@ REPLACEMENT_SET = ["mappo-replace", "mappo-replace-penalty"]
 
 def replacement_arm(arm: str) -> bool:
     return arm.partition("/")[0] in REPLACEMENT_SET
+
+
+def constraint_kinds(arms) -> str:
+    """The kinds of constraint handling among ``arms``, for titles: replacement named when it is there."""
+    return ("masking, replacement and Lagrangian" if any(replacement_arm(a) for a in arms)
+            else "masking versus Lagrangian")
 
 
 def constraint_arm(arm: str) -> bool:
@@ -377,9 +383,8 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
                 f"{_fmt_steps(np.mean([v for v in s90[a] if v is not None])) if any(v is not None for v in s90[a]) else 'not reached'}"
                 f" ({sum(v is not None for v in s90[a])}/{len(s90[a])})" for a in algos],
             ["Final Lambda"] + ["-" if not np.isfinite(lam[a][0]) else f"{lam[a][0]:.3f}" for a in algos]]
-    kinds = ("Masking, replacement and Lagrangian" if any(replacement_arm(a) for a in algos)
-             else "Masking versus Lagrangian")
-    cap = (f"{kinds} constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
+    kinds = constraint_kinds(algos)
+    cap = (f"{kinds[0].upper()}{kinds[1:]} constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
            f"terms except SEA-MAPPO's safety shaping" + (" and the replacement penalty"
                                                          if any(a.startswith("mappo-replace-penalty") for a in algos) else "") + ")")
     return Table("table_masking_vs_lagrangian", cap, ["Metric"] + algos, rows,

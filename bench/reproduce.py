@@ -324,8 +324,8 @@ def reproduce(name: str, runs: str | None, out: str | None, backend: str = "proc
                                  seed=0, out_dir=Path(out), echo=echo)
     result = figures_for(p, runs_dir, out, extra=(study or {}).get("figures", []))
     # "skipped" stays regenerate's count of unreadable runs; runs the matrix found finished are "already_done"
-    result.update(ran=ran, already_done=len(records) - ran, study=study, picks=picks(p, runs_dir),
-                  waiting=waiting(p, picks(p, runs_dir)))
+    picked = picks(p, runs_dir)
+    result.update(ran=ran, already_done=len(records) - ran, study=study, picks=picked, waiting=waiting(p, picked))
     return result
 
 
@@ -341,10 +341,11 @@ def plan(p: Profile, runs: str | None) -> dict:
     status = [job_status(j, runs_dir) for j in jobs]
     left = [j for j, st in zip(jobs, status) if st != "done"]
     picked = picks(p, runs_dir)
-    return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs) + waiting(p, picked),
-            **{k: status.count(k) for k in ("done", "partial", "new")}, "waiting": waiting(p, picked),
+    wait = waiting(p, picked)
+    return {"profile": p.name, "runs": str(runs_dir), "jobs": len(jobs) + wait,
+            **{k: status.count(k) for k in ("done", "partial", "new")}, "waiting": wait,
             **({"picks": picked} if picked else {}),
-            "env_steps_total": sum(j.steps for j in jobs) + waiting(p, picked) * p.steps,
+            "env_steps_total": sum(j.steps for j in jobs) + wait * p.steps,
             "left_by_scenario": dict(Counter(j.scenario for j in left)),
             "next": [str(j.run_dir(runs_dir)) for j in left[:5]]}
 
