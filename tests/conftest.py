@@ -2,6 +2,22 @@ import numpy as np
 import pytest
 
 
+@pytest.fixture(autouse=True)
+def _registries_as_shipped():
+    """A test's own plugins (a negative control's broken arm) leave the registries with the test,
+    so a later test that reads every registered arm sees the shipped ones and the installed
+    plugins only, whatever order the suite runs in."""
+    from algorithms.registry import _ALGORITHMS, algorithm_names
+    from scenarios.registry import _SCENARIOS, scenario_names
+
+    algorithm_names(), scenario_names()  # the installed plugins join before the snapshot
+    saved = [(reg, dict(reg.entries)) for reg in (_ALGORITHMS, _SCENARIOS)]
+    yield
+    for reg, entries in saved:
+        reg.entries.clear()
+        reg.entries.update(entries)
+
+
 def safe_instances(rng: np.random.Generator, count: int, n: int, r: float = 0.17, arena=(-1.6, 1.6, -1.0, 1.0)):
     """Random *feasible* barrier-QP states: projected positions with every pair at least r apart
     and inside the wall inset, many of them tight (pairs within 5% of r, robots on the wall inset)."""
