@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, phase_claim,
-                    plateau, ranking)
+from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, order, phase_claim,
+                    plateau, ranking, reversed_pairs)
 from .runs import Run
 from .tables import (converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
                      table_masking_vs_lagrangian, table_probability_of_improvement, write_table)
@@ -254,24 +254,44 @@ def end_verdict(f: Family) -> str:
                              lambda: best_words({a: f.dep[a] for a in f.con}, "depletion rate", lower_is_better=True))
 
 
-def timedrain_changes(f: Family) -> tuple[list[str], list[str]] | None:
+def timedrain_changes(f: Family) -> tuple[list[str], list[str], list[str]] | None:
     """The time-driven contrast: (its ranking sentences, the metrics whose ranking changes with
-    what drives depletion), or None without two contrasted arms that also ran motion-driven."""
+    what drives depletion, the metrics where it neither changes nor is decided both ways), or None
+    without two contrasted arms that also ran motion-driven. A ranking changes only when a pair
+    of arms is ordered one way under one battery and the other way under the other, both orders
+    decided by :func:`rules.reversed_pairs`: means that swap inside a tie are no change."""
     both = [a for a in f.timedrain if a in f.gc]
     if len(both) < 2:
         return None
-    mean = lambda xs: float(np.nanmean(xs)) if len(xs) else float("nan")  # noqa: E731
-    lines, changed = [], []
+    lines, changed, unshown = [], [], []
     for metric, key, lower in (("cumulative training depletions", None, True),
                                ("goal completion at the end of training", "goal_completion", False)):
         td = {a: [r.cum_depletions if key is None else converged(r, key) for r in f.timedrain[a]] for a in both}
-        mo = {a: (f.cum if key is None else f.gc)[a] for a in both}
-        o_td, o_mo = (sorted(both, key=lambda a, v=v: mean(v[a]) * (1 if lower else -1)) for v in (td, mo))
-        lines.append(f"  Ranked by {metric}: {' > '.join(f'`{a}`' for a in o_td)} under the time-driven battery, "
-                     f"{' > '.join(f'`{a}`' for a in o_mo)} under the motion-driven one.")
-        if o_td != o_mo:
+        mo = {a: list((f.cum if key is None else f.gc)[a]) for a in both}
+        lines.append(f"  Ranked by {metric} (≈: {TIE}): {order(td, lower)} under the time-driven battery, "
+                     f"{order(mo, lower)} under the motion-driven one.")
+        if reversed_pairs(td, lower, mo, lower):
             changed.append(metric)
-    return lines, changed
+        elif any(difference(td[a], td[b]).tie or difference(mo[a], mo[b]).tie
+                 for i, a in enumerate(both) for b in both[i + 1:]):  # a tie on either side leaves it open
+            unshown.append(metric)
+    return lines, changed, unshown
+
+
+def timedrain_words(tc: tuple[list[str], list[str], list[str]], short: bool = False) -> str:
+    """What :func:`timedrain_changes` found, in words: changed, unchanged (every pair decided the
+    same way under both batteries), or no change shown (a tie leaves it open)."""
+    _, changed, unshown = tc
+    same = [m for m in ("cumulative training depletions", "goal completion at the end of training")
+            if m not in changed and m not in unshown]
+    parts = ([("changes, by " if short else "The ranking changes with what drives depletion, by ") + " and by ".join(changed)]
+             if changed else [])
+    parts += [("no change shown (a tie), by " if short or parts else
+               "The ranking shows no change with what drives depletion (a tie at this number of seeds), by ")
+              + " and by ".join(unshown)] if unshown else []
+    parts += [("unchanged, by " if short or parts else "The ranking does not change with what drives depletion, by ")
+              + " and by ".join(same)] if same else []
+    return "; ".join(parts)
 
 
 def answer(runs: list[Run]) -> list[str]:
@@ -348,8 +368,7 @@ def answer(runs: list[Run]) -> list[str]:
         tc = timedrain_changes(f)
         if tc:
             lines += tc[0]
-            lines.append("  The ranking " + (f"changes with what drives depletion, by {' and by '.join(tc[1])}."
-                                             if tc[1] else "does not change with what drives depletion, by either metric."))
+            lines.append("  " + timedrain_words(tc) + ".")
     lines.append("- **Budget** (the plateau rule for every arm: goal completion, mean over seeds, between 60-80% "
                  "and 80-100% of the budget, within 0.02): " + "; ".join(f.plateaus[a].words() for a in arms) + ".")
     lines += ["", "Each number: mean over seeds [95% bootstrap CI]. Pairwise probabilities of improvement are in "
@@ -445,7 +464,7 @@ def _family_cells(f: Family) -> dict[str, tuple[str, set[str] | None]]:
             for n, rs in sorted(ns.items())) for a, ns in f.by_n.items()), None)
     tc = timedrain_changes(f)
     if tc is not None:
-        cells["timedrain"] = (("changes, by " + " and by ".join(tc[1])) if tc[1] else "unchanged by either metric", None)
+        cells["timedrain"] = (timedrain_words(tc, short=True), None)
     rising = [f.plateaus[a] for a in f.arms if not f.plateaus[a].plateaued]
     cells["budget"] = ("; ".join(p.words() for p in rising) if rising else "every arm plateaued", None)
     return cells
@@ -483,7 +502,6 @@ def headline(families: dict[str, list[Run]]) -> list[str]:
             lines.append(f"| {label} | " + " | ".join(cells[m].get(key, ("n/a", None))[0] for m in fams) + " |")
     lines.append("")
     if len(fams) > 1:
-        first, *others = list(fams)
         common = set.intersection(*(set(f.arms) for f, _ in fams.values()))
         lines += ["## Does the answer change with the constraint?", "",
                   "Per question with a winner, among the arms run on every family (" + ", ".join(
@@ -497,10 +515,17 @@ def headline(families: dict[str, list[Run]]) -> list[str]:
             if not all(groups.values()):
                 continue
             short = label.split(" (")[0].replace("**", "")
-            same = all(groups[m] == groups[first] for m in others)
-            lines.append(f"- {short}: " + ("the same on every family (" + ", ".join(f"`{a}`" for a in sorted(groups[first]))
-                                           + ")" if same else "changes: " + "; ".join(
-                                               f"`{m}` " + ", ".join(f"`{a}`" for a in sorted(groups[m])) for m in fams)) + ".")
+            # a change is shown only when no arm is among the best on every family: a winner on one
+            # family that ties on another is the same answer at this number of seeds
+            shared = set.intersection(*groups.values())
+            each = "; ".join(f"`{m}` " + ", ".join(f"`{a}`" for a in sorted(groups[m])) for m in fams)
+            if len(shared) == 1 and all(len(g) == 1 for g in groups.values()):
+                lines.append(f"- {short}: the same on every family (`{next(iter(shared))}`).")
+            elif shared:
+                lines.append(f"- {short}: no change shown (" + ", ".join(f"`{a}`" for a in sorted(shared))
+                             + f" among the best on every family; each family's best group: {each}).")
+            else:
+                lines.append(f"- {short}: changes (no arm among the best on every family): {each}.")
         lines.append("")
     verdicts = {m: {c: v for c, v, _ in claims(rs, build_tables(rs))} for m, (_, rs) in fams.items()}
     names = list(dict.fromkeys(c for v in verdicts.values() for c in v))

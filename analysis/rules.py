@@ -12,8 +12,9 @@ one per defect that a review of the v1 report found; issue 26).
 - **Converged verdicts** (:func:`converged_verdict`): a claim about converged policies is decided
   when the policies compared have plateaued, whatever their level, and is "inconclusive (not
   plateaued: ...)" otherwise, naming the arms. The fixed-budget claim follows the same rule.
-- **Rankings** (:func:`ranking`) name the metric they rank by and say when another metric ranks
-  the arms differently.
+- **Rankings** (:func:`ranking`) name the metric they rank by, write a tie as ``≈``, and say when
+  another metric ranks the arms differently: when it reverses a pair whose order both metrics
+  decide (:func:`reversed_pairs`; means that swap inside a tie are no change).
 - **Depletions by phase** (:func:`phase_claim`): a claim about training depletions is judged on
   the cumulative count and restated for the first quarter and the last half of training.
 - **Energy** (:func:`energy_per_goal`): battery use is compared per goal reached, not by the
@@ -33,7 +34,7 @@ from .stats import RANDOM_STATE
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
-           "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
+           "order", "reversed_pairs", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
 
 PLATEAU_TOLERANCE = 0.02
 TIE = "tie at this number of seeds"
@@ -147,24 +148,48 @@ def converged_verdict(plateaus: list[Plateau], decide) -> str:
 
 # --- rankings -------------------------------------------------------------------------------------
 
-def ranking(values_by_metric: dict[str, tuple[dict[str, list[float]], bool]]) -> str:
-    """One sentence per ranking: the first metric's order (best first, ">" = "better than"), named,
-    then every other metric whose order differs. ``values_by_metric``: metric -> (arm -> seed values, lower_is_better)."""
-    def order(vals: dict[str, list[float]], lower: bool) -> list[str]:
-        arms = [a for a in vals if any(np.isfinite(v) for v in vals[a])]
-        return sorted(arms, key=lambda a: np.nanmean(vals[a]) * (1 if lower else -1))
+def order(vals: dict[str, list[float]], lower: bool) -> str:
+    """The arms best first by seed mean: ``>`` where the neighbours' difference excludes a tie,
+    ``≈`` where it is a tie at this number of seeds."""
+    arms = sorted((a for a in vals if any(np.isfinite(v) for v in vals[a])),
+                  key=lambda a: np.nanmean(vals[a]) * (1 if lower else -1))
+    out = f"`{arms[0]}`" if arms else ""
+    for a, b in zip(arms, arms[1:]):
+        out += (" ≈ " if difference(vals[a], vals[b]).tie else " > ") + f"`{b}`"
+    return out
 
+
+def reversed_pairs(x: dict[str, list[float]], x_lower: bool, y: dict[str, list[float]], y_lower: bool) -> list[tuple[str, str]]:
+    """The pairs of arms that one set of values orders one way and the other the opposite way,
+    each order decided (its difference's interval excludes 0): a change of ranking. Means that
+    merely swap inside a tie are not one."""
+    def sign(vals, lower, a, b):
+        d = difference(vals[a], vals[b])
+        return 0 if d.tie else (1 if (d.d < 0) == lower else -1)  # +1: a better than b
+
+    arms = sorted(set(x) & set(y))
+    return [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]
+            if sign(x, x_lower, a, b) * sign(y, y_lower, a, b) < 0]
+
+
+def ranking(values_by_metric: dict[str, tuple[dict[str, list[float]], bool]]) -> str:
+    """One sentence per ranking: the first metric's order (best first, ">" = "better than", "≈" = a
+    tie), named, then every other metric: its order where it reverses a decided pair of the first
+    (:func:`reversed_pairs`), else that it ranks them the same or reverses no pair beyond a tie.
+    ``values_by_metric``: metric -> (arm -> seed values, lower_is_better)."""
     items = list(values_by_metric.items())
     (m0, (v0, l0)), rest = items[0], items[1:]
     first = order(v0, l0)
-    out = f"Ranked by {m0} ({'lower' if l0 else 'higher'} is better): " + " > ".join(f"`{a}`" for a in first) + "."
+    out = f"Ranked by {m0} ({'lower' if l0 else 'higher'} is better; ≈: {TIE}): {first}."
     for m, (v, lower) in rest:
-        o = order(v, lower)
-        if [a for a in o if a in first] != [a for a in first if a in o]:
-            out += (f" Ranked by {m} instead ({'lower' if lower else 'higher'} is better): "
-                    + " > ".join(f"`{a}`" for a in o) + ".")
-        else:
+        common = {a: v[a] for a in v if a in v0}
+        o = order(common, lower)
+        if reversed_pairs(v0, l0, v, lower):
+            out += f" Ranked by {m} instead ({'lower' if lower else 'higher'} is better): {o}."
+        elif o == order({a: v0[a] for a in common}, l0):
             out += f" {m[0].upper() + m[1:]} ranks them the same."
+        else:
+            out += f" {m[0].upper() + m[1:]} reverses no pair beyond a tie ({o})."
     return out
 
 

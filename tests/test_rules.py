@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from analysis.report import answer, build_tables, claims
-from analysis.rules import TIE, best, difference, lagrangian_runs, phase_claim, plateau, ranking
+from analysis.rules import TIE, best, difference, lagrangian_runs, order, phase_claim, plateau, ranking, reversed_pairs
 from analysis.runs import read_runs
 
 
@@ -141,7 +141,40 @@ def test_defect7_the_time_driven_contrast_ranks_by_both_metrics_and_says_which_c
     _seeds(tmp_path, "sea-mappo", FLAT(0.84), tag="timedrain", cum=lambda s: [20 * (k + 1) for k in range(10)])
     _seeds(tmp_path, "mappo-lag", FLAT(0.97), tag="timedrain", cum=lambda s: [400 * (k + 1) for k in range(10)])
     text = "\n".join(answer(read_runs(tmp_path)))
-    assert "The ranking changes with what drives depletion, by goal completion at the end of training." in text
+    assert ("The ranking changes with what drives depletion, by goal completion at the end of training; "
+            "unchanged, by cumulative training depletions.") in text
+
+
+def test_a_ranking_changes_only_when_a_decided_pair_reverses(tmp_path):
+    """Means that swap inside a tie are no change of ranking: not between metrics, not under the
+    time-driven battery, not between families (a winner on one family that ties on the other is
+    the same answer); a pair decided both ways is one."""
+    from analysis.report import headline
+
+    tied = {"a": [0.90, 0.80, 0.85], "b": [0.86, 0.84, 0.85]}
+    swapped = {"a": [0.84, 0.85, 0.86], "b": [0.90, 0.80, 0.88]}
+    assert difference(tied["a"], tied["b"]).tie and reversed_pairs(tied, False, swapped, False) == []
+    assert order(tied, False) == "`a` ≈ `b`"
+    assert "reverses no pair beyond a tie (`b` ≈ `a`)" in ranking({"x": (tied, False), "y": (swapped, False)})
+    assert reversed_pairs({"a": [1, 1.1], "b": [0, 0.1]}, False, {"a": [0, 0.1], "b": [1, 1.1]}, False) == [("a", "b")]
+    # the time-driven contrast: completion means swap inside a tie
+    _seeds(tmp_path, "sea-mappo", FLAT(0.90), cum=lambda s: [10 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "mappo-lag", FLAT(0.89), cum=lambda s: [300 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "sea-mappo", lambda s: FLAT(0.80)(s)[:9] + [0.80 + 0.2 * (s - 1)], tag="timedrain",
+           cum=lambda s: [20 * (k + 1) for k in range(10)])
+    _seeds(tmp_path, "mappo-lag", lambda s: FLAT(0.82)(s)[:9] + [0.82 - 0.2 * (s - 1)], tag="timedrain",
+           cum=lambda s: [400 * (k + 1) for k in range(10)])
+    text = "\n".join(answer(read_runs(tmp_path)))
+    assert ("The ranking shows no change with what drives depletion (a tie at this number of seeds), by goal "
+            "completion at the end of training; unchanged, by cumulative training depletions.") in text, text
+    # families: one winner each, different arms, no arm among the best on both
+    for fam, (x, y) in {"navigation-n7": (0.95, 0.80), "navigation-scarce-n7": (0.60, 0.75)}.items():
+        _seeds(tmp_path / "fam", "mappo", FLAT(x), scenario=fam)
+        _seeds(tmp_path / "fam", "ea-mappo", FLAT(y), scenario=fam)
+    runs = read_runs(tmp_path / "fam")
+    lines = headline({m: [r for r in runs if r.scenario == m] for m in ("navigation-n7", "navigation-scarce-n7")})
+    assert ("- Task performance: goal completion at the end of training: changes (no arm among the best on every "
+            "family): `navigation-n7` `mappo`; `navigation-scarce-n7` `ea-mappo`.") in lines, lines
 
 
 def test_defect8_the_fixed_budget_verdict_applies_the_plateau_rule(tmp_path):
@@ -162,7 +195,7 @@ def test_rankings_name_their_metric_and_say_when_another_ranks_differently():
             "energy per goal reached": ({"a": [0.3, 0.31], "b": [0.2, 0.21]}, True),
             "depletions": ({"a": [1, 2], "b": [5, 6]}, True)}
     text = ranking(vals)
-    assert text.startswith("Ranked by goal completion (higher is better): `a` > `b`.")
+    assert text.startswith(f"Ranked by goal completion (higher is better; ≈: {TIE}): `a` > `b`.")
     assert "Ranked by energy per goal reached instead (lower is better): `b` > `a`." in text and "Depletions ranks them the same." in text
 
 
@@ -233,10 +266,14 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     end = row("| Handles it best **after convergence**")
     assert "`sea-mappo/invariant` 0.001 [" in end and "inconclusive (not plateaued: `mappo-lag`)" in end
     assert "N = 4 0.950 / N = 7 0.930 / N = 14 0.850" in row("| Across fleet sizes")
-    assert row("| Under the time-driven battery").split(" | ")[1] == "changes, by goal completion at the end of training"
+    assert row("| Under the time-driven battery").split(" | ")[1] == (
+        "changes, by goal completion at the end of training; no change shown (a tie), by cumulative training depletions")
     assert "`mappo-lag` still rising" in row("| Arms that have not plateaued")
-    assert ("- Handles the constraint best during training: changes: `navigation-n7` `mappo-lag`, "
-            "`sea-mappo/invariant`; `navigation-scarce-n7` `sea-mappo/invariant`.") in text
+    # masking ties with the Lagrangian on the slack family and wins on the binding one: the same
+    # answer at this number of seeds, not a change
+    assert ("- Handles the constraint best during training: no change shown (`sea-mappo/invariant` among the best "
+            "on every family; each family's best group: `navigation-n7` `mappo-lag`, `sea-mappo/invariant`; "
+            "`navigation-scarce-n7` `sea-mappo/invariant`).") in text
     assert "- Task performance: goal completion at the end of training: the same on every family (`mappo`)." in text
     assert "| Goal completion stays flat across N = 4/7/14 |" in text
     out = write_headline(families, tmp_path / "figs", "answer")
