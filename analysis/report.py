@@ -12,7 +12,7 @@ import numpy as np
 from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, order, phase_claim,
                     plateau, ranking, reversed_pairs)
 from .runs import Run
-from .tables import (converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
+from .tables import (_budget_caption, converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
                      table_masking_vs_lagrangian, table_probability_of_improvement, write_table)
 
 PAPER = {
@@ -396,10 +396,9 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
         files += [out_dir / f"{t.name}.md", out_dir / f"{t.name}.csv"]
     scen = main_scenario(runs)
     lines = ["# fleetbench reproduction report", ""]
-    budgets = sorted({r.env_steps for r in runs})
     lines += [f"Generated from {len(runs)} run directories ({sum(r.done for r in runs)} finished)"
-              + (f", profile `{profile}`" if profile else "") + f". Main comparison on `{scen}`; budgets "
-              f"{budgets[0]:,}-{budgets[-1]:,} env steps. The paper trained 10-15 M steps with 5 seeds; "
+              + (f", profile `{profile}`" if profile else "") + f". Main comparison on `{scen}`; "
+              f"{_budget_caption(runs)}. The paper trained 10-15 M steps with 5 seeds; "
               "at smaller budgets our numbers are early-training numbers and must be read as such.", ""]
     lines += ["## Headline claims", "", "| claim | verdict | evidence |", "|---|---|---|"]
     lines += [f"| {c} | **{v}** | {e} |" for c, v, e in claims(runs, tabs)]
@@ -413,7 +412,7 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
     lines += ["Figures: " + ", ".join(f"`{name}`" for name in figures), ""]
     lines += ["Statistics: mean ± std over seeds (sample std); IQM with 95% stratified-bootstrap confidence "
               "intervals over seeds (2000 resamples, fixed random state); curves: mean with a 95% bootstrap band. "
-              "With 2 seeds an interval says little; the standard and paper profiles run 5.", ""]
+              + _seed_caveat(runs), ""]
     lines += provenance(runs, skipped or [], root)
     return files + [atomic_write_text(out_dir / "REPORT.md", "\n".join(lines) + "\n")]
 
@@ -484,6 +483,17 @@ HEADLINE_ROWS = (
     ("timedrain", "Under the time-driven battery, the contrast's ranking"),
     ("budget", "Arms that have not plateaued (the plateau rule)"),
 )
+
+
+def _seed_caveat(runs: list[Run]) -> str:
+    """What the number of seeds behind these intervals allows (counted, not assumed)."""
+    seeds: dict[tuple[str, str, str], set[int]] = {}
+    for r in runs:
+        seeds.setdefault((r.algo, r.tag, r.scenario), set()).add(r.seed)
+    ks = sorted({len(v) for v in seeds.values()}) or [0]
+    span = f"{ks[0]}" if ks[0] == ks[-1] else f"{ks[0]} to {ks[-1]}"
+    return (f"Seeds per arm and scenario here: {span}. One seed gives no interval (every difference is a tie); "
+            "an interval from 2 seeds says little; the standard, paper and answer profiles run 5 (3 for sweeps and contrasts).")
 
 
 def headline(families: dict[str, list[Run]]) -> list[str]:

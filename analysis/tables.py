@@ -168,8 +168,7 @@ def reached_budget(run: Run, budget: int) -> bool:
 
 def _budget_caption(runs: list[Run]) -> str:
     steps = sorted({r.env_steps for r in runs})
-    b = f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}-{steps[-1]:,}"
-    return f"budget {b} env steps"
+    return f"budget {steps[0]:,} env steps" if len(steps) == 1 else f"budgets {steps[0]:,}-{steps[-1]:,} env steps"
 
 
 def _seeds(g: dict[str, list[Run]]) -> str:
@@ -361,8 +360,7 @@ def table10(runs: list[Run]) -> Table:
     inf = {n: mean_std([converged(r, "fleet_inference_ms_per_step") for r in by_n[n]]) for n in ns}
     data["inference"] = inf
     rows.append(["Inference Time (ms/step)"] + [f"{inf[n][0]:.2f}" for n in ns])
-    seeds = sorted({len(v) for v in by_n.values()}) or [0]
-    cap = (f"Table 10. SEA-MAPPO ({arm}) across fleet sizes (end of training; {seeds[0]}-{seeds[-1]} seeds; inference: "
+    cap = (f"Table 10. SEA-MAPPO ({arm}) across fleet sizes (end of training; {_seeds(by_n) if by_n else '0 seeds'}; inference: "
            f"one fleet's actor step on this machine's CPU)")
     return Table("table10_scaling", cap, ["Metric"] + [f"N = {n}" for n in ns], rows, data)
 

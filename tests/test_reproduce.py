@@ -206,7 +206,7 @@ def test_the_standard_layout_answers_every_question_of_the_report(tmp_path):
     assert "limit 0.08 (2 seeds)" in text and "limit 0.005 (2 seeds): cumulative training depletions 1,500" in text
     assert "the curve pays 1,500 depletions per run, more than every masking arm (the most, `sea-mappo/invariant`, pays 350)" in text
     assert "**Under the time-driven battery**" in text
-    assert "Ranked by cumulative training depletions: `mappo-lag` > `sea-mappo` under the time-driven battery" in text
+    assert "Ranked by cumulative training depletions (≈: tie at this number of seeds): `mappo-lag` > `sea-mappo` under the time-driven battery" in text
     assert "The ranking changes with what drives depletion, by cumulative training depletions and by goal completion" in text
     assert [row[0] for row in table10(runs).rows][:1] and table10(runs).data  # the scaling table is filled
     out = regenerate(root, tmp_path / "figs", deploy=None)
@@ -684,6 +684,9 @@ def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
             r.pop("train_goal_completion", None), r.pop("train_depletion_rate", None)
         (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     runs = read_runs(root)
+    from analysis.report import _seed_caveat
+
+    assert _seed_caveat(runs).startswith("Seeds per arm and scenario here: 1. One seed gives no interval")  # counted
     t6, t7 = table6(runs), table7(runs)
     cells = [c for t in (t6, t7) for row in t.rows for c in row[1:]]
     assert not any("nan" in str(c) for c in cells), cells
