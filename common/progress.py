@@ -59,7 +59,10 @@ class Progress:
         extra = "".join(f"  {k} {v:.3g}" if isinstance(v, float) else f"  {k} {v}" for k, v in postfix.items())
         pct = 100 * self.n / self.total if self.total else 100.0
         per = f"{rate:,.1f} {self.unit}s/s" if rate >= 0.1 or rate == 0 else f"{3600 * rate:,.1f} {self.unit}s/h"  # slow units: per hour
-        print(f"[{self.label}] {self.n:,.0f}/{self.total:,.0f} {self.unit}s ({pct:.0f}%)  {per}  "
+        # a fractional position (the matrix counts its runs in flight by their share done) keeps its
+        # decimal: "9/82 runs" with 7 finished read as 9 finished
+        n = f"{self.n:,.1f}" if self.n != int(self.n) else f"{self.n:,.0f}"
+        print(f"[{self.label}] {n}/{self.total:,.0f} {self.unit}s ({pct:.0f}%)  {per}  "
               f"elapsed {_fmt_s(el)}  ETA {_fmt_s(eta)}{extra}", file=self.stream, flush=True)
 
     def close(self, **postfix) -> None:

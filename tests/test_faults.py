@@ -468,4 +468,4 @@ def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkey
     bar = progress.Progress("matrix", 160, unit="run", stream=out, every_s=0)
     bar.update(4.5)
     line = out.getvalue()
-    assert "4/160 runs (3%)  9.0 runs/h  elapsed 30m00s  ETA 17h16m" in line, line
+    assert "4.5/160 runs (3%)  9.0 runs/h  elapsed 30m00s  ETA 17h16m" in line, line  # 4 finished, 0.5 in flight
