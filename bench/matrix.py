@@ -172,13 +172,14 @@ def _fraction_running(jobs: list[Job], root: str) -> float:
 
 
 def _current(jobs: list[Job], root: str) -> dict:
-    """The progress display's part about runs in flight: the most advanced one's steps."""
+    """The progress display's part about runs in flight: the most advanced one's directory (its
+    variant's tag too: seed2 and seed2-mask-only are different runs) and steps."""
     live = [(j, RunDir(j.run_dir(root)).last_steps()) for j in jobs]
     live = [(j, s) for j, s in live if s > 0]
     if not live:
         return {}
     j, s = max(live, key=lambda js: js[1] / js[0].steps)
-    return {"running": sum(1 for _ in live), "current": f"{j.algo}/{j.scenario}/seed{j.seed} {s:,}/{j.steps:,}"}
+    return {"running": sum(1 for _ in live), "current": f"{j.run_dir('').as_posix()} {s:,}/{j.steps:,}"}
 
 
 def _progress(echo, k: int, total: int, rec: dict, t0: float) -> None:

@@ -456,6 +456,18 @@ def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_p
     assert [len(v) for v in group(runs, "navigation-n4").values()] == [1]
 
 
+def test_the_matrix_line_names_the_run_in_flight_with_its_variant(tmp_path):
+    """seed2 and seed2-mask-only are different runs; the line named both "seed2"."""
+    from bench.matrix import Job, _current
+    from common.rundir import RunDir
+
+    job = Job("ea-mappo", "navigation-n4", 2, 1000, (), "mask-only")
+    d = RunDir(job.run_dir(tmp_path))
+    d.log_path.parent.mkdir(parents=True)
+    d.log_path.write_text('{"kind": "update", "env_steps": 400}\n')
+    assert _current([job], str(tmp_path)) == {"running": 1, "current": "ea-mappo/navigation-n4/seed2-mask-only 400/1,000"}
+
+
 def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkeypatch):
     """A matrix finishes a run every few minutes: "0.0 runs/s" said nothing; the line says runs/h."""
     import io
