@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, order, phase_claim,
-                    plateau, ranking, reversed_pairs)
+                    plateau, ranking, ranking_change)
 from .runs import Run
 from .tables import (_budget_caption, converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
                      table_masking_vs_lagrangian, table_probability_of_improvement, write_table)
@@ -259,7 +259,7 @@ def timedrain_changes(f: Family) -> tuple[list[str], list[str], list[str]] | Non
     what drives depletion, the metrics where it neither changes nor is decided both ways), or None
     without two contrasted arms that also ran motion-driven. A ranking changes only when a pair
     of arms is ordered one way under one battery and the other way under the other, both orders
-    decided by :func:`rules.reversed_pairs`: means that swap inside a tie are no change."""
+    decided (:func:`rules.ranking_change`): means that swap inside a tie are no change."""
     both = [a for a in f.timedrain if a in f.gc]
     if len(both) < 2:
         return None
@@ -270,10 +270,10 @@ def timedrain_changes(f: Family) -> tuple[list[str], list[str], list[str]] | Non
         mo = {a: list((f.cum if key is None else f.gc)[a]) for a in both}
         lines.append(f"  Ranked by {metric} (≈: {TIE}): {order(td, lower)} under the time-driven battery, "
                      f"{order(mo, lower)} under the motion-driven one.")
-        if reversed_pairs(td, lower, mo, lower):
+        state = ranking_change(td, lower, mo, lower)
+        if state == "changes":
             changed.append(metric)
-        elif any(difference(td[a], td[b]).tie or difference(mo[a], mo[b]).tie
-                 for i, a in enumerate(both) for b in both[i + 1:]):  # a tie on either side leaves it open
+        elif state == "no change shown":
             unshown.append(metric)
     return lines, changed, unshown
 

@@ -34,7 +34,7 @@ from .stats import RANDOM_STATE
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
-           "order", "reversed_pairs", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
+           "order", "reversed_pairs", "ranking_change", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
 
 PLATEAU_TOLERANCE = 0.02
 TIE = "tie at this number of seeds"
@@ -159,17 +159,36 @@ def order(vals: dict[str, list[float]], lower: bool) -> str:
     return out
 
 
+def _pair_signs(vals: dict[str, list[float]], lower: bool, arms: list[str]) -> dict[tuple[str, str], int]:
+    """Per pair (a, b): +1 when a is better than b, -1 when worse, 0 for a tie (:func:`difference`)."""
+    out = {}
+    for i, a in enumerate(arms):
+        for b in arms[i + 1:]:
+            d = difference(vals[a], vals[b])
+            out[(a, b)] = 0 if d.tie else (1 if (d.d < 0) == lower else -1)
+    return out
+
+
+def _signs_both(x, x_lower, y, y_lower):
+    arms = sorted(set(x) & set(y))
+    return _pair_signs(x, x_lower, arms), _pair_signs(y, y_lower, arms)
+
+
 def reversed_pairs(x: dict[str, list[float]], x_lower: bool, y: dict[str, list[float]], y_lower: bool) -> list[tuple[str, str]]:
     """The pairs of arms that one set of values orders one way and the other the opposite way,
     each order decided (its difference's interval excludes 0): a change of ranking. Means that
     merely swap inside a tie are not one."""
-    def sign(vals, lower, a, b):
-        d = difference(vals[a], vals[b])
-        return 0 if d.tie else (1 if (d.d < 0) == lower else -1)  # +1: a better than b
+    sx, sy = _signs_both(x, x_lower, y, y_lower)
+    return [p for p in sx if sx[p] * sy[p] < 0]
 
-    arms = sorted(set(x) & set(y))
-    return [(a, b) for i, a in enumerate(arms) for b in arms[i + 1:]
-            if sign(x, x_lower, a, b) * sign(y, y_lower, a, b) < 0]
+
+def ranking_change(x: dict[str, list[float]], x_lower: bool, y: dict[str, list[float]], y_lower: bool) -> str:
+    """"changes" (a decided pair reversed, :func:`reversed_pairs`), "unchanged" (every pair decided
+    the same way by both) or "no change shown" (no reversal, but a tie on either side leaves it open)."""
+    sx, sy = _signs_both(x, x_lower, y, y_lower)
+    if any(sx[p] * sy[p] < 0 for p in sx):
+        return "changes"
+    return "no change shown" if any(sx[p] == 0 or sy[p] == 0 for p in sx) else "unchanged"
 
 
 def ranking(values_by_metric: dict[str, tuple[dict[str, list[float]], bool]]) -> str:
