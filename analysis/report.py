@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, order, phase_claim,
+from .rules import (TIE, best_words, converged_verdict, difference, energy_per_goal, lagrangian_runs, legend, order, phase_claim,
                     plateau, ranking, ranking_change)
 from .runs import Run
 from .tables import (_budget_caption, converged, Table, group, main_scenario, table4, table5, table6, table7, table8, table10, table_a1_grid,
@@ -268,8 +268,9 @@ def timedrain_changes(f: Family) -> tuple[list[str], list[str], list[str]] | Non
                                ("goal completion at the end of training", "goal_completion", False)):
         td = {a: [r.cum_depletions if key is None else converged(r, key) for r in f.timedrain[a]] for a in both}
         mo = {a: list((f.cum if key is None else f.gc)[a]) for a in both}
-        lines.append(f"  Ranked by {metric} (≈: {TIE}): {order(td, lower)} under the time-driven battery, "
-                     f"{order(mo, lower)} under the motion-driven one.")
+        o_td, o_mo = order(td, lower), order(mo, lower)
+        lines.append(f"  Ranked by {metric} ({legend(o_td, o_mo)}): {o_td} under the time-driven battery, "
+                     f"{o_mo} under the motion-driven one.")
         state = ranking_change(td, lower, mo, lower)
         if state == "changes":
             changed.append(metric)

@@ -12,7 +12,8 @@ one per defect that a review of the v1 report found; issue 26).
 - **Converged verdicts** (:func:`converged_verdict`): a claim about converged policies is decided
   when the policies compared have plateaued, whatever their level, and is "inconclusive (not
   plateaued: ...)" otherwise, naming the arms. The fixed-budget claim follows the same rule.
-- **Rankings** (:func:`ranking`) name the metric they rank by, write a tie as ``≈``, and say when
+- **Rankings** (:func:`ranking`) name the metric they rank by, write a tie as ``≈`` (as letters
+  where ties are not transitive, :func:`order`), and say when
   another metric ranks the arms differently: when it reverses a pair whose order both metrics
   decide (:func:`reversed_pairs`; means that swap inside a tie are no change).
 - **Depletions by phase** (:func:`phase_claim`): a claim about training depletions is judged on
@@ -34,7 +35,7 @@ from .stats import RANDOM_STATE
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
-           "order", "reversed_pairs", "ranking_change", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
+           "order", "legend", "reversed_pairs", "ranking_change", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
 
 PLATEAU_TOLERANCE = 0.02
 TIE = "tie at this number of seeds"
@@ -149,13 +150,52 @@ def converged_verdict(plateaus: list[Plateau], decide) -> str:
 # --- rankings -------------------------------------------------------------------------------------
 
 def order(vals: dict[str, list[float]], lower: bool) -> str:
-    """The arms best first by seed mean: ``>`` where the neighbours' difference excludes a tie,
-    ``≈`` where it is a tie at this number of seeds."""
+    """The arms best first by seed mean. Where the ties are transitive (each run of neighbours
+    joined by a tie ties pairwise, every other pair decided) a chain: ``>`` where the difference
+    excludes a tie, ``≈`` where it is a tie at this number of seeds. Otherwise the chain would
+    misread (``a ≈ b ≈ c`` with ``a`` decidedly better than ``c``), so each arm gets letters, one
+    per maximal group of arms that tie pairwise (a compact letter display): two arms share a
+    letter exactly when they tie."""
     arms = sorted((a for a in vals if any(np.isfinite(v) for v in vals[a])),
                   key=lambda a: np.nanmean(vals[a]) * (1 if lower else -1))
-    out = f"`{arms[0]}`" if arms else ""
-    for a, b in zip(arms, arms[1:]):
-        out += (" ≈ " if difference(vals[a], vals[b]).tie else " > ") + f"`{b}`"
+    tie = {(a, b): difference(vals[a], vals[b]).tie for i, a in enumerate(arms) for b in arms[i + 1:]}
+    tied = lambda a, b: a == b or tie.get((a, b), tie.get((b, a), False))  # noqa: E731
+    groups = _tie_cliques(arms, tied)
+    runs, k = [], 0
+    for a in arms:  # the chain's runs: neighbours joined by a tie
+        if runs and tied(runs[-1][-1], a):
+            runs[-1].append(a)
+        else:
+            runs.append([a])
+    if sorted(map(sorted, groups)) == sorted(map(sorted, runs)):  # the chain says exactly the ties
+        return " > ".join(" ≈ ".join(f"`{a}`" for a in r) for r in runs)
+    letters = {a: "" for a in arms}
+    for k, g in enumerate(sorted(groups, key=lambda g: sorted(arms.index(a) for a in g))):
+        for a in g:
+            letters[a] += "abcdefghijklmnopqrstuvwxyz"[k]
+    return ", ".join(f"`{a}` ({letters[a]})" for a in arms)
+
+
+def legend(*orders: str) -> str:
+    """What the ties in these :func:`order` texts are written as (a chain's ``≈``, letters, both)."""
+    letters = ["` (" in o for o in orders]
+    how = "a shared letter" if all(letters) else ("≈ or a shared letter" if any(letters) else "≈")
+    return f"{how}: {TIE}"
+
+
+def _tie_cliques(arms: list[str], tied) -> list[set[str]]:
+    """The maximal sets of arms that tie pairwise (Bron-Kerbosch; a handful of arms)."""
+    out: list[set[str]] = []
+
+    def grow(r: set, p: set, x: set) -> None:
+        if not p and not x:
+            out.append(r)
+        for a in [a for a in arms if a in p]:
+            nb = {b for b in arms if b != a and tied(a, b)}
+            grow(r | {a}, p & nb, x & nb)
+            p, x = p - {a}, x | {a}
+
+    grow(set(), set(arms), set())
     return out
 
 
@@ -199,17 +239,19 @@ def ranking(values_by_metric: dict[str, tuple[dict[str, list[float]], bool]]) ->
     items = list(values_by_metric.items())
     (m0, (v0, l0)), rest = items[0], items[1:]
     first = order(v0, l0)
-    out = f"Ranked by {m0} ({'lower' if l0 else 'higher'} is better; ≈: {TIE}): {first}."
+    tail, shown = "", [first]
     for m, (v, lower) in rest:
         common = {a: v[a] for a in v if a in v0}
         o = order(common, lower)
         if reversed_pairs(v0, l0, v, lower):
-            out += f" Ranked by {m} instead ({'lower' if lower else 'higher'} is better): {o}."
+            tail += f" Ranked by {m} instead ({'lower' if lower else 'higher'} is better): {o}."
+            shown.append(o)
         elif o == order({a: v0[a] for a in common}, l0):
-            out += f" {m[0].upper() + m[1:]} ranks them the same."
+            tail += f" {m[0].upper() + m[1:]} ranks them the same."
         else:
-            out += f" {m[0].upper() + m[1:]} reverses no pair beyond a tie ({o})."
-    return out
+            tail += f" {m[0].upper() + m[1:]} reverses no pair beyond a tie ({o})."
+            shown.append(o)
+    return f"Ranked by {m0} ({'lower' if l0 else 'higher'} is better; {legend(*shown)}): {first}.{tail}"
 
 
 # --- depletions by phase --------------------------------------------------------------------------

@@ -199,6 +199,21 @@ def test_rankings_name_their_metric_and_say_when_another_ranks_differently():
     assert "Ranked by energy per goal reached instead (lower is better): `b` > `a`." in text and "Depletions ranks them the same." in text
 
 
+def test_an_order_never_chains_a_tie_that_is_not_one():
+    """"a ≈ b ≈ c" reads as three tied arms; when a beats c by an interval that excludes 0 the
+    order gives letters instead (a compact letter display): a shared letter is exactly a tie."""
+    vals = {"a": [0.90, 0.91, 0.92], "b": [0.78, 0.86, 0.94], "c": [0.80, 0.81, 0.82], "d": [0.50, 0.51, 0.52]}
+    assert difference(vals["a"], vals["b"]).tie and difference(vals["b"], vals["c"]).tie
+    assert not difference(vals["a"], vals["c"]).tie
+    text = order(vals, False)
+    assert text == "`a` (a), `b` (ab), `c` (b), `d` (c)", text
+    assert ranking({"x": (vals, False)}).startswith(f"Ranked by x (higher is better; a shared letter: {TIE}): `a` (a)")
+    assert order(vals, True).startswith("`d` (a), `c` (b), `b` (bc), `a` (c)")
+    # transitive ties keep the chain
+    assert order({k: vals[k] for k in "acd"}, False) == "`a` > `c` > `d`"
+    assert order({"a": [0.90, 0.91, 0.92], "b": [0.89, 0.91, 0.93], "c": [0.5, 0.51, 0.52]}, False) == "`a` ≈ `b` > `c`"
+
+
 def test_differences_are_ties_unless_the_interval_excludes_zero():
     assert difference([1.0, 1.1, 0.9], [0.0, 0.1, -0.1]).tie is False
     assert difference([1.0, 1.1, 0.9], [1.05, 0.95, 1.0]).tie is True
