@@ -145,6 +145,7 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
         written += _save(fig, out_dir, name)
         plt.close(fig)
     written += _scaling_figures(plt, runs, out_dir)
+    written += _scaling_arms_figure(plt, runs, out_dir)
     written += _constraint_figures(plt, runs, g, arms, scen, out_dir)
     written += _lagrangian_figure(plt, runs, scen, out_dir)
     return written
@@ -222,6 +223,48 @@ def _scaling_figures(plt, runs: list[Run], out_dir: Path) -> list[str]:
         _legend(ax, fontsize=7)
         written += _save(fig, out_dir, name)
         plt.close(fig)
+    return written
+
+
+def _scaling_arms_figure(plt, runs: list[Run], out_dir: Path) -> list[str]:
+    """The arms run at several fleet sizes (``table_scaling_arms``), against N: goal completion at
+    the end, training depletions per robot-episode over the whole run, energy per goal reached;
+    mean over seeds with 95% bootstrap intervals. Nothing without two such arms."""
+    from .rules import scaling_table
+
+    t = scaling_table(runs)
+    arms = list(dict.fromkeys(a for a, _ in t.data)) if t is not None else []
+    if len(arms) < 2:  # one arm across N is Table 10 and figures 9-10
+        return []
+    panels = [("goal", "goal completion at the end"), ("whole_run", "training depletions / robot-episode"),
+              ("energy_per_goal", "energy per goal reached (batteries)")]
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6))
+    sizes = sorted({n for _, n in t.data})
+    for i, a in enumerate(arms):
+        st, ns = style(a), [n for n in sizes if (a, n) in t.data]
+        dx = (i - (len(arms) - 1) / 2) * 0.15  # side by side, not on top of each other
+        for ax, (key, label) in zip(axes, panels):
+            pts = []
+            for n in ns:
+                xs = [x for x in t.data[(a, n)][key] if x is not None and np.isfinite(x)]
+                if xs:
+                    pts.append((n, *bootstrap_mean_ci(xs), len(xs)))
+            if not pts:
+                continue
+            x = np.array([p[0] for p in pts], dtype=float) + dx
+            m, lo, hi = (np.array([p[j] for p in pts]) for j in (1, 2, 3))
+            ax.errorbar(x, m, yerr=[m - lo, hi - m], color=st["color"], ls=st["ls"], marker=st["marker"], ms=5,
+                        mfc="none", capsize=3, lw=1.4, label=f"{a} ({min(p[4] for p in pts)}+ seeds)")
+            ax.set_xticks(sizes)
+            ax.set_xlabel("fleet size N")
+            ax.set_ylabel(label, fontsize=8)
+            ax.grid(alpha=0.3)
+    fig.suptitle("The arms run at several fleet sizes: end of training and the whole run (mean over seeds, "
+                 "error bar = 95% bootstrap CI)", fontsize=9)
+    _legend(axes[0], fontsize=7)
+    fig.tight_layout()
+    written = _save(fig, out_dir, "fig_scaling_arms")
+    plt.close(fig)
     return written
 
 

@@ -174,10 +174,10 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
 
 def build_tables(runs: list[Run]) -> dict[str, Table]:
     """Every table that the runs support, by name."""
-    from .rules import answer_table, lagrangian_table
+    from .rules import answer_table, lagrangian_table, scaling_table
 
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian,
-              table_probability_of_improvement, table_a1_grid, answer_table, lagrangian_table]
+              table_probability_of_improvement, table_a1_grid, answer_table, scaling_table, lagrangian_table]
     return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
 
 
@@ -459,15 +459,30 @@ def _family_cells(f: Family) -> dict[str, tuple[str, set[str] | None]]:
         cell, grp = _best_cell(steps, True) if steps else ("no arm reached it in every seed", set())
         cells["speed"] = (f"{cell} (threshold {thr:.2f})", grp or None)
     if f.by_n:
-        cells["sizes"] = ("; ".join(f"`{a}`: " + " / ".join(
-            f"N = {n} {np.nanmean([converged(r, 'goal_completion') for r in rs]):.3f}"
-            for n, rs in sorted(ns.items())) for a, ns in f.by_n.items()), None)
+        cells["sizes"] = (sizes_words(f), None)
     tc = timedrain_changes(f)
     if tc is not None:
         cells["timedrain"] = (timedrain_words(tc, short=True), None)
     rising = [f.plateaus[a] for a in f.arms if not f.plateaus[a].plateaued]
     cells["budget"] = ("; ".join(p.words() for p in rising) if rising else "every arm plateaued", None)
     return cells
+
+
+def sizes_words(f: Family) -> str:
+    """At each fleet size, the arms run at several sizes compared by the rules: the fewest cumulative
+    training depletions and the highest goal completion at the end (a tie names the tied arms);
+    one arm at a size: its numbers."""
+    parts = []
+    for n in sorted({n for ns in f.by_n.values() for n in ns}):
+        at = {a: ns[n] for a, ns in f.by_n.items() if n in ns}
+        cum = {a: [r.cum_depletions for r in rs] for a, rs in at.items()}
+        gc = {a: [converged(r, "goal_completion") for r in rs] for a, rs in at.items()}
+        if len(at) == 1:
+            (a,) = at
+            parts.append(f"N = {n}: `{a}` cumulative depletions {_mci(cum[a])}, goal completion {_mci(gc[a])}")
+        else:
+            parts.append(f"N = {n}: fewest depletions {_best_cell(cum, True)[0]}; goal completion {_best_cell(gc, False)[0]}")
+    return "; ".join(parts)
 
 
 HEADLINE_ROWS = (
@@ -480,7 +495,8 @@ HEADLINE_ROWS = (
     ("energy", "Energy per goal reached (fractions of a battery, lower)"),
     ("speed", "Sample efficiency: env steps to 90% of the family's best final goal completion (lower; arms "
               "reaching it in every seed)"),
-    ("sizes", "Across fleet sizes: goal completion at the end (mean over seeds)"),
+    ("sizes", "Across fleet sizes, the arms run at several N: at each N, the fewest cumulative training depletions "
+              "and the highest goal completion at the end"),
     ("timedrain", "Under the time-driven battery, the contrast's ranking"),
     ("budget", "Arms that have not plateaued (the plateau rule)"),
 )

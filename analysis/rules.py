@@ -35,7 +35,7 @@ from .stats import RANDOM_STATE
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
-           "order", "legend", "reversed_pairs", "ranking_change", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "LAMBDA_SETTLED"]
+           "order", "legend", "reversed_pairs", "ranking_change", "ranking", "phase_claim", "energy_per_goal", "lagrangian_runs", "lagrangian_table", "answer_table", "scaling_table", "LAMBDA_SETTLED"]
 
 PLATEAU_TOLERANCE = 0.02
 TIE = "tie at this number of seeds"
@@ -319,58 +319,96 @@ def lagrangian_runs(runs: list[Run]) -> list[dict]:
 
 # --- the answer's metrics, one table ------------------------------------------------------------------
 
+def _cell(xs, digits=3) -> str:
+    from .stats import bootstrap_mean_ci
+
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    if not xs:
+        return "n/a"
+    if len(xs) == 1:
+        return f"{xs[0]:.{digits}f} (1 seed)"
+    m, lo, hi = bootstrap_mean_ci(xs)
+    return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+_ANSWER_COLS = ["seeds", "goal completion (end)", "depletions / robot-episode, first quarter",
+                "depletions / robot-episode, last half", "cumulative depletions", "energy per goal reached",
+                "interventions / robot-episode (end)", "mask restricted / robot-episode (end)",
+                "steps to 90% (reached/seeds)", "plateau"]
+
+
+def _answer_row(a: str, rs: list[Run]) -> tuple[dict, list[str]]:
+    """One arm's (or one arm at one fleet size's) answer metrics: (seed values, the row's cells)."""
+    from .tables import steps_to
+
+    n = rs[0].num_agents
+    s90 = [steps_to(r, 0.9) for r in rs]
+    hit = [s for s in s90 if s is not None]
+    d = {"goal": [converged(r, "goal_completion") for r in rs],
+         "first_quarter": [phase_mean(r, "train_depletion_rate", 0.0, 0.25) for r in rs],
+         "last_half": [phase_mean(r, "train_depletion_rate", 0.5, 1.0) for r in rs],
+         "whole_run": [phase_mean(r, "train_depletion_rate", 0.0, 1.0) for r in rs],
+         "cum": [r.cum_depletions for r in rs], "energy_per_goal": [energy_per_goal(r) for r in rs],
+         "interventions": [converged(r, "mask_interventions") / n for r in rs],
+         "restricted": [converged(r, "mask_restricted") / n for r in rs], "steps90": s90,
+         "plateau": plateau(a, rs)}
+    return d, [str(len(rs)), _cell(d["goal"]), _cell(d["first_quarter"], 4), _cell(d["last_half"], 4),
+               _cell(d["cum"], 0), _cell(d["energy_per_goal"]), _cell(d["interventions"], 2), _cell(d["restricted"], 2),
+               (f"{np.mean(hit):,.0f} ({len(hit)}/{len(s90)})" if hit else f"not reached (0/{len(s90)})"),
+               d["plateau"].words().split("` ", 1)[-1]]
+
+
+_ANSWER_NOTES = ("Goal completion: the last 3 greedy evaluations. Depletions: the training rollouts, by phase of "
+                 "training (share of updates). Energy per goal reached: battery used per robot over goal completion "
+                 "(fractions of a battery; n/a for runs from before energy_used was recorded). Interventions: moves "
+                 "the battery mask turned into null (the replacement arms'), per robot-episode, at the end; mask "
+                 "restricted: the steps at which the battery mask removed a move from an acting robot's choice (the "
+                 "masking arms' counterpart; n/a for runs from before it was recorded). Plateau: goal completion "
+                 "between 60-80% and 80-100% of the budget")
+
+
 def answer_table(runs: list[Run]):
     """Per arm of the main comparison: the metrics the answer is read from (issue 26), each cell a
     mean over seeds with its 95% bootstrap interval: goal completion at the end (environment v2),
     training depletions per robot-episode in the first quarter and the last half, cumulative
     depletions, energy per goal reached, safety-layer interventions per robot-episode, steps to a
     greedy 90% goal completion, and the plateau rule's state."""
-    from .stats import bootstrap_mean_ci
-    from .tables import Table, _algos, _seeds, group, main_scenario, steps_to
+    from .tables import Table, _algos, _seeds, group, main_scenario
 
     scen = main_scenario(runs)
     g = group(runs, scen)
     arms = _algos([r for v in g.values() for r in v])
-
-    def cell(xs, digits=3):
-        xs = [x for x in xs if x is not None and np.isfinite(x)]
-        if not xs:
-            return "n/a"
-        if len(xs) == 1:
-            return f"{xs[0]:.{digits}f} (1 seed)"
-        m, lo, hi = bootstrap_mean_ci(xs)
-        return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-
-    cols = ["arm", "seeds", "goal completion (end)", "depletions / robot-episode, first quarter",
-            "depletions / robot-episode, last half", "cumulative depletions", "energy per goal reached",
-            "interventions / robot-episode (end)", "mask restricted / robot-episode (end)",
-            "steps to 90% (reached/seeds)", "plateau"]
     rows, data = [], {}
     for a in arms:
-        rs = g[a]
-        n = rs[0].num_agents
-        s90 = [steps_to(r, 0.9) for r in rs]
-        hit = [s for s in s90 if s is not None]
-        d = {"goal": [converged(r, "goal_completion") for r in rs],
-             "first_quarter": [phase_mean(r, "train_depletion_rate", 0.0, 0.25) for r in rs],
-             "last_half": [phase_mean(r, "train_depletion_rate", 0.5, 1.0) for r in rs],
-             "cum": [r.cum_depletions for r in rs], "energy_per_goal": [energy_per_goal(r) for r in rs],
-             "interventions": [converged(r, "mask_interventions") / n for r in rs],
-             "restricted": [converged(r, "mask_restricted") / n for r in rs], "steps90": s90,
-             "plateau": plateau(a, rs)}
-        data[a] = d
-        rows.append([a, str(len(rs)), cell(d["goal"]), cell(d["first_quarter"], 4), cell(d["last_half"], 4),
-                     cell(d["cum"], 0), cell(d["energy_per_goal"]), cell(d["interventions"], 2), cell(d["restricted"], 2),
-                     (f"{np.mean(hit):,.0f} ({len(hit)}/{len(s90)})" if hit else f"not reached (0/{len(s90)})"),
-                     d["plateau"].words().split("` ", 1)[-1]])
-    cap = (f"The answer's metrics ({scen}, {_seeds(g)}; mean over seeds [95% bootstrap CI]). Goal completion: the "
-           f"last 3 greedy evaluations. Depletions: the training rollouts, by phase of training (share of updates). "
-           f"Energy per goal reached: battery used per robot over goal completion (fractions of a battery; n/a for "
-           f"runs from before energy_used was recorded). Interventions: moves the battery mask turned into null "
-           f"(the replacement arms'), per robot-episode, at the end; mask restricted: the steps at which the battery "
-           f"mask removed a move from an acting robot's choice (the masking arms' counterpart; n/a for runs from "
-           f"before it was recorded). Plateau: goal completion between 60-80% and 80-100% of the budget")
-    return Table("table_answer_metrics", cap, cols, rows, data)
+        data[a], cells = _answer_row(a, g[a])
+        rows.append([a] + cells)
+    cap = (f"The answer's metrics ({scen}, {_seeds(g)}; mean over seeds [95% bootstrap CI]). " + _ANSWER_NOTES)
+    return Table("table_answer_metrics", cap, ["arm"] + _ANSWER_COLS, rows, data)
+
+
+def scaling_table(runs: list[Run]):
+    """The same metrics per fleet size for every main arm run at several sizes of the main
+    scenario's family (the scaling arms), or None without one: the study across N = 4/7/14 reads
+    from here, whichever arms it scaled (not only SEA-MAPPO, as Table 10)."""
+    from .tables import Table, _algos, arm_of, is_main_arm, main_scenario
+
+    scen = main_scenario(runs)
+    fam = scen.rsplit("-n", 1)[0]
+    by: dict[str, dict[int, list[Run]]] = {}
+    for r in runs:
+        if r.evals and is_main_arm(r) and r.scenario.rsplit("-n", 1)[0] == fam:
+            by.setdefault(arm_of(r), {}).setdefault(r.num_agents, []).append(r)
+    by = {a: ns for a, ns in by.items() if len(ns) > 1}
+    if not by:
+        return None
+    rows, data = [], {}
+    for a in _algos([r for ns in by.values() for rs in ns.values() for r in rs]):
+        for n, rs in sorted(by[a].items()):
+            data[(a, n)], cells = _answer_row(f"{a} N = {n}", rs)
+            rows.append([a, str(n)] + cells)
+    cap = (f"The arms run at several fleet sizes (not in the paper; the {fam} family; mean over seeds [95% bootstrap "
+           f"CI]; at each N its own scenario, {fam}-n<N>). " + _ANSWER_NOTES)
+    return Table("table_scaling_arms", cap, ["arm", "N"] + _ANSWER_COLS, rows, data)
 
 
 def lagrangian_table(runs: list[Run]):

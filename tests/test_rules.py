@@ -266,6 +266,7 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     _seeds(tmp_path, "mappo-lag", FLAT(0.92), tag="timedrain", cum=cum(30))
     for n in (4, 14):
         _seeds(tmp_path, "sea-mappo", FLAT(0.99 - 0.01 * n), tag="invariant", scenario=f"navigation-n{n}", n=n)
+        _seeds(tmp_path, "mappo-lag", FLAT(0.97 - 0.01 * n), scenario=f"navigation-n{n}", n=n, cum=cum(10 * n))
     binding = {"scenario": "navigation-scarce-n7"}
     _seeds(tmp_path, "mappo", FLAT(0.60), cum=cum(400), **binding)
     _seeds(tmp_path, "sea-mappo", FLAT(0.55), tag="invariant", cum=cum(5), **binding)
@@ -280,7 +281,20 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     assert train.rstrip(" |").split(" | ")[-1].startswith("`sea-mappo/invariant` ")
     end = row("| Handles it best **after convergence**")
     assert "`sea-mappo/invariant` 0.001 [" in end and "inconclusive (not plateaued: `mappo-lag`)" in end
-    assert "N = 4 0.950 / N = 7 0.930 / N = 14 0.850" in row("| Across fleet sizes")
+    sizes = row("| Across fleet sizes")
+    assert "N = 4: fewest depletions `sea-mappo/invariant` 0 [0, 0]; goal completion `sea-mappo/invariant` 0.95 [" in sizes
+    assert ("N = 7: fewest depletions tie at this number of seeds: `sea-mappo/invariant`, `mappo-lag`; goal completion "
+            "`sea-mappo/invariant` 0.93 [") in sizes, sizes
+    # the scaling arms' table and figure: every arm run at several sizes, per N
+    from analysis.figures import _plt, _scaling_arms_figure
+    from analysis.rules import scaling_table
+
+    t = scaling_table(families["navigation-n7"])
+    assert [r[:3] for r in t.rows] == [[a, str(n), "3"] for a in ("sea-mappo/invariant", "mappo-lag") for n in (4, 7, 14)]
+    assert t.rows[5][:2] == ["mappo-lag", "14"] and t.rows[5][3].startswith("0.830 [")
+    assert scaling_table(families["navigation-scarce-n7"]) is None  # no arm at several sizes there
+    written = _scaling_arms_figure(_plt(), families["navigation-n7"], tmp_path / "figs-n7")
+    assert sorted(Path(w).name for w in written) == ["fig_scaling_arms.pdf", "fig_scaling_arms.png"]
     assert row("| Under the time-driven battery").split(" | ")[1] == (
         "changes, by goal completion at the end of training; no change shown (a tie), by cumulative training depletions")
     assert "`mappo-lag` still rising" in row("| Arms that have not plateaued")
