@@ -60,7 +60,9 @@ class Plateau:
         if self.plateaued is None:
             return f"`{self.arm}`: too few evaluations to tell"
         state = "plateaued" if self.plateaued else ("still rising" if self.gain > 0 else "still falling")
-        return f"`{self.arm}` {state} ({self.early:.3f} -> {self.late:.3f}, {self.gain:+.3f})"
+        # a change that rounds to the tolerance gets a fourth digit: "+0.020, still rising" misreads
+        g = 4 if f"{abs(self.gain):.3f}" == f"{PLATEAU_TOLERANCE:.3f}" else 3
+        return f"`{self.arm}` {state} ({self.early:.3f} -> {self.late:.3f}, {self.gain:+.{g}f})"
 
 
 def plateau(arm: str, runs: list[Run], key: str = "goal_completion") -> Plateau:

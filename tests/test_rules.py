@@ -214,6 +214,14 @@ def test_an_order_never_chains_a_tie_that_is_not_one():
     assert order({"a": [0.90, 0.91, 0.92], "b": [0.89, 0.91, 0.93], "c": [0.5, 0.51, 0.52]}, False) == "`a` ≈ `b` > `c`"
 
 
+def test_a_change_at_the_tolerance_shows_which_side_of_it_it_is():
+    from analysis.rules import Plateau
+
+    assert Plateau("a", 0.80, 0.8204, False).words() == "`a` still rising (0.800 -> 0.820, +0.0204)"
+    assert Plateau("a", 0.80, 0.8196, True).words() == "`a` plateaued (0.800 -> 0.820, +0.0196)"
+    assert Plateau("a", 0.80, 0.8300, False).words() == "`a` still rising (0.800 -> 0.830, +0.030)"
+
+
 def test_differences_are_ties_unless_the_interval_excludes_zero():
     assert difference([1.0, 1.1, 0.9], [0.0, 0.1, -0.1]).tie is False
     assert difference([1.0, 1.1, 0.9], [1.05, 0.95, 1.0]).tie is True
