@@ -226,15 +226,11 @@ class Family:
 
 
 def family(runs: list[Run], scen: str | None = None) -> Family:
-    from .tables import _algos, arm_of, constraint_arm, is_main_arm, steps_to, timedrain_group
+    from .tables import _algos, by_fleet_size, constraint_arm, steps_to, timedrain_group
 
     scen = scen or main_scenario(runs)
     g = group(runs, scen)
     arms = _algos([r for v in g.values() for r in v])
-    by_n: dict = {}
-    for r in runs:
-        if r.evals and is_main_arm(r) and r.scenario.rsplit("-n", 1)[0] == scen.rsplit("-n", 1)[0]:
-            by_n.setdefault(arm_of(r), {}).setdefault(r.num_agents, []).append(r)
     return Family(
         scen, g, arms, [a for a in arms if constraint_arm(a)],
         cum={a: [r.cum_depletions for r in g[a]] for a in arms},
@@ -243,7 +239,7 @@ def family(runs: list[Run], scen: str | None = None) -> Family:
         s90={a: [steps_to(r, 0.9) for r in g[a]] for a in arms},
         epg={a: [energy_per_goal(r) for r in g[a]] for a in arms},
         plateaus={a: plateau(a, g[a]) for a in arms},
-        by_n={a: ns for a, ns in by_n.items() if len(ns) > 1},
+        by_n=by_fleet_size(runs, scen),
         timedrain=timedrain_group(runs, scen))
 
 

@@ -163,7 +163,7 @@ def order(vals: dict[str, list[float]], lower: bool) -> str:
     tie = {(a, b): difference(vals[a], vals[b]).tie for i, a in enumerate(arms) for b in arms[i + 1:]}
     tied = lambda a, b: a == b or tie.get((a, b), tie.get((b, a), False))  # noqa: E731
     groups = _tie_cliques(arms, tied)
-    runs, k = [], 0
+    runs = []
     for a in arms:  # the chain's runs: neighbours joined by a tie
         if runs and tied(runs[-1][-1], a):
             runs[-1].append(a)
@@ -392,15 +392,11 @@ def scaling_table(runs: list[Run]):
     """The same metrics per fleet size for every main arm run at several sizes of the main
     scenario's family (the scaling arms), or None without one: the study across N = 4/7/14 reads
     from here, whichever arms it scaled (not only SEA-MAPPO, as Table 10)."""
-    from .tables import Table, _algos, arm_of, is_main_arm, main_scenario
+    from .tables import Table, _algos, by_fleet_size, main_scenario
 
     scen = main_scenario(runs)
     fam = scen.rsplit("-n", 1)[0]
-    by: dict[str, dict[int, list[Run]]] = {}
-    for r in runs:
-        if r.evals and is_main_arm(r) and r.scenario.rsplit("-n", 1)[0] == fam:
-            by.setdefault(arm_of(r), {}).setdefault(r.num_agents, []).append(r)
-    by = {a: ns for a, ns in by.items() if len(ns) > 1}
+    by = by_fleet_size(runs, scen)
     if not by:
         return None
     rows, data = [], {}

@@ -19,7 +19,7 @@ from .stats import bootstrap_mean_ci, fmt_ci, fmt_mean_std, mean_std, stratified
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "constraint_arm", "masking_arm", "replacement_arm", "constraint_kinds", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
+           "Table", "arm_of", "by_fleet_size", "constraint_arm", "masking_arm", "replacement_arm", "constraint_kinds", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
            "PHASES"]
 
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
@@ -109,6 +109,17 @@ def arm_of(run: Run) -> str:
 
 def is_main_arm(run: Run) -> bool:
     return not run.tag.startswith(SIDE_TAGS)
+
+
+def by_fleet_size(runs: list[Run], scenario: str) -> dict[str, dict[int, list[Run]]]:
+    """arm -> N -> runs, for the main arms run at several fleet sizes of ``scenario``'s family
+    (navigation-n4/-n7/-n14 for navigation-n7)."""
+    fam = scenario.rsplit("-n", 1)[0]
+    by: dict[str, dict[int, list[Run]]] = {}
+    for r in runs:
+        if r.evals and is_main_arm(r) and r.scenario.rsplit("-n", 1)[0] == fam:
+            by.setdefault(arm_of(r), {}).setdefault(r.num_agents, []).append(r)
+    return {a: ns for a, ns in by.items() if len(ns) > 1}
 
 
 def group(runs: list[Run], scenario: str | None = None, tag: str | None = None) -> dict[str, list[Run]]:
