@@ -4,7 +4,9 @@ one per defect that a review of the v1 report found; issue 26).
 
 - **Plateau** (:func:`plateau`): an arm has plateaued when its greedy goal completion, mean over
   seeds, changed by at most ``PLATEAU_TOLERANCE`` between 60-80% and 80-100% of the budget. It
-  is applied to every arm, not only the best one.
+  is applied to every arm, not only the best one. Its words carry the 95% interval of the seeds'
+  own changes, which is not part of the rule (the rule reads the mean): it says how firmly a
+  "still rising" or a "plateaued" stands.
 - **Differences** (:func:`difference`): a difference between two arms is claimed only when the
   95% bootstrap interval of the difference of their seed means excludes 0; otherwise it is a
   "tie at this number of seeds". A "best" arm (:func:`best`) is named only when it beats every
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .runs import Run
-from .stats import RANDOM_STATE
+from .stats import RANDOM_STATE, bootstrap_mean_ci
 from .tables import converged, phase_mean
 
 __all__ = ["PLATEAU_TOLERANCE", "TIE", "Plateau", "plateau", "Diff", "difference", "best", "converged_verdict",
@@ -51,6 +53,10 @@ class Plateau:
     early: float  # mean greedy goal completion over 60-80% of the budget (mean over seeds)
     late: float  # over 80-100%
     plateaued: bool | None  # None: too few evaluations in a window to tell
+    # 95% bootstrap interval of the seeds' own changes (late - early, paired by seed): shown, not
+    # used by the rule, so a reader sees how firmly "still rising" or "plateaued" stands
+    lo: float = float("nan")
+    hi: float = float("nan")
 
     @property
     def gain(self) -> float:
@@ -60,23 +66,30 @@ class Plateau:
         if self.plateaued is None:
             return f"`{self.arm}`: too few evaluations to tell"
         state = "plateaued" if self.plateaued else ("still rising" if self.gain > 0 else "still falling")
-        # a change that rounds to the tolerance gets a fourth digit: "+0.020, still rising" misreads
+        # a number that rounds to the tolerance gets a fourth digit: "+0.020, still rising" misreads
         g = 4 if f"{abs(self.gain):.3f}" == f"{PLATEAU_TOLERANCE:.3f}" else 3
-        return f"`{self.arm}` {state} ({self.early:.3f} -> {self.late:.3f}, {self.gain:+.{g}f})"
+        ci = ""
+        if np.isfinite(self.lo) and np.isfinite(self.hi):
+            d = 4 if any(f"{abs(v):.3f}" == f"{PLATEAU_TOLERANCE:.3f}" for v in (self.lo, self.hi)) else 3
+            ci = f" [{self.lo:+.{d}f}, {self.hi:+.{d}f}]"
+        return f"`{self.arm}` {state} ({self.early:.3f} -> {self.late:.3f}, {self.gain:+.{g}f}{ci})"
 
 
 def plateau(arm: str, runs: list[Run], key: str = "goal_completion") -> Plateau:
-    """The plateau rule for one arm, over its seeds."""
+    """The plateau rule for one arm, over its seeds (on the mean change; the interval of the
+    seeds' changes comes with it for the reader, :class:`Plateau`)."""
     budget = max((r.env_steps for r in runs), default=0)
 
-    def window(lo: float, hi: float) -> float:
-        vals = [e[key] for r in runs for e in r.evals
+    def window(rs: list[Run], lo: float, hi: float) -> float:
+        vals = [e[key] for r in rs for e in r.evals
                 if lo * budget < e["env_steps"] <= hi * budget and e.get(key) is not None]
         return float(np.mean(vals)) if vals else float("nan")
 
-    early, late = window(0.6, 0.8), window(0.8, 1.0)
+    early, late = window(runs, 0.6, 0.8), window(runs, 0.8, 1.0)
     ok = bool(np.isfinite(early) and np.isfinite(late))
-    return Plateau(arm, early, late, abs(late - early) <= PLATEAU_TOLERANCE if ok else None)
+    gains = [window([r], 0.8, 1.0) - window([r], 0.6, 0.8) for r in runs]  # [seeds]; nan: a window empty
+    _, lo, hi = bootstrap_mean_ci(gains) if sum(np.isfinite(gains)) >= 2 else (0.0, float("nan"), float("nan"))
+    return Plateau(arm, early, late, abs(late - early) <= PLATEAU_TOLERANCE if ok else None, lo, hi)
 
 
 # --- differences ----------------------------------------------------------------------------------

@@ -220,6 +220,22 @@ def test_a_change_at_the_tolerance_shows_which_side_of_it_it_is():
     assert Plateau("a", 0.80, 0.8204, False).words() == "`a` still rising (0.800 -> 0.820, +0.0204)"
     assert Plateau("a", 0.80, 0.8196, True).words() == "`a` plateaued (0.800 -> 0.820, +0.0196)"
     assert Plateau("a", 0.80, 0.8300, False).words() == "`a` still rising (0.800 -> 0.830, +0.030)"
+    assert Plateau("a", 0.80, 0.83, False, 0.0196, 0.04).words() == \
+        "`a` still rising (0.800 -> 0.830, +0.030 [+0.0196, +0.0400])"
+
+
+def test_the_plateau_words_carry_the_interval_of_the_seeds_own_changes(tmp_path):
+    """The interval is over the seeds' paired changes: seeds at different levels that all rise by
+    the same amount give a narrow interval; seeds that disagree give a wide one. One seed, none."""
+    _seeds(tmp_path / "same", "mappo", lambda s: [0.1] * 6 + [0.3 + 0.2 * s] * 2 + [0.33 + 0.2 * s] * 2)
+    p = plateau("mappo", read_runs(tmp_path / "same"))
+    assert p.plateaued is False and p.lo == pytest.approx(0.03) and p.hi == pytest.approx(0.03)
+    assert p.words() == "`mappo` still rising (0.500 -> 0.530, +0.030 [+0.030, +0.030])"
+    _seeds(tmp_path / "split", "mappo", lambda s: [0.1] * 6 + [0.5] * 2 + [0.5 + 0.03 * (s - 1) * 3] * 2)
+    p = plateau("mappo", read_runs(tmp_path / "split"))  # changes -0.09, 0, +0.09: mean 0, interval wide
+    assert p.plateaued is True and p.lo < -0.02 and p.hi > 0.02
+    _seeds(tmp_path / "one", "mappo", lambda s: [0.1] * 6 + [0.5, 0.5, 0.53, 0.53], seeds=(0,))
+    assert "[" not in plateau("mappo", read_runs(tmp_path / "one")).words()
 
 
 def test_differences_are_ties_unless_the_interval_excludes_zero():
