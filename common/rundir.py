@@ -107,9 +107,10 @@ class RunDir:
 
     def partial_start(self) -> bool:
         """A start killed before its config.json landed (or an empty directory): only the lock, an
-        empty log and a checkpoints folder without a checkpoint. Safe to start again from scratch."""
+        empty log, a checkpoints folder without a checkpoint and config.json's own temporary file
+        (a kill inside its atomic write). Safe to start again from scratch."""
         for p in self.path.iterdir():
-            if p.name == LOCK:
+            if p.name == LOCK or self._config_temp(p):
                 continue
             if p.name == LOG and p.is_file() and p.stat().st_size == 0:
                 continue
@@ -117,6 +118,11 @@ class RunDir:
                 continue
             return False
         return True
+
+    @staticmethod
+    def _config_temp(p: Path) -> bool:
+        """The temporary file that ``atomic_write`` writes config.json through."""
+        return p.is_file() and p.name.startswith(f".{CONFIG}.") and not p.is_symlink()
 
     # --- config and DONE ------------------------------------------------------------------------
 
@@ -137,6 +143,9 @@ class RunDir:
         files to matter: before it lands the directory is a partial start) and an empty log (a
         killed first run may have left rows)."""
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        for p in self.path.iterdir():  # a killed start's half-written config.json
+            if self._config_temp(p):
+                p.unlink()
         atomic_write_text(self.config_path, json.dumps(meta, indent=2, default=str) + "\n")
         open(self.log_path, "w").close()
 

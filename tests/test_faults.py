@@ -59,8 +59,10 @@ def test_a_start_killed_before_its_config_landed_starts_again(tmp_path):
     (run / ".lock").write_text("pid 1")
     (run / "metrics.jsonl").touch()
     (run / "checkpoints" / ".ckpt_000001.tmp").write_bytes(b"half")
+    (run / ".config.json.k3j2x1.json").write_text('{"algo": "map')  # killed inside config.json's atomic write
     summary = _train(run)
     assert summary["update"] == 2 and (run / "DONE").exists()
+    assert not list(run.glob(".config.json.*"))  # the half-written one is gone, not left beside the run
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(ConfigError, match="not a fleetbench run directory"):

@@ -745,7 +745,7 @@ def test_identical_curves_are_drawn_so_that_every_arm_shows(tmp_path):
 def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte(tmp_path):
     """Issue 26, item 6: paper_figures/answer/ (one folder per scenario family and the headline
     REPORT.md) is exactly what `fleetbench figures --runs results/answer --finished-only` writes from
-    the finished runs git holds. Skipped, saying so, until the first answer runs are committed."""
+    the finished runs git holds (and the picks). Skipped, saying so, until the first answer runs are committed."""
     from bench.reproduce import figures_for
 
     root = Path(__file__).parents[1]
@@ -754,8 +754,9 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
         listed = subprocess.run(["git", "ls-files", "results/answer"], cwd=root, capture_output=True, text=True,
                                 check=True).stdout.split()
         dones = [root / f for f in listed if f.endswith("/DONE")]
+        picked = "results/answer/picks.json" in listed
     except (OSError, subprocess.CalledProcessError):
-        dones = sorted(src.glob("**/DONE"))
+        dones, picked = sorted(src.glob("**/DONE")), (src / "picks.json").is_file()
     if not dones:
         pytest.skip("no finished answer run is committed yet (results/answer)")
     for done in dones:
@@ -763,6 +764,8 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
         d.mkdir(parents=True)
         for name in ("config.json", "metrics.jsonl", "DONE"):
             shutil.copyfile(done.parent / name, d / name)
+    if picked:  # the roles' picks, once made: the headline names them
+        shutil.copyfile(src / "picks.json", runs / "picks.json")
     out = tmp_path / "figs"
     figures_for(profile("answer"), runs, out, deploy=root / "results" / "deploy.json", finished_only=True)
     committed = root / "paper_figures" / "answer"
