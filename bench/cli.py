@@ -593,7 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
     fg = sub.add_parser("figures", help="regenerate tables, figures and REPORT.md from existing runs only")
     fg.add_argument("--runs", required=True, help="folder of run directories")
     fg.add_argument("--out", type=_out_dir, default=None,
-                    help="tables, figures and REPORT.md (default: paper_figures for results/standard, RUNS/figures otherwise)")
+                    help="tables, figures and REPORT.md (default: a profile's own folder when RUNS is its runs "
+                         "folder: paper_figures for results/standard, paper_figures/answer for results/answer; "
+                         "RUNS/figures otherwise)")
     fg.add_argument("--strict", action="store_true", help="refuse (exit 2) if any run directory cannot be read, "
                     "instead of warning and listing it in REPORT.md")
     fg.add_argument("--finished-only", action="store_true",
