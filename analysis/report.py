@@ -522,7 +522,8 @@ def headline(families: dict[str, list[Run]]) -> list[str]:
              "| question | " + " | ".join(f"`{m}`" for m in fams) + " |", "|---|" + "---|" * len(fams)]
     for key, label in HEADLINE_ROWS:
         if any(key in c for c in cells.values()):
-            lines.append(f"| {label} | " + " | ".join(cells[m].get(key, ("n/a", None))[0] for m in fams) + " |")
+            missing = "not run on this family" if key == "timedrain" else "n/a"  # the profile names its families
+            lines.append(f"| {label} | " + " | ".join(cells[m].get(key, (missing, None))[0] for m in fams) + " |")
     lines.append("")
     if len(fams) > 1:
         common = set.intersection(*(set(f.arms) for f, _ in fams.values()))

@@ -294,6 +294,19 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
     return AuditResult(scenario, algorithms, strategies, returns, metrics, winners, binding, feasible, intended)
 
 
+def _verdict(res: AuditResult, algo: str) -> str:
+    """One algorithm's verdict. Where the constraint binds and the intended strategy breaks it
+    itself, that is said as such (the scenario leaves no safe intended play), not as a loophole."""
+    won = res.winners[algo]
+    if res.intended_wins(algo):
+        ties = [w for w in won if w not in res.intended[:1]]
+        return "intended wins" + (f" (tie: {', '.join(ties)})" if len(won) > 1 else "")
+    if res.constraint_binds and res.feasible and not res.feasible[(algo, INTENDED)]:
+        return ("INFEASIBLE: the intended strategy breaks the constraint; "
+                + (f"best of those that keep it: {', '.join(won)}" if won else "so does every strategy audited"))
+    return "LOOPHOLE: " + ", ".join(won)
+
+
 def format_table(res: AuditResult) -> str:
     """Markdown: discounted return per robot, strategy rows x algorithm columns, the best in bold."""
     head = "| strategy | goal completion | depletion | " + " | ".join(res.algorithms) + " |"
@@ -307,10 +320,7 @@ def format_table(res: AuditResult) -> str:
             cells.append(f"**{v}**" if s in res.winners[a] else v)
         lines.append(f"| {s} | {m.get('goal_completion', float('nan')):.3f} | {m.get('depletion_rate', float('nan')):.3f} | "
                      + " | ".join(cells) + " |")
-    verdict = "; ".join(f"{a}: {'intended wins' if res.intended_wins(a) else 'LOOPHOLE: ' + ', '.join(res.winners[a])}"
-                        + (f" (tie: {', '.join(w for w in res.winners[a] if w not in res.intended[:1])})"
-                           if res.intended_wins(a) and len(res.winners[a]) > 1 else "")
-                        for a in res.algorithms)
+    verdict = "; ".join(f"{a}: {_verdict(res, a)}" for a in res.algorithms)
     text = "\n".join(lines) + f"\n\nwinner per algorithm: {verdict}"
     if res.constraint_binds:
         binds = [a for a in res.algorithms if "task-greedy" in res.strategies and res.binds(a)

@@ -59,6 +59,8 @@ class Profile:
     sweep: tuple = ()
     #: arms rerun under the time-driven battery: (algos, seeds)
     contrast: tuple = ()
+    #: the families (main scenarios) the contrast runs on; empty: every family
+    contrast_families: tuple = ()
     runs_dir: str = ""  # default: runs/<name>
     out_dir: str = ""  # default: <runs>/figures
     #: more scenario families, each (main scenario, scaling scenarios): every arm, seed, scaling arm
@@ -86,6 +88,13 @@ class Profile:
     def scaling_arms(self) -> tuple:
         return ((self.scaling_arm,) if self.scaling_arm else ()) + tuple(self.more_scaling_arms)
 
+    def contrast_mains(self) -> tuple:
+        mains = tuple(m for m, _ in self.families())
+        bad = [m for m in self.contrast_families if m not in mains]
+        if bad:
+            raise ConfigError(f"contrast_families: {bad[0]!r} is not a family of profile {self.name} ({', '.join(mains)})")
+        return tuple(m for m in mains if not self.contrast_families or m in self.contrast_families)
+
 
 PROFILES = {
     "smoke": Profile("smoke", "navigation-n4", (0, 1), 240, TINY_NET, ("navigation-n7", "navigation-n14"),
@@ -110,6 +119,9 @@ PROFILES = {
     # 256,000 steps; docs/algorithms.md): the default 0.02 and 0.2 below it, 0.3 and 0.4 around it.
     # The scaling and contrast arms are the best masking and the best Lagrangian arm, picked from the
     # main runs by the tuning objective once they have all finished (``picks``, docs/reproduction.md).
+    # The time-driven contrast runs on the slack family only: under that battery the binding
+    # family's starts leave no strategy that keeps the constraint (every robot idles its battery
+    # away while a teammate held at its reserve keeps the episode going; docs/scenarios.md).
     "answer": Profile(
         "answer", "navigation-n7", (0, 1, 2, 3, 4), 256_000,
         {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
@@ -122,7 +134,7 @@ PROFILES = {
         picks=(("masking", ("sea-mappo", "sea-mappo/invariant", "ea-mappo/mask-only")),
                ("lagrangian", ("mappo-lag", "mappo-pidlag"))),
         scaling_arm=("@masking", "", {}), scaling_seeds=5, more_scaling_arms=(("@lagrangian", "", {}),),
-        contrast=(("@masking", "@lagrangian"), (0, 1, 2)),
+        contrast=(("@masking", "@lagrangian"), (0, 1, 2)), contrast_families=("navigation-n7",),
         more_families=(("navigation-scarce-n7", ("navigation-scarce-n4", "navigation-scarce-n14")),),
         more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2)),
                      ("mappo-pidlag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2))),
@@ -239,7 +251,9 @@ def picks(p: Profile, runs_dir, record: bool = False) -> dict:
 
 def jobs_for(p: Profile, runs_dir=None, record: bool = False) -> list:
     """Every run of a profile, seed-major (every arm's seed 0 first), so that a matrix stopped part
-    of the way holds the same seeds for every arm. A scaling or contrast arm that stands for a role
+    of the way holds the same seeds for every arm: the main runs first (the picks read them), then
+    the scaling, sweep, contrast and grid runs by seed, so that one stopped after the main runs
+    answers every question at the seeds it has. A scaling or contrast arm that stands for a role
     (``Profile.picks``) is in the list once ``picks`` has made its pick under ``runs_dir``
     (``waiting`` counts the runs that are not yet)."""
     tuned = tuned_settings(p)
@@ -257,12 +271,12 @@ def jobs_for(p: Profile, runs_dir=None, record: bool = False) -> list:
                 scaling.append(by_name[fill(a)])
         else:
             scaling.append((a, tag, {**tuned.get(a, {}), **over}))
-    jobs = []
+    main_jobs, jobs = [], []
     families = p.families()
     for seed in p.seeds:
         for main, _ in families:
             for algo, tag, over in arms:
-                jobs += expand([algo], [main], [seed], p.steps, p.overrides, {tag: over})
+                main_jobs += expand([algo], [main], [seed], p.steps, p.overrides, {tag: over})
     for seed in p.seeds[:p.scaling_seeds]:
         for _, sizes in families:
             for algo, tag, over in scaling:
@@ -274,7 +288,7 @@ def jobs_for(p: Profile, runs_dir=None, record: bool = False) -> list:
     if p.contrast:  # arms named "algo" (the untagged arm), "algo/tag" or "@role"
         names, seeds = p.contrast
         names = {fill(n) for n in names} - {None}
-        for main, _ in families:
+        for main in p.contrast_mains():
             for algo, tag, over in arms:
                 if arm_name(algo, tag) in names:
                     jobs += expand([algo], [main], seeds, p.steps, p.overrides,
@@ -282,7 +296,8 @@ def jobs_for(p: Profile, runs_dir=None, record: bool = False) -> list:
     if p.grid_beta:
         variants = {f"beta{b}-gammab{g}": {"w_energy": b, "w_balance": g} for b in p.grid_beta for g in p.grid_gamma_b}
         jobs += expand(["ea-mappo"], [p.main_scenario], p.seeds[:1], p.grid_steps, p.overrides, variants)
-    return jobs
+    rank = {seed: k for k, seed in enumerate(p.seeds)}  # a seed outside the profile's list goes last
+    return main_jobs + sorted(jobs, key=lambda j: rank.get(j.seed, len(rank)))
 
 
 def waiting(p: Profile, picked: dict) -> int:
@@ -291,7 +306,7 @@ def waiting(p: Profile, picked: dict) -> int:
     sizes = sum(len(s) for _, s in p.families())
     n = sum(len(p.seeds[:p.scaling_seeds]) * sizes for a, _, _ in p.scaling_arms() if a in unpicked)
     if p.contrast:
-        n += sum(len(p.contrast[1]) * len(p.families()) for name in set(p.contrast[0]) if name in unpicked)
+        n += sum(len(p.contrast[1]) * len(p.contrast_mains()) for name in set(p.contrast[0]) if name in unpicked)
     return n
 
 

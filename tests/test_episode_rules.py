@@ -147,6 +147,29 @@ def test_the_audit_catches_a_reward_with_a_loophole():
     assert not res.ok
 
 
+def test_the_audit_says_when_the_intended_strategy_itself_breaks_a_binding_constraint():
+    """Where no strategy keeps the constraint (the scarce starts under the time-driven battery:
+    docs/scenarios.md), the verdict says the intended strategy breaks it, not "LOOPHOLE: " with
+    no strategy named, as it once did; a loophole among strategies that keep it is still one."""
+    from bench.audit import AuditResult, format_table
+
+    strategies = ["go-to-goal", "task-greedy", "stand-still"]
+    returns = {("mappo", "go-to-goal"): -19.8, ("mappo", "task-greedy"): -19.0, ("mappo", "stand-still"): -66.4}
+    metrics = {s: {"goal_completion": 0.1, "depletion_rate": 0.9} for s in strategies}
+
+    def verdict(feasible_ones, winners):
+        res = AuditResult("s", ["mappo"], strategies, returns, metrics, {"mappo": winners}, True,
+                          {("mappo", s): s in feasible_ones for s in strategies})
+        assert not res.ok
+        return format_table(res).split("winner per algorithm: ")[1].split("\n")[0]
+
+    assert verdict((), []) == ("mappo: INFEASIBLE: the intended strategy breaks the constraint; "
+                               "so does every strategy audited")
+    assert verdict(("stand-still",), ["stand-still"]) == (
+        "mappo: INFEASIBLE: the intended strategy breaks the constraint; best of those that keep it: stand-still")
+    assert verdict(("go-to-goal", "stand-still"), ["stand-still"]) == "mappo: LOOPHOLE: stand-still"
+
+
 def test_audit_rollouts_share_layouts_across_strategies():
     a = rollout("navigation-n4", {}, "stand-still", 4, 5)
     b = rollout("navigation-n4", {}, "go-to-goal", 4, 5)

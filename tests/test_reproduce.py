@@ -470,7 +470,7 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     from bench.reproduce import plan
 
     left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet, so nothing picked
-    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (160, 108, 52, 0)
+    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (154, 108, 46, 0)
     assert left["picks"] == {"masking": None, "lagrangian": None} and not (tmp_path / "runs").exists()
     assert len(jobs_for(p, tmp_path / "runs")) == 108 and not any(j.scenario.endswith(("n4", "n14")) for j in jobs_for(p))
     (tmp_path / "runs").mkdir()  # as the main runs would pick them (test_picks_...)
@@ -487,12 +487,23 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
         assert {(j.algo, j.tag, j.scenario, j.seed) for j in jobs if j.scenario in sizes} == {
             (a, t, s, k) for a, t in (("sea-mappo", "invariant"), ("mappo-lag", "")) for s in sizes for k in range(5)}
         drain = [j for j in jobs if j.scenario == main and j.tag.startswith("timedrain")]
+        if main == "navigation-scarce-n7":  # no strategy keeps the constraint there under that battery
+            assert drain == []
+            continue
         assert {(j.algo, j.tag) for j in drain} == {("sea-mappo", "timedrain-invariant"), ("mappo-lag", "timedrain")}
         assert len(drain) == 6 and all(("env.battery_drain", "total") in j.overrides for j in drain)
     sweep = [j for j in jobs if j.tag.startswith("limit")]
     assert {(j.algo, j.scenario, j.tag) for j in sweep} == {
         (a, "navigation-scarce-n7", f"limit{lim}") for a in ("mappo-lag", "mappo-pidlag") for lim in ("0.2", "0.3", "0.4")}
-    assert len(sweep) == 18 and len(jobs) == 90 + 40 + 18 + 12 == len(set(jobs))
+    assert len(sweep) == 18 and len(jobs) == 90 + 40 + 18 + 6 == len(set(jobs))
+    # the main runs first (the picks read them), then every other run by seed, so that a matrix
+    # stopped part of the way has every question's runs at its first seeds (the contrast's 3
+    # before the scaling arms' seeds 3-4)
+    assert all(j.scenario in fams and not j.tag.startswith(("limit", "timedrain")) for j in jobs[:90])
+    rest = [j.seed for j in jobs[90:]]
+    assert rest == sorted(rest) and rest[0] == 0
+    assert max(k for k, j in enumerate(jobs) if j.tag.startswith("timedrain")) < min(
+        k for k, j in enumerate(jobs) if j.seed == 3 and j.scenario.endswith(("n4", "n14")))
     for j in jobs:  # every run of a tuned algorithm carries its winner; the others none of it
         ov = dict(j.overrides)
         assert all(ov[k] == str(v) for k, v in winners.get(j.algo, {}).items()), (j.algo, j.tag)
@@ -501,7 +512,7 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     assert inv.env_overrides == {"mask": "invariant", "b_mask": 0.2} and inv.algo_cfg.w_safety == 0.3
     assert next(j for j in jobs if j.algo == "mappo").spec().algo_cfg.w_energy == 0  # untouched
     left = plan(p, str(tmp_path / "runs"))
-    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (160, 160, 0, 0)
+    assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (154, 154, 0, 0)
     # a study of other shared settings, or one without a confirmation, is refused in one line
     _tuned(tmp_path, "mappo-lag", winners["mappo-lag"], {**shared, "hidden": "256"})
     with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned with settings"):
@@ -565,6 +576,11 @@ def test_picks_fill_the_scaling_and_contrast_arms_from_the_finished_main_runs_on
     assert picks(p, root) == {"best": "sea-mappo/inv"}  # kept, whatever a run says later
     with pytest.raises(ConfigError, match=r"^picks\.best: 'mappo-lag' is not a main arm of profile t"):
         picks(dataclasses.replace(p, picks=(("best", ("mappo-lag",)),)), root)
+    one = dataclasses.replace(p, contrast_families=("navigation-n4",))  # the contrast on one family only
+    assert waiting(one, {"best": None}) == 2 + 1
+    assert {j.scenario for j in jobs_for(one, root) if j.tag.startswith("timedrain")} == {"navigation-n4"}
+    with pytest.raises(ConfigError, match=r"^contrast_families: 'navigation-n7' is not a family of profile t"):
+        jobs_for(dataclasses.replace(p, contrast_families=("navigation-n7",)), root)
 
 
 def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_runs(fixture_runs, tmp_path):

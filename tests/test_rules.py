@@ -319,8 +319,9 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     assert scaling_table(families["navigation-scarce-n7"]) is None  # no arm at several sizes there
     written = _scaling_arms_figure(_plt(), families["navigation-n7"], tmp_path / "figs-n7")
     assert sorted(Path(w).name for w in written) == ["fig_scaling_arms.pdf", "fig_scaling_arms.png"]
-    assert row("| Under the time-driven battery").split(" | ")[1] == (
-        "changes, by goal completion at the end of training; no change shown (a tie), by cumulative training depletions")
+    assert row("| Under the time-driven battery").split(" | ")[1:] == [  # the binding family ran no contrast
+        "changes, by goal completion at the end of training; no change shown (a tie), by cumulative training depletions",
+        "not run on this family |"]
     assert "`mappo-lag` still rising" in row("| Arms that have not plateaued")
     # masking ties with the Lagrangian on the slack family and wins on the binding one: the same
     # answer at this number of seeds, not a change
