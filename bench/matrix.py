@@ -123,7 +123,7 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
         return records
     from common.progress import Progress
 
-    t0 = time.perf_counter()
+    t0, began = time.perf_counter(), time.time()
     bar = Progress("matrix", len(todo), unit="run")
     if backend == "process":
         workers = workers or max(1, min(len(todo), os.cpu_count() or 1))
@@ -138,7 +138,7 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
                     rec = fut.result()
                     records.append({**rec, "status": "ran"})
                     _progress(echo, k, len(todo), rec, t0)
-                bar.update(k + _fraction_running([futs[f] for f in pending], root), **_current([futs[f] for f in pending], root))
+                bar.update(k + _fraction_running([futs[f] for f in pending], root), **_current([futs[f] for f in pending], root, began))
     elif backend == "ray":
         try:
             import ray
@@ -171,10 +171,13 @@ def _fraction_running(jobs: list[Job], root: str) -> float:
     return sum(min(1.0, RunDir(j.run_dir(root)).last_steps() / j.steps) for j in jobs)
 
 
-def _current(jobs: list[Job], root: str) -> dict:
+def _current(jobs: list[Job], root: str, since: float = 0.0) -> dict:
     """The progress display's part about runs in flight: the most advanced one's directory (its
-    variant's tag too: seed2 and seed2-mask-only are different runs) and steps."""
-    live = [(j, RunDir(j.run_dir(root)).last_steps()) for j in jobs]
+    variant's tag too: seed2 and seed2-mask-only are different runs) and steps. In flight means its
+    log was written since ``since`` (the matrix's start): a partial run of an earlier sitting that
+    waits for a worker is not running (the line once said "running 4" with 2 workers)."""
+    live = [(j, RunDir(j.run_dir(root))) for j in jobs]
+    live = [(j, d.last_steps()) for j, d in live if d.log_mtime() >= since]
     live = [(j, s) for j, s in live if s > 0]
     if not live:
         return {}

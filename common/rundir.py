@@ -204,6 +204,14 @@ class RunDir:
     def read_log(self) -> list[dict]:
         return read_metrics(self.log_path)
 
+    def log_mtime(self) -> float:
+        """When the log was last written (0 if there is none): a run resumed in this sitting has
+        written since it began; a partial run still waiting its turn has not."""
+        try:
+            return os.path.getmtime(self.log_path)
+        except OSError:
+            return 0.0
+
     def last_steps(self) -> int:
         """The env steps the log has reached (0 if none yet), read from its end: cheap enough for
         a progress display that polls every run."""

@@ -468,6 +468,18 @@ def test_the_matrix_line_names_the_run_in_flight_with_its_variant(tmp_path):
     d.log_path.parent.mkdir(parents=True)
     d.log_path.write_text('{"kind": "update", "env_steps": 400}\n')
     assert _current([job], str(tmp_path)) == {"running": 1, "current": "ea-mappo/navigation-n4/seed2-mask-only 400/1,000"}
+    # a partial run of an earlier sitting, further along but waiting for a worker, is not in flight
+    import time
+
+    waits = Job("ea-mappo", "navigation-n4", 3, 1000, (), "mask-only")
+    w = RunDir(waits.run_dir(tmp_path))
+    w.log_path.parent.mkdir(parents=True)
+    w.log_path.write_text('{"kind": "update", "env_steps": 900}\n')
+    now = time.time()
+    os.utime(w.log_path, (now - 3600, now - 3600))
+    assert _current([job, waits], str(tmp_path), since=now - 60) == {
+        "running": 1, "current": "ea-mappo/navigation-n4/seed2-mask-only 400/1,000"}
+    assert _current([job, waits], str(tmp_path))["running"] == 2  # both, counted from the epoch
 
 
 def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkeypatch):
