@@ -119,12 +119,15 @@ PROFILES = {
     # 256,000 steps; docs/algorithms.md): the default 0.02 and 0.2 below it, 0.3 and 0.4 around it.
     # The scaling and contrast arms are the best masking and the best Lagrangian arm, picked from the
     # main runs by the tuning objective once they have all finished (``picks``, docs/reproduction.md).
+    # Precision is pinned to fp32, the precision every run and tuning trial of it was trained in
+    # (machines without bf16 matrix units, where `auto` gives fp32): on a CPU with AVX512-BF16 `auto`
+    # would give bf16, and one matrix would hold runs of two precisions.
     # The time-driven contrast runs on the slack family only: under that battery the binding
     # family's starts leave no strategy that keeps the constraint (every robot idles its battery
     # away while a teammate held at its reserve keeps the episode going; docs/scenarios.md).
     "answer": Profile(
         "answer", "navigation-n7", (0, 1, 2, 3, 4), 256_000,
-        {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05"},
+        {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05", "precision": "fp32"},
         ("navigation-n4", "navigation-n14"),
         arms=(("mappo", "", {}), ("ea-mappo", "", {}), ("sea-mappo", "", {}),
               ("sea-mappo", "invariant", {"env.mask": "invariant"}),
@@ -159,6 +162,9 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
         return {}
     from algorithms import algorithm_entry
 
+    from common.hardware import resolve_precision
+
+    from .studies import trial_precisions
     from .trainer import algorithm_revision
 
     out = {}
@@ -176,12 +182,18 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
         if algorithm_revision(study) != algo_cls.revision:
             raise ConfigError(f"tuned_from: {path} tuned revision {algorithm_revision(study)} of {algo}, this fleetbench "
                               f"runs revision {algo_cls.revision} (docs/algorithms.md, \"Revisions\"); tune it again")
-        def fixed(over: dict) -> dict:  # the shared settings: not trainer fields, not the tuned ones
-            return {k: str(v) for k, v in over.items() if not k.startswith("train.") and k not in winner}
+        def fixed(over: dict) -> dict:  # the shared settings: not trainer fields, not the tuned ones, not
+            # the precision (`auto` names no precision; it is compared as each side resolved it, below)
+            return {k: str(v) for k, v in over.items()
+                    if not k.startswith("train.") and k not in winner and k != "precision"}
 
         shared, theirs = fixed(p.overrides), fixed(study.get("overrides") or {})
         if shared != theirs:
             raise ConfigError(f"tuned_from: {path} was tuned with settings {theirs}, the profile runs {shared}")
+        mine, tuned_in = resolve_precision(str(p.overrides.get("precision", "auto"))), trial_precisions(path.parent)
+        if tuned_in and tuned_in != {mine}:
+            raise ConfigError(f"tuned_from: {path} was tuned in precision {', '.join(sorted(tuned_in))}, the profile "
+                              f"runs {mine} on this machine (pin it with the profile's \"precision\" override)")
         out[algo] = {k: str(v) for k, v in winner.items()}
     return out
 

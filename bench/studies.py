@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 from common import ConfigError
-from common.rundir import RunDir
+from common.rundir import CONFIG, RunDir
 
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
 OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
@@ -94,6 +94,17 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
         res["winner_params"] = summary["confirmation"]["winner_params"]
     atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
     return {**res, "written": str(Path(study_dir) / "tuning.json")}
+
+
+def trial_precisions(study_dir: Path) -> set[str]:
+    """The precisions a study's runs (trials and confirmation runs) were trained in, as each
+    resolved ``auto`` on its machine: the study's recorded overrides cannot say."""
+    out = set()
+    for cfg in Path(study_dir).rglob(CONFIG):
+        meta = RunDir(cfg.parent).read_config() or {}
+        if (meta.get("algo_config") or {}).get("precision"):
+            out.add(meta["algo_config"]["precision"])
+    return out
 
 
 def default_params(algo: str, scenario: str, seed: int, overrides: dict, keys) -> dict:

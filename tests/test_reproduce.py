@@ -507,12 +507,22 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     for j in jobs:  # every run of a tuned algorithm carries its winner; the others none of it
         ov = dict(j.overrides)
         assert all(ov[k] == str(v) for k, v in winners.get(j.algo, {}).items()), (j.algo, j.tag)
-        assert ov["hidden"] == "128" and ov["ppo_epochs"] == "5"
+        assert ov["hidden"] == "128" and ov["ppo_epochs"] == "5" and ov["precision"] == "fp32"
     inv = next(j for j in jobs if j.tag == "invariant").spec()
     assert inv.env_overrides == {"mask": "invariant", "b_mask": 0.2} and inv.algo_cfg.w_safety == 0.3
     assert next(j for j in jobs if j.algo == "mappo").spec().algo_cfg.w_energy == 0  # untouched
     left = plan(p, str(tmp_path / "runs"))
     assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (154, 154, 0, 0)
+    # the precision is pinned (fp32, which every study here was tuned in): a study whose runs were
+    # trained in another precision is refused, whatever `auto` gives on this machine
+    trial = tmp_path / "mappo-lag" / "trial_000"
+    trial.mkdir()
+    (trial / "config.json").write_text(json.dumps({"algo_config": {"precision": "fp32"}}))
+    assert tuned_settings(p)["mappo-lag"] == {k: str(v) for k, v in winners["mappo-lag"].items()}
+    (trial / "config.json").write_text(json.dumps({"algo_config": {"precision": "bf16"}}))
+    with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned in precision bf16, "
+                                          r"the profile runs fp32"):
+        tuned_settings(p)
     # a study of other shared settings, or one without a confirmation, is refused in one line
     _tuned(tmp_path, "mappo-lag", winners["mappo-lag"], {**shared, "hidden": "256"})
     with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned with settings"):
