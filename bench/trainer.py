@@ -288,7 +288,10 @@ def _open_run(spec: RunSpec, rd: RunDir) -> str:
 def _start(spec: RunSpec, rd: RunDir, h: str, env, algo, device: str, steps_per_update: int) -> dict:
     """A fresh run: config.json, an empty log, the first observation."""
     versions = dict(_versions(), algorithm_revision=algorithm_entry(spec.algo)[0].revision)
-    rd.start(dict(spec.to_json(), config_hash=h, versions=versions, device=device, steps_per_update=steps_per_update))
+    from common.hardware import cpu_description
+
+    rd.start(dict(spec.to_json(), config_hash=h, versions=versions, device=device, cpu=cpu_description(),
+                  steps_per_update=steps_per_update))
     result = env.reset()
     algo.begin(result)
     return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,

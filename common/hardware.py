@@ -19,6 +19,28 @@ def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
     return set()
 
 
+def cpu_description(cpuinfo: str | Path = "/proc/cpuinfo") -> dict:
+    """The CPU a run trained on, for its config.json: the same config trains at another speed, and
+    in bf16 under ``auto``, on another kind of CPU, and a number is only as good as the machine it
+    names (what `lscpu` shows: model name, family and model, the cores, and the vector units that
+    change which kernels run). Fields the kernel does not report are None."""
+    import os
+    import platform
+
+    fields: dict[str, str] = {}
+    try:
+        for line in Path(cpuinfo).read_text().splitlines():
+            key, sep, value = line.partition(":")
+            if sep and key.strip() in ("model name", "cpu family", "model") and key.strip() not in fields:
+                fields[key.strip()] = value.strip()
+    except OSError:
+        pass
+    flags = cpu_flags(cpuinfo)
+    return {"model_name": fields.get("model name") or platform.processor() or None,
+            "family": fields.get("cpu family"), "model": fields.get("model"), "cores": os.cpu_count(),
+            "avx512": "avx512f" in flags, "bf16_matrix_units": bool(flags & set(BF16_CPU_FLAGS))}
+
+
 def has_bf16_matrix_units(cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
     """AMX or AVX512-BF16: where bfloat16 matmuls run natively on this CPU."""
     return bool(cpu_flags(cpuinfo) & set(BF16_CPU_FLAGS))

@@ -704,6 +704,28 @@ def test_precision_auto_is_detected_from_cpu_flags_and_recorded_resolved(tmp_pat
     assert spec.algo_cfg.precision in ("fp32", "bf16")  # what the run's config.json records
 
 
+def test_a_run_records_the_cpu_it_started_on_and_a_run_without_that_record_is_still_the_same_run(tmp_path):
+    """The same config trains at another speed (and in bf16 under auto) on another kind of CPU, so
+    config.json names the CPU, as `lscpu` would; the record is not part of what makes two runs the
+    same run, so runs made before it was recorded stay valid."""
+    from common.hardware import cpu_description
+
+    zen5 = tmp_path / "zen5"
+    zen5.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
+                    "model name\t: AMD EPYC\nflags\t\t: fpu avx2 avx512f avx512_bf16\n"
+                    "processor\t: 1\ncpu family\t: 99\nmodel name\t: other\n")
+    d = cpu_description(zen5)
+    assert (d["model_name"], d["family"], d["model"], d["avx512"], d["bf16_matrix_units"]) == \
+        ("AMD EPYC", "26", "2", True, True)  # the first processor's lines, and its flags
+    none = cpu_description(tmp_path / "absent")
+    assert none["family"] is None and none["model"] is None and not none["avx512"] and none["cores"] >= 1
+    _, run = _train(tmp_path, algo="mappo", steps=40)
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["cpu"] == cpu_description() and meta["cpu"]["cores"] >= 1
+    spec = resolve("mappo", "navigation-n4", 0, TINY)
+    assert spec.same_run(meta) and spec.same_run({k: v for k, v in meta.items() if k not in ("cpu", "config_hash")})  # field by field
+
+
 @pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="no CUDA device on this machine")
 def test_cuda_training_runs_and_its_checkpoint_evaluates_on_the_cpu(tmp_path):
     """The CUDA path: a tiny run trains on the GPU (precision auto resolves to bf16 there), its
