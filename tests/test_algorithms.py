@@ -723,7 +723,8 @@ def test_a_run_records_the_cpu_it_started_on_and_a_run_without_that_record_is_st
     meta = json.loads((run / "config.json").read_text())
     assert meta["cpu"] == cpu_description() and meta["cpu"]["cores"] >= 1
     spec = resolve("mappo", "navigation-n4", 0, TINY)
-    assert spec.same_run(meta) and spec.same_run({k: v for k, v in meta.items() if k not in ("cpu", "config_hash")})  # field by field
+    field_by_field = {k: v for k, v in meta.items() if k not in ("cpu", "config_hash")}
+    assert spec.same_run(meta) and spec.same_run(field_by_field)
 
 
 @pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="no CUDA device on this machine")
