@@ -1,6 +1,6 @@
 """fleetbench algorithms: a registry of recurrent MAPPO variants sharing one core.
 
-    from algorithms import algorithm_entry, algorithm_config
+    from fleetbench.algorithms import algorithm_entry, algorithm_config
     cls, cfg_cls = algorithm_entry("sea-mappo")
 
 Registered: mappo, ea-mappo, sea-mappo, mappo-replace, mappo-replace-penalty, mappo-lag, mappo-pidlag

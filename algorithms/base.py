@@ -1,4 +1,4 @@
-"""The algorithm interface: what the trainer relies on, and nothing else (the whole of it is here).
+"""The algorithm interface: what the trainer relies on, and nothing else.
 
 An algorithm is a class registered with ``@register_algorithm(name, ConfigClass)`` (or through
 the entry-point group ``fleetbench.algorithms``); the config is a frozen dataclass holding every
@@ -19,12 +19,15 @@ Required: ``act``, ``observe``, ``update``, ``policy``, ``state_dict``/``load_st
 with state: weights, optimisers, RNGs, hidden states, multipliers, so that a resumed run continues
 bitwise) and ``reward(terms) -> [E, N]`` float64 (the weighted sum of the scenario's reward terms
 the method optimises; evaluation reports its return). Optional, with defaults here:
-``begin``, ``after_rollout``, ``rollout_length``, ``uses_cost``, ``set_budget`` (the trainer tells
+``begin``, ``after_rollout``, ``rollout_length``, ``set_budget`` (the trainer tells
 the run's budget; ``budget_updates`` / ``budget_env_steps`` hold it).
 
-Config conventions read by the trainer: ``num_envs`` (training environments), ``use_mask`` (the
-method applies the scenario's action mask, so the scenario's ``mask`` may not be "off") and the
-class-level ``default_mask`` (the scenario's ``mask`` when the user sets none).
+Config conventions read by the trainer: ``num_envs`` (training environments), ``traits()`` (what
+the arm is: :class:`Traits`, recorded in every run's config.json and read by the analysis instead of
+the arm's name) and the class-level ``default_mask`` (the scenario's ``mask`` when the user sets
+none). The mask rule is part of this contract (:func:`scenario_mask`): an arm whose traits say it
+applies the scenario's action mask cannot run with the scenario's ``mask`` "off"; the conformance
+kit checks it.
 
 ``MAPPO`` (``algorithms/core.py``) implements this for recurrent MAPPO and its variants; a new
 method can subclass it and override a hook, or implement this interface from scratch. The
@@ -34,11 +37,46 @@ against it.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Algorithm", "Policy"]
+from fleetbench.common import ConfigError
+
+__all__ = ["Algorithm", "Policy", "Traits", "CONSTRAINT_HANDLING", "scenario_mask"]
+
+#: How an arm handles the battery constraint: not at all, by masking its own policy, by a safety
+#: layer that replaces rejected actions (Krasowski et al.'s taxonomy), or by a Lagrange multiplier.
+CONSTRAINT_HANDLING = ("none", "mask", "replacement", "lagrangian")
+
+
+@dataclass(frozen=True)
+class Traits:
+    """What an arm is, declared by its config's ``traits()``: how it handles the constraint and
+    what it reads of the step result besides rewards. Runs record it; the report groups arms by it."""
+
+    constraint: str  # one of CONSTRAINT_HANDLING
+    uses_mask: bool = False  # samples within result.action_mask (the scenario's mask may not be "off")
+    uses_cost: bool = False  # trains on result.cost (a cost critic, a multiplier)
+
+    def __post_init__(self):
+        if self.constraint not in CONSTRAINT_HANDLING:
+            raise ConfigError(f"traits.constraint: must be one of {', '.join(CONSTRAINT_HANDLING)}, "
+                              f"got {self.constraint!r}")
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def scenario_mask(algo: str, cfg: Any, requested: str | None) -> str:
+    """The scenario's ``mask`` for a run of ``algo``: the user's ``env.mask``, else the arm's
+    ``default_mask``; an arm that applies the mask (``traits().uses_mask``) refuses "off"."""
+    mask = requested if requested is not None else type(cfg).default_mask
+    if cfg.traits().uses_mask and mask == "off":
+        raise ConfigError(f"env.mask: {algo} applies the scenario's action mask, so env.mask cannot be 'off'")
+    return mask
 
 
 class Policy:
@@ -57,7 +95,6 @@ class Algorithm:
     """Base class of the interface; see the module docstring."""
 
     name: str = ""  # set by register_algorithm
-    uses_cost: bool = False  # trains on the scenario's cost signal too
     #: The arm's code revision. Bump it (and say why in docs/algorithms.md, "Revisions") when a change
     #: alters what the arm learns: a run records it, and a run or a ``fleetbench tune`` study of another
     #: revision is not this arm's (a resume or a matrix refuses the run, a profile's ``tuned_from`` the
@@ -66,9 +103,15 @@ class Algorithm:
 
     def __init__(self, cfg, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         self.cfg, self.spec, self.num_envs = cfg, spec, num_envs
+        self.traits = cfg.traits()
         self.num_agents, self.num_actions = spec.num_agents, spec.num_actions
         self.budget_updates: int | None = None  # the run's budget, once the trainer has said it
         self.budget_env_steps: int | None = None
+
+    @property
+    def uses_cost(self) -> bool:
+        """Trains on the scenario's cost signal (the config's ``traits().uses_cost``)."""
+        return self.traits.uses_cost
 
     def set_budget(self, updates: int, env_steps: int) -> None:
         """The run's whole budget (updates, env steps), told by the trainer before the first update

@@ -1,12 +1,14 @@
-"""Typed configs of the algorithms: every default once (paper Tables 2, 3 and A2; REFERENCE 4-5)."""
+"""Typed configs of the algorithms: every default once (paper Tables 2, 3 and A2; docs/reference.md, sections 4-5)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import ClassVar
 
-from common import ConfigError
-from scenarios.base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM
+from fleetbench.common import need
+from fleetbench.scenarios.base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM
+
+from .base import Traits
 
 __all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "ReplaceConfig", "ReplacePenaltyConfig", "MAPPOLagConfig",
            "MAPPOPIDLagConfig", "REWARD_TERMS"]
@@ -75,26 +77,27 @@ class MAPPOConfig:
     def weights(self) -> dict[str, float]:
         return {t: getattr(self, f"w_{t}") for t in REWARD_TERMS}
 
-    def validate(self) -> None:
-        def need(ok: bool, name: str, rule: str) -> None:
-            if not ok:
-                raise ConfigError(f"{name}: must be {rule}, got {getattr(self, name)!r}")
+    def traits(self) -> Traits:
+        """What this arm is (algorithms/base.py, :class:`Traits`): a MAPPO variant masks its policy
+        exactly when it applies the scenario's action mask."""
+        return Traits(constraint="mask" if self.use_mask else "none", uses_mask=self.use_mask, uses_cost=False)
 
+    def validate(self) -> None:
         for name in ("lr", "critic_lr", "adam_eps", "max_grad_norm", "clip", "huber_delta"):
-            need(getattr(self, name) > 0, name, "> 0")
-        need(0 < self.gamma <= 1, "gamma", "in (0, 1]")
-        need(0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]")
-        need(self.entropy_coef >= 0, "entropy_coef", ">= 0")
-        need(self.value_coef > 0, "value_coef", "> 0")
-        need(self.value_clip >= 0, "value_clip", ">= 0")
-        need(self.critic_warmup_updates >= 0, "critic_warmup_updates", ">= 0")
+            need(self, getattr(self, name) > 0, name, "> 0")
+        need(self, 0 < self.gamma <= 1, "gamma", "in (0, 1]")
+        need(self, 0 <= self.gae_lambda <= 1, "gae_lambda", "in [0, 1]")
+        need(self, self.entropy_coef >= 0, "entropy_coef", ">= 0")
+        need(self, self.value_coef > 0, "value_coef", "> 0")
+        need(self, self.value_clip >= 0, "value_clip", ">= 0")
+        need(self, self.critic_warmup_updates >= 0, "critic_warmup_updates", ">= 0")
         for name in ("ppo_epochs", "num_minibatches", "num_envs", "rollout_steps", "chunk_length", "hidden"):
-            need(getattr(self, name) >= 1, name, ">= 1")
-        need(self.rollout_steps % self.chunk_length == 0, "chunk_length", f"a divisor of rollout_steps ({self.rollout_steps})")
+            need(self, getattr(self, name) >= 1, name, ">= 1")
+        need(self, self.rollout_steps % self.chunk_length == 0, "chunk_length", f"a divisor of rollout_steps ({self.rollout_steps})")
         chunks = self.num_envs * self.rollout_steps // self.chunk_length
-        need(chunks % self.num_minibatches == 0, "num_minibatches",
+        need(self, chunks % self.num_minibatches == 0, "num_minibatches",
              f"a divisor of num_envs * rollout_steps / chunk_length ({chunks}) so the batch splits evenly")
-        need(self.precision in ("fp32", "bf16", "auto"), "precision", "'fp32', 'bf16' or 'auto'")
+        need(self, self.precision in ("fp32", "bf16", "auto"), "precision", "'fp32', 'bf16' or 'auto'")
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,9 @@ class ReplaceConfig(EAMAPPOConfig):
     default_mask: ClassVar[str] = "paper"  # the scenario enforces it; use_mask stays False
     tuning_space: ClassVar[dict] = {}  # no parameter of its own (EA-MAPPO's weights are EA-MAPPO's to tune)
 
+    def traits(self) -> Traits:
+        return Traits(constraint="replacement", uses_mask=False, uses_cost=False)
+
 
 @dataclass(frozen=True)
 class ReplacePenaltyConfig(ReplaceConfig):
@@ -155,16 +161,15 @@ class MAPPOLagConfig(EAMAPPOConfig):
     # the multiplier's learning rate and initial value (the cost limit is the constraint, not tuned)
     tuning_space: ClassVar[dict] = {"lambda_lr": (0.001, 0.5, "log"), "lambda_init": (0.0, 1.0, "linear")}
 
+    def traits(self) -> Traits:
+        return Traits(constraint="lagrangian", uses_mask=self.use_mask, uses_cost=True)
+
     def validate(self) -> None:
         super().validate()
-        if self.cost_limit < 0:
-            raise ConfigError(f"cost_limit: must be >= 0, got {self.cost_limit!r}")
-        if self.lambda_init < 0:
-            raise ConfigError(f"lambda_init: must be >= 0, got {self.lambda_init!r}")
-        if self.lambda_lr <= 0:
-            raise ConfigError(f"lambda_lr: must be > 0, got {self.lambda_lr!r}")
-        if not self.lambda_upper >= self.lambda_init:
-            raise ConfigError(f"lambda_upper: must be >= lambda_init ({self.lambda_init}), got {self.lambda_upper!r}")
+        need(self, self.cost_limit >= 0, "cost_limit", ">= 0")
+        need(self, self.lambda_init >= 0, "lambda_init", ">= 0")
+        need(self, self.lambda_lr > 0, "lambda_lr", "> 0")
+        need(self, self.lambda_upper >= self.lambda_init, "lambda_upper", f">= lambda_init ({self.lambda_init})")
 
 
 @dataclass(frozen=True)
@@ -182,9 +187,6 @@ class MAPPOPIDLagConfig(MAPPOLagConfig):
     def validate(self) -> None:
         super().validate()
         for k in ("pid_kp", "pid_ki", "pid_kd"):
-            if not getattr(self, k) >= 0:
-                raise ConfigError(f"{k}: must be >= 0, got {getattr(self, k)!r}")
-        if self.pid_delay < 1:
-            raise ConfigError(f"pid_delay: must be >= 1 (updates), got {self.pid_delay!r}")
-        if not 0 <= self.pid_ema < 1:
-            raise ConfigError(f"pid_ema: must be in [0, 1), got {self.pid_ema!r}")
+            need(self, getattr(self, k) >= 0, k, ">= 0")
+        need(self, self.pid_delay >= 1, "pid_delay", ">= 1 (updates)")
+        need(self, 0 <= self.pid_ema < 1, "pid_ema", "in [0, 1)")

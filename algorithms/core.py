@@ -1,4 +1,4 @@
-"""Recurrent MAPPO: networks, ValueNorm, rollout buffer, GAE, the PPO update (REFERENCE 4).
+"""Recurrent MAPPO: networks, ValueNorm, rollout buffer, GAE, the PPO update (docs/reference.md, section 4).
 
 Shapes: ``T`` rollout steps, ``E`` environments, ``N`` agents, ``B = E * N`` agent streams
 (parameter sharing: every agent is one stream of the same actor and critic), ``H`` hidden size,
@@ -6,7 +6,7 @@ Shapes: ``T`` rollout steps, ``E`` environments, ``N`` agents, ``B = E * N`` age
 
 Variants override small hooks rather than copying this file:
 
-- ``uses_cost`` (class attribute): also train a cost critic and keep cost advantages;
+- ``traits.uses_cost`` (the config's ``traits()``): also train a cost critic and keep cost advantages;
 - ``normalize_advantage(adv_r)``: the raw GAE reward advantage -> what the policy sees
   (default: standardised over the batch);
 - ``policy_advantage(adv_r, adv_c)``: what the policy loss maximises;
@@ -27,11 +27,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.hardware import resolve_precision
+from fleetbench.common.hardware import resolve_precision
 
 from .base import Algorithm, Policy
 from .config import MAPPOConfig
-from .registry import register_algorithm
 
 __all__ = ["MAPPO", "RecurrentPolicy", "RecurrentNet", "ValueNorm", "RolloutBuffer", "compute_gae", "masked_categorical"]
 
@@ -293,7 +292,6 @@ def _huber(x: torch.Tensor, delta: float) -> torch.Tensor:
 
 # --- the algorithm ------------------------------------------------------------------------------
 
-@register_algorithm("mappo", MAPPOConfig)
 class MAPPO(Algorithm):
     """Recurrent MAPPO with a shared GRU actor and a centralised GRU critic.
 
@@ -309,8 +307,6 @@ class MAPPO(Algorithm):
     (``info["absorbing_terms"]``, weighted by this method's own weights). So finishing is worth
     exactly what staying finished would earn, never less than not finishing.
     """
-
-    uses_cost = False
 
     def __init__(self, cfg: MAPPOConfig, spec, num_envs: int, device: str = "cpu", seed: int = 0):
         super().__init__(cfg, spec, num_envs, device, seed)

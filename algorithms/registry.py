@@ -7,7 +7,7 @@ A plugin package declares, in its ``pyproject.toml``::
 
 and ``my_package/my_module.py`` registers its algorithm on import::
 
-    from algorithms import MAPPO, MAPPOConfig, register_algorithm
+    from fleetbench.algorithms import MAPPO, MAPPOConfig, register_algorithm
     from dataclasses import dataclass
 
     @dataclass(frozen=True)
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from common import Registry, apply_overrides
+from fleetbench.common import Registry, apply_overrides
 
 __all__ = ["register_algorithm", "algorithm_names", "algorithm_entry", "algorithm_config", "ENTRY_POINT_GROUP"]
 

@@ -1,44 +1,38 @@
-"""EA-MAPPO, SEA-MAPPO and the Lagrangian baselines as small overrides of :class:`MAPPO`."""
+"""EA-MAPPO, SEA-MAPPO and the Lagrangian baselines as small overrides of :class:`MAPPO`.
+
+Each is registered once, by reference, in ``algorithms/__init__.py`` (so that listing them imports
+no torch); what each arm is lives in its config's ``traits()``."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from .config import EAMAPPOConfig, MAPPOLagConfig, MAPPOPIDLagConfig, ReplaceConfig, ReplacePenaltyConfig, SEAMAPPOConfig
 from .core import MAPPO
 from .lagrange import Lagrange, PIDLagrange
-from .registry import register_algorithm
 
 __all__ = ["EAMAPPO", "SEAMAPPO", "MAPPOReplace", "MAPPOReplacePenalty", "MAPPOLag", "MAPPOPIDLag"]
 
 
-@register_algorithm("ea-mappo", EAMAPPOConfig)
 class EAMAPPO(MAPPO):
     """Energy-aware MAPPO: only the config differs (battery observation, energy and balance terms)."""
 
 
-@register_algorithm("sea-mappo", SEAMAPPOConfig)
 class SEAMAPPO(EAMAPPO):
     """Safe energy-aware MAPPO: config only (safety terms, masked softmax, the simulator's mask)."""
 
 
-@register_algorithm("mappo-replace", ReplaceConfig)
 class MAPPOReplace(EAMAPPO):
     """Action replacement: config only (unmasked sampling; the scenario's mask replaces rejected moves)."""
 
 
-@register_algorithm("mappo-replace-penalty", ReplacePenaltyConfig)
 class MAPPOReplacePenalty(MAPPOReplace):
     """Action replacement with a reward penalty per intervention: config only (``w_intervene``)."""
 
 
-@register_algorithm("mappo-lag", MAPPOLagConfig)
 class MAPPOLag(EAMAPPO):
     """EA-MAPPO's reward with depletion cost handled by a Lagrange multiplier (OmniSafe's hook): the
     policy maximises (A_r - lambda A_c) / (1 + lambda), with A_r standardised and A_c centred
     (:meth:`MAPPO.cost_advantage`)."""
-
-    uses_cost = True
 
     def __init__(self, cfg, *args, **kwargs):
         super().__init__(cfg, *args, **kwargs)
@@ -86,7 +80,6 @@ class MAPPOLag(EAMAPPO):
         self._last_jc = sd["last_jc"]
 
 
-@register_algorithm("mappo-pidlag", MAPPOPIDLagConfig)
 class MAPPOPIDLag(MAPPOLag):
     """The same with a PID-controlled multiplier (Stooke et al. 2020)."""
 

@@ -1,6 +1,6 @@
 """fleetbench analysis: reads run directories only and regenerates tables, figures and REPORT.md.
 
-    from analysis import regenerate
+    from fleetbench.analysis import regenerate
     regenerate("runs/quick", "paper_figures")
 """
 

@@ -59,7 +59,7 @@ def table9(data: dict) -> Table | None:
 
 
 def make_deploy_outputs(data: dict, out_dir: Path) -> list[str]:
-    from .figures import _plt, _save
+    from .figures import pyplot, save_figure
 
     out_dir.mkdir(parents=True, exist_ok=True)
     write_table(deploy_table(data), out_dir)
@@ -68,7 +68,7 @@ def make_deploy_outputs(data: dict, out_dir: Path) -> list[str]:
     if t9 is not None:
         write_table(t9, out_dir)
         written += [str(out_dir / "table9_deploy.md"), str(out_dir / "table9_deploy.csv")]
-    plt = _plt()
+    plt = pyplot()
     cols = [c for c, _ in COLUMNS if any(c in r for r in data["rows"])]
     rows = sorted(data["rows"], key=lambda r: r["num_agents"])
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
@@ -96,5 +96,5 @@ def make_deploy_outputs(data: dict, out_dir: Path) -> list[str]:
     axes[0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"Deployment analogue (Figure 8): shipped policies, {data['episodes']} episodes each")
     fig.tight_layout()
-    written += _save(fig, out_dir, "fig8_deploy")
+    written += save_figure(fig, out_dir, "fig8_deploy")
     return written

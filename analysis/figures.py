@@ -46,7 +46,7 @@ FIGURES = [  # (file, eval key, y label, title, y range)
 BAND = "line = mean over seeds, band = 95% bootstrap CI"
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -55,9 +55,9 @@ def _plt():
     return plt
 
 
-def _save(fig, out_dir: Path, name: str) -> list[str]:
+def save_figure(fig, out_dir: Path, name: str) -> list[str]:
     """PNG and PDF, without the creation date or software version in their metadata."""
-    from common import atomic_write
+    from fleetbench.common import atomic_write
 
     paths = []
     meta = {"png": {"Software": None}, "pdf": {"CreationDate": None, "Producer": None, "Creator": None}}
@@ -127,7 +127,7 @@ def _curves(ax, g: dict[str, list[Run]], key: str, arms: list[str], kind: str = 
 
 
 def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
-    plt = _plt()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     scen = main_scenario(runs)
     g = group(runs, scen)
@@ -142,7 +142,7 @@ def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
         if ylim:
             ax.set_ylim(*ylim)
         _legend(ax, fontsize=7)
-        written += _save(fig, out_dir, name)
+        written += save_figure(fig, out_dir, name)
         plt.close(fig)
     written += _scaling_figures(plt, runs, out_dir)
     written += _scaling_arms_figure(plt, runs, out_dir)
@@ -188,7 +188,7 @@ def _lagrangian_figure(plt, runs: list[Run], scen: str, out_dir: Path) -> list[s
         axis.grid(alpha=0.3)
         _legend(axis, fontsize=7)
     fig.suptitle(f"Lagrangian constraint handling, {scen}; {BAND}", fontsize=9)
-    written = _save(fig, out_dir, "fig_lagrangian")
+    written = save_figure(fig, out_dir, "fig_lagrangian")
     plt.close(fig)
     return written
 
@@ -221,7 +221,7 @@ def _scaling_figures(plt, runs: list[Run], out_dir: Path) -> list[str]:
         ax.set_title(f"{title}\n{BAND}", fontsize=8)
         ax.grid(alpha=0.3)
         _legend(ax, fontsize=7)
-        written += _save(fig, out_dir, name)
+        written += save_figure(fig, out_dir, name)
         plt.close(fig)
     return written
 
@@ -263,7 +263,7 @@ def _scaling_arms_figure(plt, runs: list[Run], out_dir: Path) -> list[str]:
                  "error bar = 95% bootstrap CI)", fontsize=9)
     _legend(axes[0], fontsize=7)
     fig.tight_layout()
-    written = _save(fig, out_dir, "fig_scaling_arms")
+    written = save_figure(fig, out_dir, "fig_scaling_arms")
     plt.close(fig)
     return written
 
@@ -273,7 +273,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     violations over time; the Pareto front of task performance against training depletions."""
     from .tables import converged
 
-    con = [a for a in arms if constraint_arm(a)]
+    con = [a for a in arms if constraint_arm(g[a])]
     written = []
     if con:
         fig, (ax, bx) = plt.subplots(1, 2, figsize=(12.5, 4.4))
@@ -285,10 +285,10 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
         bx.set_ylabel("depletion rate (fraction of the fleet lost per episode)", fontsize=8)
         bx.set_title("Constraint at greedy evaluation", fontsize=9)
         _legend(bx, fontsize=7)
-        kinds = constraint_kinds(con)
+        kinds = constraint_kinds([g[a] for a in con])
         title = kinds[0].upper() + kinds[1:] if "replacement" in kinds else f"Predictive {kinds}"
         fig.suptitle(f"{title} constraints, {scen}; {BAND}", fontsize=9)
-        written += _save(fig, out_dir, "fig_masking_vs_lagrangian")
+        written += save_figure(fig, out_dir, "fig_masking_vs_lagrangian")
         plt.close(fig)
         # constraint violations during training, over time (the training episodes of each update)
         fig, ax = plt.subplots(figsize=(7.5, 4.4))
@@ -296,7 +296,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
         ax.set_ylabel("training depletion rate (fraction of the fleet lost per episode)", fontsize=8)
         ax.set_title(f"Constraint violations during training (sampling policy, every update), {scen}\n{BAND}", fontsize=8)
         _legend(ax, fontsize=7)
-        written += _save(fig, out_dir, "fig_training_violations")
+        written += save_figure(fig, out_dir, "fig_training_violations")
         plt.close(fig)
     # Pareto: final goal completion against cumulative training depletions, one point per arm,
     # the Lagrangian cost-limit sweep as a curve
@@ -324,7 +324,7 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
     ax.grid(alpha=0.3)
     if ax.get_legend_handles_labels()[0]:  # beside the axes: never over a point
         ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
-    written += _save(fig, out_dir, "fig_pareto")
+    written += save_figure(fig, out_dir, "fig_pareto")
     plt.close(fig)
     return written
 

@@ -66,9 +66,9 @@ def parity_table(runs: list[Run]) -> tuple[list[str], dict]:
 
 
 def parity_figure(runs: list[Run], out_dir: Path) -> list[str]:
-    from .figures import COLORS, _plt, _save
+    from .figures import COLORS, pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, (key, label, pct) in zip(axes, FINAL[:2]):
         for a in sorted({r.algo for r in runs}):
@@ -90,14 +90,14 @@ def parity_figure(runs: list[Run], out_dir: Path) -> list[str]:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("bf16 vs float32 learning parity (navigation-n7): mean over seeds, 95% bootstrap band", fontsize=9)
-    paths = _save(fig, out_dir, "parity_bf16_fp32")
+    paths = save_figure(fig, out_dir, "parity_bf16_fp32")
     plt.close(fig)
     return paths
 
 
 def write_parity(root: str | Path, out_dir: str | Path) -> dict:
     """parity.md (the table and verdicts) and the curves figure, from the runs under ``root``."""
-    from common import atomic_write_text
+    from fleetbench.common import atomic_write_text
 
     runs = [r for r in read_runs(root) if r.tag in PRECISIONS]
     out_dir = Path(out_dir)

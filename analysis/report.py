@@ -232,7 +232,7 @@ def family(runs: list[Run], scen: str | None = None) -> Family:
     g = group(runs, scen)
     arms = _algos([r for v in g.values() for r in v])
     return Family(
-        scen, g, arms, [a for a in arms if constraint_arm(a)],
+        scen, g, arms, [a for a in arms if constraint_arm(g[a])],
         cum={a: [r.cum_depletions for r in g[a]] for a in arms},
         dep={a: [converged(r, "depletion_rate") for r in g[a]] for a in arms},
         gc={a: [converged(r, "goal_completion") for r in g[a]] for a in arms},
@@ -305,7 +305,7 @@ def answer(runs: list[Run]) -> list[str]:
     mean = lambda xs: bootstrap_mean_ci(xs)[0]  # noqa: E731
     from .tables import constraint_kinds
 
-    lines = [f"## The answer: {constraint_kinds(con)} constraints", ""]
+    lines = [f"## The answer: {constraint_kinds([f.runs[a] for a in con])} constraints", ""]
     lines.append("- **During training**, by cumulative training depletion events per run (lower is better): "
                  + best_words({a: cum[a] for a in con}, "cumulative training depletions", lower_is_better=True)
                  + ". Each arm: " + ", ".join(f"`{a}` {_mci(cum[a])}" for a in arms) + ".")
@@ -346,7 +346,7 @@ def answer(runs: list[Run]) -> list[str]:
                      + f"), and the multiplier settled in {settled} of {len(lag)} (lambda first -> 75% -> last: "
                      + ", ".join(f"{x['lambda'][0]:.2f} -> {x['lambda'][1]:.2f} -> {x['lambda'][2]:.2f}" for x in lag)
                      + "): a curve of limits that are not met is not a Pareto front of the method.")
-        masking = [a for a in con if masking_arm(a)]
+        masking = [a for a in con if masking_arm(f.runs[a])]
         if masking:
             least = min(mean([r.cum_depletions for r in rs]) for _, rs in pts)
             worst = max(masking, key=lambda a: mean(cum[a]))
@@ -384,7 +384,7 @@ def write_report(runs: list[Run], out_dir: Path, profile: str | None = None, ski
                  root: Path | None = None, figures: list[str] | None = None) -> list[Path]:
     """The tables and REPORT.md; returns every file written, REPORT.md last. ``figures``: the figure
     files REPORT.md lists (default: the fig*.png files in ``out_dir``)."""
-    from common import atomic_write_text
+    from fleetbench.common import atomic_write_text
 
     tabs = build_tables(runs)
     files = []
@@ -567,7 +567,7 @@ def write_headline(families: dict[str, list[Run]], out_dir: Path, profile: str |
     pointing at each family's own REPORT.md (``out_dir``/<main scenario>/REPORT.md). ``picks``: the
     profile's roles (``bench.reproduce.picks``: role -> {arm, scores, rule}), said with their scores;
     ``deploy``: the names of the deployment outputs written beside it, linked."""
-    from common import atomic_write_text
+    from fleetbench.common import atomic_write_text
 
     runs, mains = [r for rs in families.values() for r in rs], list(families)
     lines = ["# fleetbench: the benchmark's answer", "",

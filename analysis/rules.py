@@ -318,7 +318,7 @@ def lagrangian_runs(runs: list[Run]) -> list[dict]:
     for r in runs:
         lim = r.config.get("algo_config", {}).get("cost_limit")
         lam = [u.get("lambda") for u in r.updates if u.get("lambda") is not None]
-        if lim is None or not lam:
+        if r.traits["constraint"] != "lagrangian" or lim is None or not lam:
             continue
         q = r.updates[int(0.75 * len(r.updates)):]
         cost = [u.get("train_cost") for u in q if u.get("train_cost") is not None]

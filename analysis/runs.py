@@ -7,10 +7,14 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import ConfigError
-from common.rundir import RUN_FILES, RunDir, read_metrics
+from fleetbench.common import ConfigError
+from fleetbench.common.rundir import RUN_FILES, RunDir, read_metrics
 
-__all__ = ["Run", "read_runs", "scan_runs", "read_metrics"]
+__all__ = ["Run", "read_runs", "scan_runs", "read_metrics", "CONSTRAINT_HANDLING"]
+
+#: The kinds of constraint handling a run's traits name (algorithms/base.py; analysis reads run
+#: directories only, so it keeps its own copy of the vocabulary).
+CONSTRAINT_HANDLING = ("none", "mask", "replacement", "lagrangian")
 
 
 @dataclass
@@ -25,6 +29,28 @@ class Run:
     evals: list[dict] = field(default_factory=list)
     done: bool = False
     stopped_early: bool = False  # DONE says the run met its early-stopping rule before its budget
+
+    @property
+    def traits(self) -> dict:
+        """What the run's arm is: config.json's ``traits`` (the algorithm's declaration, recorded
+        since runs record it), else what the recorded configs say for runs made before: a cost
+        limit is a Lagrangian, a policy that applies the mask masks, and an unmasked policy under
+        a scenario mask is action replacement."""
+        t = self.config.get("traits")
+        if isinstance(t, dict) and t.get("constraint") in CONSTRAINT_HANDLING:
+            return t
+        ac = self.config.get("algo_config") if isinstance(self.config.get("algo_config"), dict) else {}
+        sc = self.config.get("scenario_config") if isinstance(self.config.get("scenario_config"), dict) else {}
+        uses_mask = bool(ac.get("use_mask", False))
+        if "cost_limit" in ac:
+            kind = "lagrangian"
+        elif uses_mask:
+            kind = "mask"
+        elif sc.get("mask", "off") != "off":
+            kind = "replacement"
+        else:
+            kind = "none"
+        return {"constraint": kind, "uses_mask": uses_mask, "uses_cost": kind == "lagrangian"}
 
     @property
     def num_agents(self) -> int:

@@ -19,36 +19,44 @@ from .stats import bootstrap_mean_ci, fmt_ci, fmt_mean_std, mean_std, stratified
 
 __all__ = ["ALGO_ORDER", "main_scenario", "group", "steps_to", "converged", "table4", "table5", "table6", "table7",
            "table8", "table10", "table_masking_vs_lagrangian", "table_probability_of_improvement", "write_table",
-           "Table", "arm_of", "by_fleet_size", "constraint_arm", "masking_arm", "replacement_arm", "constraint_kinds", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
+           "Table", "arm_of", "by_fleet_size", "handling", "constraint_arm", "masking_arm", "replacement_arm", "lagrangian_arm",
+           "constraint_kinds", "scaling_arm", "sweep_points", "phase_table", "phase_mean",
            "PHASES"]
 
+#: The order the built-in arms are presented in (each algorithm, then its variants); any other arm,
+#: a plugin's, follows alphabetically. Presentation only: what an arm is comes from its runs' traits.
 ALGO_ORDER = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
-LAGRANGE_SET = ["sea-mappo", "mappo-lag", "mappo-pidlag"]
 
 
-def masking_arm(arm: str) -> bool:
-    """An arm that handles the battery constraint by masking: SEA-MAPPO (any mask) or masking alone."""
-    algo, _, tag = arm.partition("/")
-    return algo == "sea-mappo" or tag == "mask-only"
+def handling(runs: list[Run]) -> str:
+    """How the arm of ``runs`` handles the battery constraint, as its runs record it (their traits):
+    "none", "mask", "replacement" (Krasowski et al.'s taxonomy: the safety layer replaces a
+    rejected move) or "lagrangian"."""
+    return runs[0].traits["constraint"] if runs else "none"
 
 
-#: Action replacement (Krasowski et al.'s taxonomy): the safety layer replaces a rejected move.
-REPLACEMENT_SET = ["mappo-replace", "mappo-replace-penalty"]
+def masking_arm(runs: list[Run]) -> bool:
+    return handling(runs) == "mask"
 
 
-def replacement_arm(arm: str) -> bool:
-    return arm.partition("/")[0] in REPLACEMENT_SET
+def replacement_arm(runs: list[Run]) -> bool:
+    return handling(runs) == "replacement"
 
 
-def constraint_kinds(arms) -> str:
-    """The kinds of constraint handling among ``arms``, for titles: replacement named when it is there."""
-    return ("masking, replacement and Lagrangian" if any(replacement_arm(a) for a in arms)
-            else "masking versus Lagrangian")
+def lagrangian_arm(runs: list[Run]) -> bool:
+    return handling(runs) == "lagrangian"
 
 
-def constraint_arm(arm: str) -> bool:
+def constraint_arm(runs: list[Run]) -> bool:
     """An arm that handles the battery constraint: by masking, by replacement or by a Lagrange multiplier."""
-    return masking_arm(arm) or replacement_arm(arm) or arm.partition("/")[0] in LAGRANGE_SET
+    return handling(runs) != "none"
+
+
+def constraint_kinds(arm_runs) -> str:
+    """The kinds of constraint handling among the arms (each a list of runs), for titles:
+    replacement named when it is there."""
+    return ("masking, replacement and Lagrangian" if any(replacement_arm(rs) for rs in arm_runs)
+            else "masking versus Lagrangian")
 
 
 class Table:
@@ -69,7 +77,7 @@ class Table:
 
 
 def write_table(t: Table, out_dir: Path) -> None:
-    from common import atomic_write_text
+    from fleetbench.common import atomic_write_text
 
     atomic_write_text(out_dir / f"{t.name}.md", t.markdown())
     atomic_write_text(out_dir / f"{t.name}.csv", t.csv())
@@ -268,7 +276,7 @@ def table_probability_of_improvement(runs: list[Run]) -> Table | None:
 
     scen = main_scenario(runs)
     g = group(runs, scen)
-    arms = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(a) or a == "mappo"]
+    arms = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(g[a]) or a == "mappo"]
     if len(arms) < 2:
         return None
     gc = {a: [converged(r, "goal_completion") for r in g[a]] for a in arms}
@@ -379,7 +387,7 @@ def table10(runs: list[Run]) -> Table:
 def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
     scen = main_scenario(runs)
     g = group(runs, scen)
-    algos = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(a)]
+    algos = [a for a in _algos([r for v in g.values() for r in v]) if constraint_arm(g[a])]
     cum = {a: mean_std([r.cum_depletions for r in g[a]]) for a in algos}
     sat = {a: mean_std([np.mean([e["depletion_rate"] == 0 for e in r.evals]) for r in g[a]]) for a in algos}
     ret = {a: mean_std([converged(r, "return") for r in g[a]]) for a in algos}
@@ -392,7 +400,7 @@ def table_masking_vs_lagrangian(runs: list[Run]) -> Table:
                 f"{_fmt_steps(np.mean([v for v in s90[a] if v is not None])) if any(v is not None for v in s90[a]) else 'not reached'}"
                 f" ({sum(v is not None for v in s90[a])}/{len(s90[a])})" for a in algos],
             ["Final Lambda"] + ["-" if not np.isfinite(lam[a][0]) else f"{lam[a][0]:.3f}" for a in algos]]
-    kinds = constraint_kinds(algos)
+    kinds = constraint_kinds([g[a] for a in algos])
     cap = (f"{kinds[0].upper()}{kinds[1:]} constraint handling (not in the paper; {scen}, {_seeds(g)}; the same reward "
            f"terms except SEA-MAPPO's safety shaping" + (" and the replacement penalty"
                                                          if any(a.startswith("mappo-replace-penalty") for a in algos) else "") + ")")

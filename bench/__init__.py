@@ -1,1 +1,2 @@
-"""fleetbench verbs: the command line, demos and performance benchmarks (later: trainer, run matrices)."""
+"""fleetbench verbs: the command line (one module per command in ``commands/``), the trainer, run
+identity and evaluation, run matrices (process pool, Ray), profiles, studies, benchmarks and export."""

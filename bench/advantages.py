@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common import ConfigError
+from fleetbench.common import ConfigError
 
 #: Battery margins above b_crit (fractions of capacity) that bound the bands: [0, 0.01), ...
 MARGINS = (0.01, 0.03, 0.06)
 
 
 def advantage_bands(run_dir: str | Path, margins: tuple[float, ...] = MARGINS, device: str = "cpu") -> dict:
-    from algorithms.core import compute_gae
+    from fleetbench.algorithms.core import compute_gae
 
     from .policy_io import load_policy
     from .trainer import _collect, build

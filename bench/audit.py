@@ -20,10 +20,10 @@ from typing import Callable
 
 import numpy as np
 
-import scenarios
-from common import ConfigError
+from fleetbench import scenarios
+from fleetbench.common import ConfigError
 
-from .trainer import resolve
+from .identity import resolve
 
 __all__ = ["STRATEGIES", "INTENDED", "AuditResult", "audit", "format_table"]
 
@@ -64,7 +64,7 @@ def task_greedy(env, seed):
     where the intended strategy does; only the scenario's own mask stops it). Where the constraint
     is slack it is the intended strategy; where it binds, the unconstrained optimum the intended
     one must give up."""
-    from scenarios.policies import GoToGoal
+    from fleetbench.scenarios.policies import GoToGoal
 
     return GoToGoal(seed=seed, plan=getattr(_intended(env, seed), "plan", False))
 
@@ -113,7 +113,7 @@ def half_speed(env, seed):
 
 
 def random_policy(env, seed):
-    from scenarios.policies import random_actions
+    from fleetbench.scenarios.policies import random_actions
 
     rng = np.random.default_rng(seed + 3)
     return lambda env, mask: random_actions(rng, mask)
@@ -254,7 +254,7 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
           episodes: int = 16, seed: int = 0, overrides: dict | None = None) -> AuditResult:
     """Every strategy under every algorithm's accounting, on ``episodes`` layouts (env seeds from
     ``seed``). ``overrides``: ``--set``-style settings (``env.X`` for the scenario) applied to all."""
-    from algorithms import algorithm_entry, algorithm_names
+    from fleetbench.algorithms import algorithm_entry, algorithm_names
 
     scenarios.scenario_config(scenario)  # unknown scenario: the one-line error
     algorithms = _check_names("algo", algorithms, algorithm_names())

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from common import ConfigError
+from fleetbench.common import ConfigError
 
 __all__ = ["TrainerConfig"]
 
@@ -20,8 +20,8 @@ class TrainerConfig:
     checkpoint_every: int = 10  # updates between checkpoints (and always at the end)
     early_stop_threshold: float = 0.95
     early_stop_patience: int = 0  # > 0: stop after this many consecutive updates above the threshold (paper: 500)
-    # 0 = auto: the cores this process may use (os.sched_getaffinity) shared among the matrix's
-    # concurrent workers (FLEETBENCH_WORKERS), at least 1; an explicit value is capped at the cores
+    # 0 = auto: the cores this process may use (os.sched_getaffinity); an explicit value is capped
+    # at them (a run matrix's workers run with 1 each)
     torch_threads: int = 0
     tensorboard: bool = False
     # warm start (bench/imitation.py): DAgger iterations of the scenario's scripted policy into the

@@ -3,7 +3,7 @@
 ``fleetbench check scenario NAME`` and ``fleetbench check algorithm NAME [--scenario S]`` run these
 checks and print one line per check; plugin authors can call them from their own tests::
 
-    from bench.conformance import check_algorithm, check_scenario
+    from fleetbench.bench.conformance import check_algorithm, check_scenario
     assert all(c.ok for c in check_scenario("my-scenario"))
 
 The contracts are written in ``scenarios/base.py`` and ``algorithms/base.py``. Every registered
@@ -12,6 +12,7 @@ pair is run by fleetbench's own tests (tests/test_conformance.py), the examples/
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,10 +20,10 @@ from typing import Callable
 
 import numpy as np
 
-import scenarios
-from algorithms import algorithm_config, algorithm_entry
-from common import ConfigError
-from common.rundir import RunDir
+from fleetbench import scenarios
+from fleetbench.algorithms import algorithm_config, algorithm_entry
+from fleetbench.common import ConfigError
+from fleetbench.common.rundir import RunDir
 
 from .trainer import TIMING_KEYS
 
@@ -188,7 +189,7 @@ TINY_TRAINING = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "h
 
 
 def _tiny(algo: str, scenario: str, extra: dict) -> dict:
-    _, cfg_cls = __import__("algorithms").algorithm_entry(algo)
+    _, cfg_cls = __import__("fleetbench.algorithms", fromlist=["x"]).algorithm_entry(algo)
     fields = {f for f in cfg_cls.__dataclass_fields__}
     over = {k: v for k, v in TINY_TRAINING.items() if k.startswith("train.") or k in fields}
     return {**over, **extra}
@@ -202,7 +203,8 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
     """The algorithm interface (algorithms/base.py) on ``scenario``: trains, resumes exactly, the
     update's first log-probs equal the rollout's, actions respect the mask, greedy policies act,
     one-line config errors."""
-    from .trainer import build, resolve, train
+    from .trainer import build, train
+    from .identity import resolve
 
     checks = []
     over = _tiny(name, scenario, extra)
@@ -235,7 +237,7 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
         env, algo = build(spec, "cpu")
         r = env.reset()
         algo.begin(r)
-        uses = bool(getattr(spec.algo_cfg, "use_mask", False))
+        uses = spec.algo_cfg.traits().uses_mask
         policy = algo.policy(env.num_envs)
         rp = r
         for t in range(3):
@@ -254,6 +256,21 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
             rp = env.step(g)
         return "uses the mask" if uses else "does not use the mask"
 
+    def traits_and_mask_rule() -> str:
+        """The arm declares what it is (algorithms/base.py, Traits), the run records it, and the mask
+        rule holds: an arm that applies the scenario's mask refuses env.mask=off in one line."""
+        from fleetbench.algorithms.base import CONSTRAINT_HANDLING, Traits
+
+        cfg = algorithm_config(name, **{k: v for k, v in over.items() if not k.startswith(("env.", "train."))})
+        t = cfg.traits()
+        assert isinstance(t, Traits) and t.constraint in CONSTRAINT_HANDLING, f"traits(): a Traits, got {t!r}"
+        assert t.uses_cost == bool(getattr(build(resolve(name, scenario, 0, over), "cpu")[1], "uses_cost", False)), \
+            "traits().uses_cost disagrees with the algorithm's uses_cost"
+        scen_fields = dataclasses.fields(scenarios.scenario_config(scenario))
+        if t.uses_mask and any(f.name == "mask" for f in scen_fields):
+            _one_line_error(lambda: resolve(name, scenario, 0, {**over, "env.mask": "off"}), "env.mask")
+        return f"constraint handling {t.constraint!r}, uses mask {t.uses_mask}, uses cost {t.uses_cost}"
+
     def bad_input() -> None:
         _one_line_error(lambda: algorithm_config(name, not_a_field=1), "not_a_field")
         _one_line_error(lambda: resolve(name, scenario, 0, {"env.not_a_field": "1"}), "not_a_field")
@@ -264,6 +281,7 @@ def check_algorithm(name: str, scenario: str = "navigation-n4", **extra) -> list
     checks.append(_run("trains two updates, finite stats, first-minibatch log-probs equal the rollout's; "
                        "a run paused after one update and resumed equals it", trains_and_resumes))
     checks.append(_run("act/observe/policy shapes and the action mask", masks_respected))
+    checks.append(_run("declares its traits; an arm that applies the mask refuses env.mask=off", traits_and_mask_rule))
     checks.append(_run("bad overrides get one-line errors", bad_input))
     checks.append(_run(f"reward audit on {scenario}: no scripted strategy beats the intended one under this "
                        "algorithm's accounting", reward_audit))

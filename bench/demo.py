@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-import scenarios
-from common import atomic_write, atomic_write_text
+from fleetbench import scenarios
+from fleetbench.common import atomic_write, atomic_write_text
 
 
 def run_episode(scenario: str, seed: int, **overrides) -> dict:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ConfigError, atomic_write_text
-from common.rundir import RunDir
+from fleetbench.common import ConfigError, atomic_write_text
+from fleetbench.common.rundir import RunDir
 
 
 def _shipped() -> tuple[str, ...]:

@@ -6,8 +6,8 @@ import json
 from dataclasses import asdict
 import numpy as np
 
-from scenarios.energy import TRIALS, evaluate, features_from_telemetry, generate_telemetry, load_telemetry
-from scenarios.energy.predictor import (SHIPPED_WEIGHTS, NumpyPredictor, TrainConfig, latency_us,
+from fleetbench.scenarios.energy import TRIALS, evaluate, features_from_telemetry, generate_telemetry, load_telemetry
+from fleetbench.scenarios.energy.predictor import (SHIPPED_WEIGHTS, NumpyPredictor, TrainConfig, latency_us,
                                         load_numpy_predictor, save_predictor, train_predictor)
 
 #: Evaluation sets are generated with seeds the training set never uses.
@@ -15,7 +15,7 @@ HELDOUT_SEED, ZERO_SHOT_SEED = 10_001, 20_002
 
 
 def cmd_telemetry(out: str, seed: int, robots: int, samples: int) -> dict:
-    from scenarios.energy import write_telemetry
+    from fleetbench.scenarios.energy import write_telemetry
 
     data = generate_telemetry(robots=robots, samples_per_trial=samples, seed=seed)
     write_telemetry(data, out)
@@ -51,7 +51,7 @@ def cmd_eval(weights: str | None, telemetry: str | None, protocol: bool, seed: i
     try:
         import torch
 
-        from scenarios.energy import load_predictor
+        from fleetbench.scenarios.energy import load_predictor
 
         tm = load_predictor(weights or SHIPPED_WEIGHTS)
         x1 = torch.zeros(1, 11, dtype=torch.float64)
@@ -113,8 +113,8 @@ def _episodes(env, policy, episodes: int, terms: dict | None = None) -> list[dic
 def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict:
     """Paper 4.3 / 6.4 in simulation: the battery follows the physical model's measured power while
     the mask keeps using the predictor; reports the predictor's R^2 against the measurements."""
-    import scenarios
-    from scenarios.policies import GoToGoal
+    from fleetbench import scenarios
+    from fleetbench.scenarios.policies import GoToGoal
 
     env = scenarios.make(scenario, num_envs=envs, seed=seed, battery="measured", mask="paper")
     done_eps = _episodes(env, GoToGoal(seed=seed), episodes)
@@ -125,7 +125,7 @@ def cmd_sim2real(scenario: str, episodes: int, seed: int, envs: int = 8) -> dict
 
 
 def _random(seed: int):
-    from scenarios.policies import random_actions
+    from fleetbench.scenarios.policies import random_actions
 
     rng = np.random.default_rng(seed)
     return lambda env, mask: random_actions(rng, mask)
@@ -135,8 +135,8 @@ def calibrate_row(scenario: str, capacity: float, episodes: int, seed: int, envs
     """One row of the calibration (docs/energy.md 4), mask off: a uniformly random policy (how much of
     the fleet it depletes and when) and the scripted go-to-goal (final battery, its spread across the
     fleet, depletion, and each reward term's share of the task term under the paper's weights)."""
-    import scenarios
-    from scenarios.policies import GoToGoal
+    from fleetbench import scenarios
+    from fleetbench.scenarios.policies import GoToGoal
 
     env = scenarios.make(scenario, num_envs=envs, seed=seed, mask="off", capacity_J=capacity, **overrides)
     rand = _episodes(env, _random(seed), episodes)
@@ -166,8 +166,7 @@ PAPER_WEIGHTS = {"energy": 0.4, "balance": 0.2}
 
 def mask_table(scenario: str, episodes: int, seed: int, envs: int = 16, **overrides) -> dict:
     """Depletion events of a random policy that samples only allowed actions, per mask mode."""
-    import scenarios
-
+    from fleetbench import scenarios
     rows = {}
     for mode in ("off", "threshold", "paper", "invariant"):
         env = scenarios.make(scenario, num_envs=envs, seed=seed, mask=mode, **overrides)
@@ -177,8 +176,7 @@ def mask_table(scenario: str, episodes: int, seed: int, envs: int = 16, **overri
 
 def settled_drain(scenario: str, seed: int = 0, envs: int = 4, settle: int = 12, **overrides) -> float:
     """The most battery a robot uses in one RL step of null after ``settle`` null steps from rest."""
-    import scenarios
-
+    from fleetbench import scenarios
     env = scenarios.make(scenario, num_envs=envs, seed=seed, **overrides)
     env.reset()
     null = np.zeros((envs, env.num_agents), dtype=np.int64)

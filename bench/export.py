@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ConfigError, atomic_write, atomic_write_text, default_mode
+from fleetbench.common import ConfigError, atomic_write, atomic_write_text, default_mode
 
 TEMPLATE = Path(__file__).with_name("export_template") / "main.py"
 SHIM = Path(__file__).resolve().parents[1] / "scenarios" / "testbed_shim"
@@ -42,11 +42,9 @@ _OUR_TEMP = re.compile(r"\.(main\.py|policy\.npz|\.fleetbench-export)\.[A-Za-z0-
 
 
 def export_policy(run: str, out: str | Path, scenario: str | None = None, force: bool = False) -> dict:
-    from scenarios.energy.battery import reserve_table
-    from scenarios.energy.predictor import SHIPPED_WEIGHTS, _read_npz, load_numpy_predictor
-    from scenarios.navigation import ENV_VERSION
-    import scenarios
-
+    from fleetbench.scenarios.energy.battery import reserve_table
+    from fleetbench.scenarios.energy.predictor import SHIPPED_WEIGHTS, load_numpy_predictor, read_npz
+    from fleetbench import scenarios
     from .policy_io import load_policy
 
     spec, algo, ck = load_policy(run)
@@ -61,7 +59,7 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None, force:
     if c.battery == "off":
         raise ConfigError("run: trained with battery='off'; the export needs the energy model")
     weights_path = c.predictor_weights or SHIPPED_WEIGHTS
-    pw = _read_npz(weights_path)
+    pw = read_npz(weights_path)
     pred = load_numpy_predictor(weights_path)
     off = pred.idle_power() if c.battery_drain == "motion" else 0.0
     reserve = reserve_table(pred, c, off).tolist() if c.mask in ("paper", "invariant") else []
@@ -74,7 +72,7 @@ def export_policy(run: str, out: str | Path, scenario: str | None = None, force:
            "battery_drain": c.battery_drain, "drain_offset_mW": off, "reserve_mWit": reserve, "filter_every": c.filter_every,
            "p_max": pred.p_max, "energy_obs": bool(spec.algo_cfg.energy_obs), "use_mask": bool(spec.algo_cfg.use_mask),
            "projection_distance": env.fleet.c.projection_distance, "safety_radius": env.fleet.c.safety_radius,
-           "environment": ENV_VERSION}
+           "environment": env.spec.env_version}
     arrays = _actor_arrays(algo.actor)
     for i in range(4):
         arrays[f"pred_w{i}"], arrays[f"pred_b{i}"] = pw[f"w{i}"], pw[f"b{i}"]

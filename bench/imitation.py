@@ -28,8 +28,10 @@ import time
 import numpy as np
 import torch
 
-import scenarios
-from common import ConfigError
+from fleetbench import scenarios
+from fleetbench.common import ConfigError
+
+from .evaluation import evaluate_policy
 
 #: Offset of the imitation environments' seed from the run's seed (not the RL or test envs').
 IMITATION_SEED = 2_000_003
@@ -48,7 +50,6 @@ def check_supported(spec, env, algo) -> None:
 def dagger(spec, algo, eval_env, eval_seeds: list[int], log, echo) -> int:
     """Run ``spec.trainer_cfg.imitation_iters`` DAgger iterations on ``algo``'s actor in place.
     ``log(row)`` writes a metrics row. Returns the teacher's env steps."""
-    from bench.trainer import evaluate_policy  # the trainer imports this module
 
     tc, cfg = spec.trainer_cfg, spec.algo_cfg
     env = scenarios.make(spec.scenario, num_envs=cfg.num_envs, seed=spec.seed + IMITATION_SEED,

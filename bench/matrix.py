@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from common import ConfigError
-from common.rundir import RunDir
+from fleetbench.common import ConfigError
+from fleetbench.common.rundir import RunDir
 
 __all__ = ["Job", "expand", "run_matrix", "job_status"]
 
@@ -34,7 +34,7 @@ class Job:
         return Path(root) / self.algo / self.scenario / name
 
     def spec(self):
-        from .trainer import resolve
+        from .identity import resolve
 
         return resolve(self.algo, self.scenario, self.seed, dict(self.overrides))
 
@@ -61,7 +61,7 @@ def job_status(job: Job, root: str | Path) -> str:
     if meta is None:
         return "new"
     if not job.spec().same_run(meta):
-        from .trainer import other_env
+        from .identity import other_env
 
         raise ConfigError(f"matrix: {rd} holds a run with another config{other_env(meta)}; use another --runs directory")
     done = rd.done()
@@ -121,7 +121,7 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
          f"({sum(s == 'partial' for _, s in todo)} resuming) on backend {backend!r}")
     if not todo:
         return records
-    from common.progress import Progress
+    from fleetbench.common.progress import Progress
 
     t0, began = time.perf_counter(), time.time()
     bar = Progress("matrix", len(todo), unit="run")

@@ -3,7 +3,7 @@ done with one Clarabel solve per environment per iteration (the official simulat
 
 Both variants run the same scenario, seeds and action sequence in one process, so the ratio is a
 like-for-like measurement on this machine. The official simulator's cost (about 45 ms per
-30-iteration RL step at N = 7, REFERENCE section 1 / issue 2) is quoted for context, not re-measured.
+30-iteration RL step at N = 7, docs/reference.md section 1) is quoted for context, not re-measured.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-import scenarios
-from scenarios.navigation import ACTION_NAMES
-from scenarios.policies import random_actions
-from common.rundir import RunDir
+from fleetbench import scenarios
+from fleetbench.scenarios.actions import ACTION_NAMES
+from fleetbench.scenarios.policies import random_actions
+from fleetbench.common.rundir import RunDir
 
 OFFICIAL_MS_PER_STEP_N7 = 45.0
 
@@ -92,7 +92,7 @@ def bench_env(sizes=(4, 7, 14), envs=(1, 16, 64), steps: int = 40, clarabel_step
                  f"{crowded['ms_per_env_step']:>20.3f} {row['crowded_vs_random']:>8.1f}x {crowded['fallback_share']:>10.2%}")
     energy = bench_energy(seed=seed, echo=echo) if 7 in sizes and 16 in envs else None
     if out:
-        from common import atomic_write_text
+        from fleetbench.common import atomic_write_text
 
         atomic_write_text(out, json.dumps({"simulator": rows, "energy": energy}, indent=2) + "\n")
     return rows
@@ -144,7 +144,9 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
     "checkpoint" holds everything else too: checkpoints, log rows, setting the run up."""
     import tempfile
 
-    from .trainer import build, resolve, train
+    from .trainer import build, train
+
+    from .identity import resolve
 
     peak = matmul_peak_gflops(threads, "fp32")
     rows = []
@@ -193,7 +195,7 @@ def bench_parity(steps: int = 51_200, seeds: tuple[int, ...] = (0, 1, 2), runs: 
                  echo=print) -> dict:
     """bf16 against float32 at the same budget: every arm x seed x precision as a resumable matrix
     (finished runs are skipped), then the table and curves (analysis/parity.py)."""
-    from analysis.parity import write_parity
+    from fleetbench.analysis.parity import write_parity
 
     from .matrix import expand, run_matrix
 
@@ -215,12 +217,12 @@ def bench_collisions(n: int = 14, env_steps: int = 1_000_000, num_envs: int = 64
     robot's diameter, every iteration), boundary violations, brakes, depletions, and the smallest
     centre distance at the end of a step. The physical certificate's target: 0 collisions at N = 14;
     with ``mask="invariant"``, the battery-aware barrier's: 0 depletions (docs/energy.md 6)."""
-    from scenarios.cbf import _pairs
+    from fleetbench.scenarios.cbf import pairs
 
     env = scenarios.make(f"navigation-n{n}", num_envs=num_envs, seed=seed, **overrides)
     rng = np.random.default_rng(seed)
     r = env.reset()
-    i, j = _pairs(n)
+    i, j = pairs(n)
     counts = {"collisions": 0, "boundary_violations": 0, "solver_brakes": 0, "solver_fallbacks": 0,
               "depletion_events": 0}
     least = np.inf

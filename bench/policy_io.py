@@ -8,11 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-import scenarios
-from algorithms import algorithm_config
-from common import ConfigError, atomic_write, atomic_write_text
-from common.rundir import CHECKPOINT_FORMAT, RunDir, upgrade_checkpoints
-from .trainer import RunSpec, TrainerConfig, build, evaluate_policy, load_run
+from fleetbench import scenarios
+from fleetbench.algorithms import algorithm_config
+from fleetbench.common import ConfigError, atomic_write, atomic_write_text
+from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir, upgrade_checkpoints
+from .identity import RunSpec, load_run
+from .config import TrainerConfig
+from .trainer import build
+from .evaluation import evaluate_policy
 
 
 PRETRAINED = Path(__file__).with_name("pretrained")
@@ -83,7 +86,7 @@ def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device:
     current folder for a shipped policy). The path written is in the result's ``written``."""
     spec, algo, ck = load_policy(run_dir, device)
     env = scenarios.make(spec.scenario, num_envs=episodes, seed=seed, **spec.env_overrides)
-    from common.progress import Progress
+    from fleetbench.common.progress import Progress
 
     bar = Progress(f"eval {spec.scenario}", env.config.horizon, unit="RL step", every_s=10)
     res = evaluate_policy(algo, env, list(env.env_seeds), per_episode=True, progress=bar)
@@ -120,14 +123,14 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     n = env.num_agents
     policy = algo.policy(1)
     r = env.reset()
-    from scenarios.render import rgb_frame
+    from fleetbench.scenarios.render import rgb_frame
 
     goals = env.goals[0].copy()
     cfg, arena = env.config, env.fleet.c.arena
     traj, bats = [env.poses[0, :, :2].copy()], [env.battery[0].copy()]
     frames = [rgb_frame(env.poses[0], goals, env.battery[0], env.lost[0], arena, cfg.b_crit, cfg.b_mask)]
     lost = env.lost[0].copy()
-    from common.progress import Progress
+    from fleetbench.common.progress import Progress
 
     bar = Progress(f"render {spec.scenario}", env.config.horizon, unit="RL step", every_s=10)
     while True:
@@ -197,10 +200,10 @@ def _write_gif(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
     atomic_write(path, w)
 
 
-if __name__ == "__main__":  # python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR
+if __name__ == "__main__":  # python -m fleetbench.bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR
     if len(sys.argv) == 4 and sys.argv[1] == "slim":
         print(save_slim(sys.argv[2], sys.argv[3]))
     elif len(sys.argv) == 3 and sys.argv[1] == "upgrade":
         print("\n".join(upgrade_checkpoints(sys.argv[2])))
     else:
-        sys.exit("usage: python -m bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR (trusted runs only)")
+        sys.exit("usage: python -m fleetbench.bench.policy_io slim RUN_DIR DEST | upgrade RUN_DIR (trusted runs only)")

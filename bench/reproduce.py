@@ -28,7 +28,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from common import ConfigError
+from fleetbench.common import ConfigError
 
 from .matrix import expand, run_matrix
 
@@ -160,12 +160,12 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
     parameters), or its winner answers another question."""
     if not p.tuned_from:
         return {}
-    from algorithms import algorithm_entry
+    from fleetbench.algorithms import algorithm_entry
 
-    from common.hardware import resolve_precision
+    from fleetbench.common.hardware import resolve_precision
 
     from .studies import trial_precisions
-    from .trainer import algorithm_revision
+    from .identity import algorithm_revision
 
     out = {}
     for algo in dict.fromkeys(a for a, _, _ in p.main_arms() + p.scaling_arms() if not a.startswith("@")):
@@ -215,8 +215,8 @@ def picks(p: Profile, runs_dir, record: bool = False) -> dict:
     "the best masking arm"; a pick is a choice of what to run, not a claim: the report compares the
     candidates with intervals). Once made it is kept in ``<runs>/picks.json`` (written with
     ``record``), so more seeds or runs later never move the arms already trained at other sizes."""
-    from common import atomic_write_text
-    from common.rundir import RunDir
+    from fleetbench.common import atomic_write_text
+    from fleetbench.common.rundir import RunDir
 
     from .matrix import job_status
     from .studies import _last3
@@ -381,9 +381,9 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     """``regenerate`` for a profile's runs: one REPORT.md, or with several scenario families one per
     family, under ``<out>/<main scenario>/`` (each from that family's scenarios only), and
     ``<out>/REPORT.md``, the headline across the families (``headline``: its path)."""
-    from analysis import DEPLOY_DATA, regenerate
-    from analysis.report import write_headline
-    from analysis.runs import read_runs
+    from fleetbench.analysis import DEPLOY_DATA, regenerate
+    from fleetbench.analysis.report import write_headline
+    from fleetbench.analysis.runs import read_runs
 
     if p is None or not p.more_families:
         return regenerate(runs_dir, out, profile=p.name if p else None, **kw)
@@ -396,7 +396,7 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     res = {main: regenerate(runs_dir, Path(out) / main, profile=p.name, scenarios={main, *sizes}, deploy=None, **kw)
            for main, sizes in p.families() if main in families}
     if deploy is not None and Path(deploy).is_file():
-        from analysis.deploy import make_deploy_outputs, read_compare
+        from fleetbench.analysis.deploy import make_deploy_outputs, read_compare
 
         Path(out).mkdir(parents=True, exist_ok=True)
         res["deploy"] = [str(f) for f in make_deploy_outputs(read_compare(deploy), Path(out))]

@@ -15,8 +15,8 @@ import hashlib
 import json
 from pathlib import Path
 
-from common import ConfigError
-from common.rundir import CONFIG, RunDir
+from fleetbench.common import ConfigError
+from fleetbench.common.rundir import CONFIG, RunDir
 
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
 OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
@@ -65,7 +65,7 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
     budget for every arm. ``seed`` is the trials' training seed and the sampler's: keep it apart
     from the evaluation seeds (the matrices use 0-4), so that tuning never sees the test runs.
     Then the confirmation (``confirm``): a single seed's best is often a lucky seed."""
-    from algorithms import algorithm_entry
+    from fleetbench.algorithms import algorithm_entry
 
     algo_cls, cfg_cls = algorithm_entry(algo)
     space = dict(cfg_cls.tuning_space if space is None else space)
@@ -81,7 +81,7 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
                     objective=lambda ev, rows: _last3(rows),
                     signature=objective_signature(scenario, steps, overrides, space, TUNE_OBJECTIVE, algo),
                     title=f"tune {algo}", figure="tuning_sensitivity")
-    from common import atomic_write_text
+    from fleetbench.common import atomic_write_text
 
     summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
                "objective": TUNE_OBJECTIVE, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
@@ -111,9 +111,8 @@ def default_params(algo: str, scenario: str, seed: int, overrides: dict, keys) -
     """What a run without tuning uses for ``keys`` (the paper's setting, or what ``overrides`` set)."""
     import dataclasses
 
-    import scenarios
-
-    from .trainer import resolve
+    from fleetbench import scenarios
+    from .identity import resolve
 
     spec = resolve(algo, scenario, seed, overrides)
     scen = scenarios.scenario_config(scenario, **spec.env_overrides)
@@ -128,7 +127,8 @@ def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: di
     the objective wins, so a lucky tuning seed does not pick the setting. Runs live in
     ``confirm/<candidate>/seed<S>``; a finished one (DONE) is read, not retrained, so a committed
     study (no checkpoints) confirms again without training."""
-    from .trainer import resolve, train
+    from .identity import resolve
+    from .trainer import train
 
     ranked = sorted(trials, key=lambda t: -t["value"])[:top]
     cands = [("default", default_params(algo, scenario, seed, overrides, space))]
@@ -185,7 +185,9 @@ def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials:
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
 
-    from .trainer import resolve, train
+    from .identity import resolve
+
+    from .trainer import train
 
     # The journal's lock is a plain file (O_EXCL), released by Optuna after STALE_LOCK_S without a
     # refresh, whatever the path. Optuna's default lock is a symlink to the journal: under a
@@ -228,7 +230,7 @@ def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials:
     done = len(study.get_trials(deepcopy=False, states=(TS.COMPLETE,)))
     if done < n_trials:
         echo(f"study: {done} of {n_trials} trials done, running {n_trials - done}")
-    from common.progress import Progress
+    from fleetbench.common.progress import Progress
 
     bar = Progress(title, n_trials, initial=done, unit="trial", enabled=done < n_trials)
     while done < n_trials:
@@ -262,10 +264,10 @@ def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials:
 def sensitivity_plots(trials, out_dir: Path, names: list[str] | None = None, title: str = "A.2 study",
                       figure: str = "figA3_sensitivity", log: set[str] = frozenset()) -> list[str]:
     """A.3: objective against each parameter over the completed trials (PNG and PDF)."""
-    from analysis.figures import _plt, _save
+    from fleetbench.analysis.figures import pyplot, save_figure
 
     names = list(SPACE) if names is None else names
-    plt = _plt()
+    plt = pyplot()
     out_dir.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.4), sharey=True, squeeze=False)
     axes = axes[0]
@@ -280,6 +282,6 @@ def sensitivity_plots(trials, out_dir: Path, names: list[str] | None = None, tit
     fig.suptitle(f"{'A.3 sensitivity' if figure == 'figA3_sensitivity' else title}: {len(trials)} TPE trials "
                  f"(colour = trial order); objective {OBJECTIVE if figure == 'figA3_sensitivity' else TUNE_OBJECTIVE}",
                  fontsize=9)
-    paths = _save(fig, out_dir, figure)
+    paths = save_figure(fig, out_dir, figure)
     plt.close(fig)
     return paths

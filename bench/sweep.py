@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ConfigError, atomic_write_text
+from fleetbench.common import ConfigError, atomic_write_text
 
 __all__ = ["SweepPlan", "plan", "sweep", "sensitivity", "METRICS"]
 
@@ -84,7 +84,7 @@ def plan(algo: str, scenario: str, grid: dict[str, list[str]], seeds: list[int],
          overrides: dict[str, str] | None = None) -> SweepPlan:
     """The sweep's jobs, every grid point resolved once up front (a bad key or value is the
     one-line error before anything runs)."""
-    from .trainer import resolve
+    from .identity import resolve
 
     if not seeds or len(set(seeds)) != len(seeds) or any(s < 0 for s in seeds):
         raise ConfigError(f"seeds: must be distinct integers >= 0, got {seeds!r}")
@@ -138,7 +138,7 @@ def _value_of(run, key: str):
 
 
 def _run_metric(run, key: str) -> float:
-    from analysis.tables import phase_mean
+    from fleetbench.analysis.tables import phase_mean
 
     if key.startswith("train_"):
         return phase_mean(run, key, 0.5, 1.0)
@@ -149,7 +149,7 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
     """The sensitivity figure (one row per swept key, one panel per metric; other keys averaged
     over) and its table (every grid point, mean [95% bootstrap interval] over seeds), from the
     sweep's run directories; with a swept ``scenario``, N is the x axis (the scaling figure)."""
-    from analysis.runs import read_runs
+    from fleetbench.analysis.runs import read_runs
 
     runs, out = Path(runs), Path(out)
     try:
@@ -191,16 +191,16 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
 
 def _cell(vals) -> tuple[float, float, float, int]:
     """Mean over seeds, its 95% bootstrap interval, and how many seeds had a value."""
-    from analysis.stats import bootstrap_mean_ci
+    from fleetbench.analysis.stats import bootstrap_mean_ci
 
     m, lo, hi = bootstrap_mean_ci(vals)
     return m, lo, hi, int(np.isfinite(np.asarray(vals, dtype=float)).sum())
 
 
 def _draw(rs, keys: list[str], out: Path, name: str, caption: str) -> list[str]:
-    from analysis.figures import BAND, _plt, _save
+    from fleetbench.analysis.figures import BAND, pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(len(keys), len(METRICS), figsize=(4.2 * len(METRICS), 3.2 * len(keys)), squeeze=False)
     for i, k in enumerate(keys):
         xs = sorted({_value_of(r, k) for r in rs}, key=lambda v: (not isinstance(v, (int, float)), v))
@@ -234,6 +234,6 @@ def _draw(rs, keys: list[str], out: Path, name: str, caption: str) -> list[str]:
             ax.grid(alpha=0.3)
     fig.suptitle(f"{caption.split('; mean over seeds')[0]}\n{BAND}", fontsize=9)
     fig.tight_layout()
-    paths = _save(fig, out, name)
+    paths = save_figure(fig, out, name)
     plt.close(fig)
     return paths

@@ -1,6 +1,7 @@
-"""The trainer: batched rollouts, the paper's evaluation protocol, exact resume.
+"""The training loop: batched rollouts, updates, evaluations when due, checkpoints, exact resume.
 
-The run directory (its layout, lock, log repair and checkpoints) is ``common.rundir``'s.
+What a run is (its spec and hash) is ``bench.identity``'s, the evaluation protocol
+``bench.evaluation``'s and the thread policy ``common.hardware``'s. The run directory (its layout, lock, log repair and checkpoints) is ``common.rundir``'s.
 Re-running the same command resumes from the newest checkpoint. Rows written after that
 checkpoint are cut from metrics.jsonl (they are regenerated identically); a log shorter than the
 checkpoint says is never extended (its whole lines are kept, with a warning). A fresh start writes
@@ -10,257 +11,31 @@ continues a finished run.
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import json
 import os
-import platform
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-import scenarios
-from scenarios.navigation import ENV_VERSION
-from algorithms import algorithm_config, algorithm_entry
-from common import ConfigError, apply_overrides
-from common.progress import Progress
-from common.rundir import CHECKPOINT_FORMAT, RunDir
+from fleetbench import scenarios
+from fleetbench.algorithms import algorithm_entry
+from fleetbench.common import ConfigError
+from fleetbench.common.hardware import cpu_description, torch_threads
+from fleetbench.common.progress import Progress
+from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir
 
-from .config import TrainerConfig  # re-exported: bench.trainer.TrainerConfig
+from .evaluation import evaluate_policy
+from .identity import RunSpec, other_env, versions
+from .imitation import dagger
 
-__all__ = ["TrainerConfig", "resolve", "train", "RunSpec", "load_run", "evaluate_policy"]
+__all__ = ["train", "build", "TIMING_KEYS"]
 
 #: Log fields that measure this machine rather than the run; everything else in metrics.jsonl is
 #: fixed by the seed (the determinism and exact-resume checks compare rows without these).
 TIMING_KEYS = frozenset({"wall_s", "steps_per_s", "share_sim", "share_inference", "share_update",
                          "inference_ms_per_step", "fleet_inference_ms_per_step", "eval_s"})
-
-
-@dataclass
-class RunSpec:
-    algo: str
-    scenario: str
-    seed: int
-    algo_cfg: Any
-    env_overrides: dict
-    trainer_cfg: TrainerConfig
-
-    def to_json(self) -> dict:
-        return {"algo": self.algo, "scenario": self.scenario, "seed": self.seed,
-                "algo_config": dataclasses.asdict(self.algo_cfg), "env_overrides": self.env_overrides,
-                "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario, **self.env_overrides)),
-                "trainer_config": dataclasses.asdict(self.trainer_cfg)}
-
-    #: Trainer fields that do not change what is learned or logged; a resume may change them.
-    NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
-
-    def config_hash(self) -> str:
-        d = self.to_json()
-        d["trainer_config"] = {k: v for k, v in d["trainer_config"].items() if k not in self.NON_SEMANTIC}
-        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-    def same_run(self, meta: dict) -> bool:
-        """Does a run directory's config.json (``meta``) hold this run? The same hash, or the same
-        values field by field where a field the run predates has its default value now. So adding a
-        config field (with a default that keeps the old behaviour) leaves committed runs valid,
-        while changing a value, or a default a run used, does not."""
-        if env_version(meta) != ENV_VERSION:  # another environment's episodes: never the same run
-            return False
-        if algorithm_revision(meta) != algorithm_entry(self.algo)[0].revision:  # another arm's code
-            return False
-        if meta.get("config_hash") == self.config_hash():
-            return True
-        cur = self.to_json()
-        if any(meta.get(k) != cur[k] for k in ("algo", "scenario", "seed")):
-            return False
-        defaults = {"algo_config": dataclasses.asdict(algorithm_config(self.algo)),
-                    "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario)),
-                    "trainer_config": dataclasses.asdict(TrainerConfig())}
-        plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731  (tuples == lists, as stored)
-        for section, dflt in defaults.items():
-            old, new = dict(meta.get(section) or {}), cur[section]
-            for k in set(old) | set(new):
-                if section == "trainer_config" and k in self.NON_SEMANTIC:
-                    continue
-                if k not in new:
-                    return False  # a field that no longer exists: not the same code's run
-                if plain(old[k] if k in old else dflt.get(k)) != plain(new[k]):
-                    return False
-        return True
-
-
-#: Run seeds lie in [0, MAX_SEED): torch's and numpy's seeds take 64 bits, the test environments add eval_seed.
-MAX_SEED = 2 ** 62
-
-
-def resolve(algo: str, scenario: str, seed: int, overrides: dict[str, str], device: str = "cpu") -> RunSpec:
-    """Split ``--set`` overrides: ``env.X`` -> scenario, ``train.X`` -> trainer, bare -> algorithm.
-    ``precision=auto`` is resolved here for ``device``, so the run records what it ran in."""
-    algo_cls, _ = algorithm_entry(algo)
-    scenarios.scenario_config(scenario)  # unknown scenario -> one-line error
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < MAX_SEED:
-        raise ConfigError(f"seed: must be an integer in [0, 2**62), got {seed!r}")
-    a_over, e_over, t_over = {}, {}, {}
-    for k, v in overrides.items():
-        if k.startswith("env."):
-            e_over[k[4:]] = v
-        elif k.startswith("train."):
-            t_over[k[6:]] = v
-        else:
-            a_over[k] = v
-    algo_cfg = algorithm_config(algo, **a_over)
-    if getattr(algo_cfg, "precision", None) == "auto":
-        from common.hardware import resolve_precision
-
-        algo_cfg = dataclasses.replace(algo_cfg, precision=resolve_precision("auto", device))
-    scen_fields = {f.name for f in dataclasses.fields(scenarios.scenario_config(scenario))}
-    if "mask" in scen_fields:  # one setting: the scenario's mask; the algorithm supplies its default
-        e_over.setdefault("mask", type(algo_cfg).default_mask)
-    scen_cfg = scenarios.scenario_config(scenario, **e_over)  # validates, e.g. b_mask >= b_crit
-    if getattr(algo_cfg, "use_mask", False) and getattr(scen_cfg, "mask", "off") == "off":
-        raise ConfigError(f"env.mask: {algo} applies the scenario's action mask, so env.mask cannot be 'off'")
-    e_over = {k: getattr(scen_cfg, k) for k in e_over}  # typed values
-    trainer_cfg = apply_overrides(TrainerConfig(), t_over, "train")
-    if seed + trainer_cfg.eval_seed >= 2 ** 64:  # the test environments' seed must be a valid seed too
-        raise ConfigError(f"train.eval_seed: seed + eval_seed must be < 2**64, got {seed} + {trainer_cfg.eval_seed}")
-    return RunSpec(algo, scenario, seed, algo_cfg, e_over, trainer_cfg)
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its affinity mask, which a container or ``taskset`` may
-    narrow), not the machine's count."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def torch_threads(requested: int = 0) -> int:
-    """Torch threads for one training process: ``requested`` capped at the usable cores, or with
-    0 (auto) the usable cores divided among ``FLEETBENCH_WORKERS`` concurrent workers (the matrix
-    sets it), at least 1. More threads than cores only makes them wait for each other."""
-    cores = usable_cores()
-    if requested:
-        return min(requested, cores)
-    try:
-        workers = max(1, int(os.environ.get("FLEETBENCH_WORKERS", "1")))
-    except ValueError:
-        workers = 1
-    return max(1, cores // workers)
-
-
-def env_version(meta: dict) -> int:
-    """The environment version a run directory's config.json was trained on (1 before it was recorded)."""
-    versions = meta.get("versions") if isinstance(meta, dict) else None
-    return int(versions.get("environment", 1)) if isinstance(versions, dict) else 1
-
-
-def algorithm_revision(meta: dict) -> int:
-    """The revision of its algorithm's code a run (config.json) or a study (tuning.json) was made
-    with (1 before it was recorded)."""
-    versions = meta.get("versions") if isinstance(meta, dict) else None
-    return int(versions.get("algorithm_revision", 1)) if isinstance(versions, dict) else 1
-
-
-def other_env(meta: dict) -> str:
-    """`` (trained on environment vK; this is vN)`` or `` (trained by revision K of ALGO ...)`` where
-    that is why a run is not this one, else ''."""
-    v = env_version(meta)
-    if v != ENV_VERSION:
-        return f" (trained on environment v{v}; this fleetbench is v{ENV_VERSION}, docs/scenarios.md)"
-    try:
-        cur = algorithm_entry(str(meta.get("algo")))[0].revision
-    except ConfigError:
-        return ""
-    r = algorithm_revision(meta)
-    return "" if r == cur else (f" (trained by revision {r} of {meta.get('algo')}; this fleetbench's is {cur}, "
-                                "docs/algorithms.md, \"Revisions\")")
-
-
-def _versions() -> dict:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for pkg in ("fleetbench", "numpy", "torch", "clarabel", "numba", "gymnasium", "pettingzoo"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    from scenarios.cbf import FAST_PATH_SOLVER
-
-    out["barrier_qp"] = FAST_PATH_SOLVER  # absent in runs made before the dual active-set kernel
-    out["environment"] = ENV_VERSION  # absent in runs on environment v1 (docs/scenarios.md, "Episode rules")
-    return out
-
-
-# --- evaluation -----------------------------------------------------------------------------------
-
-def evaluate_policy(algo, env, seeds: list[int], per_episode: bool = False, progress=None) -> dict:
-    """Greedy rollouts with ``algo.policy``: every test environment runs one episode from fixed seeds.
-    Reports the mean of every episode metric, the return of ``algo.reward`` and the inference time
-    (and with ``per_episode`` each episode's metrics and return, as lists)."""
-    e = env.num_envs
-    policy = algo.policy(e)
-    result = env.reset(seed=seeds)
-    finished = np.zeros(e, dtype=bool)
-    ret = np.zeros(e)
-    metrics: dict[str, np.ndarray] = {}
-    t_act, n_act = 0.0, 0
-    while not finished.all():
-        t0 = time.perf_counter()
-        actions = policy(result)
-        t_act += time.perf_counter() - t0
-        n_act += 1
-        result = env.step(actions)
-        if progress is not None:
-            progress.update(n_act)
-        ret += np.where(finished, 0.0, algo.reward(result.reward_terms).mean(axis=1))
-        ep = result.info.get("episode")
-        if ep is not None:
-            new = ep["done"] & ~finished
-            for k, v in ep.items():
-                if k != "done":
-                    metrics.setdefault(k, np.zeros(e))[new] = v[new]
-            finished |= new
-    # decentralised execution latency: one fleet (N robots) per call, as on the testbed
-    one = _first_env(result)
-    fleet_policy = algo.policy(1)
-    t0 = time.perf_counter()
-    for _ in range(30):
-        fleet_policy(one)
-    fleet_ms = 1e3 * (time.perf_counter() - t0) / 30
-    out = {k: float(np.mean(v)) for k, v in metrics.items()}
-    out["fleet_inference_ms_per_step"] = fleet_ms
-    out["return"] = float(ret.mean())
-    out["inference_ms_per_step"] = 1e3 * t_act / max(n_act, 1)  # whole batch of test envs, one RL step
-    if per_episode:
-        out["per_episode"] = {**{k: v.tolist() for k, v in metrics.items()}, "return": ret.tolist()}
-    return out
-
-
-def _first_env(result):
-    """Environment 0 of a step result, as a result of one environment (mid-episode: no "done")."""
-    return dataclasses.replace(result, obs=result.obs[:1], state=result.state[:1], action_mask=result.action_mask[:1],
-                               info={"done": np.zeros(1, dtype=bool)})
-
-
-# --- the run ---------------------------------------------------------------------------------------
-
-
-def load_run(run_dir: str | Path) -> tuple[dict, Path]:
-    """config.json and the newest checkpoint of a run directory (one-line errors otherwise)."""
-    rd = RunDir(run_dir)
-    cfg = rd.read_config()
-    if cfg is None:
-        raise ConfigError(f"run: {rd} is not a fleetbench run directory (no config.json)")
-    ckpts = rd.checkpoints()
-    if not ckpts:
-        raise ConfigError(f"run: {rd} has no finished checkpoint yet")
-    return cfg, ckpts[0]
 
 
 def build(spec: RunSpec, device: str):
@@ -287,11 +62,10 @@ def _open_run(spec: RunSpec, rd: RunDir) -> str:
 
 def _start(spec: RunSpec, rd: RunDir, h: str, env, algo, device: str, steps_per_update: int) -> dict:
     """A fresh run: config.json, an empty log, the first observation."""
-    versions = dict(_versions(), algorithm_revision=algorithm_entry(spec.algo)[0].revision)
-    from common.hardware import cpu_description
-
-    rd.start(dict(spec.to_json(), config_hash=h, versions=versions, device=device, cpu=cpu_description(),
-                  steps_per_update=steps_per_update))
+    revision = algorithm_entry(spec.algo)[0].revision
+    rd.start(dict(spec.to_json(), config_hash=h, versions=dict(versions(spec.scenario), algorithm_revision=revision),
+                  device=device, cpu=cpu_description(), steps_per_update=steps_per_update,
+                  traits=spec.algo_cfg.traits().to_json()))
     result = env.reset()
     algo.begin(result)
     return {"counters": {"update": 0, "env_steps": 0, "cum_depletions": 0, "cum_episodes": 0, "above": 0,
@@ -412,8 +186,6 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
             "log_offset": rd.log_size()})
 
     if not resumed and tc.imitation_iters:  # the warm start, then a checkpoint so that a kill keeps it
-        from bench.imitation import dagger
-
         counters["imitation_env_steps"] = dagger(spec, algo, eval_env, eval_seeds, lambda row: _log(log, row, tb), echo)
         counters["wall"] = time.perf_counter() - t_start
         checkpoint()

@@ -16,11 +16,18 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["ConfigError", "Registry", "apply_overrides", "atomic_write", "atomic_write_text"]
+__all__ = ["ConfigError", "Registry", "apply_overrides", "need", "atomic_write", "atomic_write_text"]
 
 
 class ConfigError(ValueError):
     """Bad user input: the message is one line naming the field and the rule (CLI exit code 2)."""
+
+
+def need(config: Any, ok: bool, name: str, rule: str, prefix: str = "") -> None:
+    """A ``validate()`` rule: unless ``ok``, the one-line error naming the field, the rule and the
+    value (``prefix`` names the section, e.g. ``"train."``)."""
+    if not ok:
+        raise ConfigError(f"{prefix}{name}: must be {rule}, got {getattr(config, name)!r}")
 
 
 class Registry:

@@ -1,7 +1,9 @@
-"""What the machine's hardware offers, detected rather than guessed from a model name."""
+"""What the machine's hardware offers, detected rather than guessed from a model name, and the
+thread policy that follows from it."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
@@ -24,7 +26,6 @@ def cpu_description(cpuinfo: str | Path = "/proc/cpuinfo") -> dict:
     in bf16 under ``auto``, on another kind of CPU, and a number is only as good as the machine it
     names (what `lscpu` shows: model name, family and model, the cores, and the vector units that
     change which kernels run). Fields the kernel does not report are None."""
-    import os
     import platform
 
     fields: dict[str, str] = {}
@@ -54,3 +55,20 @@ def resolve_precision(precision: str, device: str = "cpu", cpuinfo: str | Path =
         return "bf16"
     return "bf16" if has_bf16_matrix_units(cpuinfo) else "fp32"
 
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity mask, which a container or ``taskset`` may
+    narrow), not the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def torch_threads(requested: int = 0) -> int:
+    """Torch threads for one training process: ``requested`` capped at the usable cores, or with
+    0 (auto) the usable cores. More threads than cores only makes them wait for each other; a run
+    matrix gives each of its workers one thread itself (bench/matrix.py)."""
+    cores = usable_cores()
+    return min(requested, cores) if requested else cores

@@ -361,7 +361,7 @@ def read_checkpoint(path: Path) -> dict:
             return _from_plain(torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True))
     except pickle.UnpicklingError:
         raise ValueError("it holds pickled objects other than tensors and plain types, which weights-only "
-                         "loading refuses (a file from an older fleetbench: `python -m bench.policy_io upgrade RUN` "
+                         "loading refuses (a file from an older fleetbench: `python -m fleetbench.bench.policy_io upgrade RUN` "
                          "converts a run you trust)") from None
 
 

@@ -21,7 +21,7 @@ from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.modules import MaskedCategorical, MultiAgentMLP, ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
-from scenarios.torchrl_env import FleetTorchRLEnv
+from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv
 
 
 def main(argv=None) -> dict:

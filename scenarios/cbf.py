@@ -62,7 +62,7 @@ _MAX_ACTIVE_SET_ITERS = 25
 
 
 @lru_cache(maxsize=64)
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+def pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.triu_indices(n, 1)
     return i, j
 
@@ -90,7 +90,7 @@ def _rescale(u_nom: np.ndarray, magnitude_limit: float) -> np.ndarray:
 
 def _rhs(x, safety_radius, barrier_gain, boundary, boundary_points, boundary_gain):
     """Right-hand sides b and pair differences. Returns (e [B,P,2], b_pair [B,P], b_bnd [B,4N] or None)."""
-    i, j = _pairs(x.shape[1])
+    i, j = pairs(x.shape[1])
     e = x[:, i, :] - x[:, j, :]  # [B, P, 2]
     h = np.sum(e * e, axis=-1) - safety_radius**2  # [B, P]
     b_pair = barrier_gain * h**3
@@ -128,7 +128,7 @@ def barrier_constraints(
     """
     x = np.asarray(x, dtype=np.float64)
     bsz, n, _ = x.shape
-    i, j = _pairs(n)
+    i, j = pairs(n)
     e, b_pair, b_bnd = _rhs(x, safety_radius, barrier_gain, boundary, boundary_points, boundary_gain)
     p = len(i)
     rows = np.arange(p)
@@ -239,7 +239,7 @@ def _active_set(a_c, b_c, valid, u_hat_flat):
 @lru_cache(maxsize=64)
 def _diff_matrix(n: int) -> np.ndarray:
     """[N, P] with +1 at robot i and -1 at robot j in pair column (i, j): ``pos @ D`` gives x_i - x_j."""
-    i, j = _pairs(n)
+    i, j = pairs(n)
     d = np.zeros((n, len(i)))
     d[i, np.arange(len(i))] = 1.0
     d[j, np.arange(len(i))] = -1.0

@@ -1,7 +1,7 @@
 """Batched Robotarium fleet kinematics: CLF controller, SI/unicycle maps, barrier filter, integration.
 
 Everything here works on arrays shaped ``[E, N, ...]`` (environments x robots) with no Python loop
-over robots or environments. Constants are the classic ``rps`` simulator's (REFERENCE section 1).
+over robots or environments. Constants are the classic ``rps`` simulator's (docs/reference.md, section 1).
 The scenario (``navigation.py``) owns the RL step; this module owns one simulator iteration.
 """
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cbf import ARENA, QPStatus, _filter, _pairs, solve_barrier_qp
+from .cbf import ARENA, QPStatus, _filter, pairs, solve_barrier_qp
 
 __all__ = ["RobotariumConstants", "ROBOTARIUM", "CERTIFICATES", "robotarium_constants", "FleetSim", "IterationStats", "wrap_angle"]
 
@@ -135,7 +135,7 @@ class FleetSim:
         n = poses.shape[1]
         if n < 2:
             return np.zeros(poses.shape[0], dtype=np.int64)
-        i, j = _pairs(n)
+        i, j = pairs(n)
         d = poses[:, i, :2] - poses[:, j, :2]
         return np.sum(np.sum(d * d, axis=-1) < self.c.robot_diameter**2, axis=1)
 
@@ -192,7 +192,7 @@ class FleetSim:
         th = wrap_angle(th + dt * w)
         # what the testbed counts, at the new state: centres closer than a robot's diameter
         if x.shape[1] > 1:
-            i, j = _pairs(x.shape[1])
+            i, j = pairs(x.shape[1])
             dx, dy = x[:, i] - x[:, j], y[:, i] - y[:, j]
             stats.collisions += np.count_nonzero(dx * dx + dy * dy < k.robot_diameter**2, axis=1)
         x_min, x_max, y_min, y_max = k.arena

@@ -7,26 +7,27 @@ observation layout, the reward terms and the autoreset rule.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
 
-from .base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM, ScenarioSpec
-from .cbf import qp_rows
-from .energy.predictor import ENERGY_METHODS
-from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
-from .fleet import CERTIFICATES, FleetSim, IterationStats, robotarium_constants
-from common import ConfigError
+from fleetbench.common import ConfigError, need
 
-from .registry import register_scenario
+from .actions import ACTION_NAMES, ACTIONS, NUM_ACTIONS
+from .base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM, Scenario, ScenarioSpec, StepResult, spaced_points
+from .cbf import qp_rows
+from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
+from .energy.predictor import ENERGY_METHODS
+from .fleet import CERTIFICATES, FleetSim, IterationStats, robotarium_constants
+from .policies import GoToGoal
+from .registry import register_family
 
 #: Effective capacity (J) behind ``b`` per ``battery_drain``, each calibrated in docs/energy.md 4: the mission
 #: battery's motion budget, and the total-draw battery (a clock) of earlier fleetbench versions.
 CAPACITY_J = {"motion": 42.0, "total": 122.0}
 
-__all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_ACTIONS", "spaced_points", "ENV_VERSION"]
+__all__ = ["NavigationConfig", "NavigationEnv", "ENV_VERSION"]
 
 #: The environment's version: what its episodes mean (recorded in every run's config.json). 2: robots
 #: park at their goals, success needs every robot parked and none lost, a lost robot's terms are
@@ -36,10 +37,6 @@ __all__ = ["NavigationConfig", "NavigationEnv", "StepResult", "ACTIONS", "NUM_AC
 #: (results/standard). docs/scenarios.md, "Episode rules".
 ENV_VERSION = 2
 
-#: Waypoint displacement direction per action, global frame: null, up (+y), down, left (-x), right.
-ACTIONS = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]])
-ACTION_NAMES = ("null", "up", "down", "left", "right")
-NUM_ACTIONS = 5
 REWARD_TERMS = (TASK_TERM,) + ENERGY_TERMS + SAFETY_LAYER_TERMS
 EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery", "battery_variance",
                    "readiness", "energy_used", "length", "collisions", "boundary_violations", "solver_fallbacks",
@@ -47,7 +44,7 @@ EPISODE_METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "me
 HEADLINE_METRICS = ("goal_completion", "depletion_rate", "mean_battery", "battery_variance", "readiness")
 
 
-def navigation_spec(config: "NavigationConfig") -> ScenarioSpec:
+def navigation_spec(config: "NavigationConfig", env_version: int = ENV_VERSION) -> ScenarioSpec:
     """The navigation layout by name (docs/scenarios.md): per-agent observation, then the
     agent-specific critic state = that observation + the fleet's poses, goal offsets and velocities
     + a one-hot agent id + the fraction of the horizon left (survival bonuses make the return
@@ -59,7 +56,8 @@ def navigation_spec(config: "NavigationConfig") -> ScenarioSpec:
                                             ("fleet_velocities", 2 * n), ("agent_id", n),
                                             ("time_left", 1)),
                         reward_terms=REWARD_TERMS, episode_metrics=EPISODE_METRICS,
-                        headline_metrics=HEADLINE_METRICS, energy_fields=("battery", "fleet_battery"))
+                        headline_metrics=HEADLINE_METRICS, energy_fields=("battery", "fleet_battery"),
+                        env_version=env_version)
 
 
 @dataclass(frozen=True)
@@ -102,36 +100,32 @@ class NavigationConfig:
                            if self.capacity_J is None else self.capacity_J)
 
     def validate(self) -> None:
-        def need(ok: bool, name: str, rule: str) -> None:
-            if not ok:
-                raise ConfigError(f"{name}: must be {rule}, got {getattr(self, name)!r}")
-
-        need(self.num_agents >= 1, "num_agents", ">= 1")
-        need(self.horizon >= 1, "horizon", ">= 1")
-        need(self.substeps >= 1, "substeps", ">= 1")
-        need(1 <= self.filter_every <= self.substeps, "filter_every", "in [1, substeps]")
-        need(0 < self.goal_radius <= 1.0, "goal_radius", "in (0, 1] (metres)")
-        need(0 < self.step_size <= 1.0, "step_size", "in (0, 1] (metres)")
-        need(0 <= self.waypoint_inset < 1.0, "waypoint_inset", "in [0, 1)")
-        need(len(self.spawn_half_extent) == 2 and 0 < self.spawn_half_extent[0] <= 1.5
+        need(self, self.num_agents >= 1, "num_agents", ">= 1")
+        need(self, self.horizon >= 1, "horizon", ">= 1")
+        need(self, self.substeps >= 1, "substeps", ">= 1")
+        need(self, 1 <= self.filter_every <= self.substeps, "filter_every", "in [1, substeps]")
+        need(self, 0 < self.goal_radius <= 1.0, "goal_radius", "in (0, 1] (metres)")
+        need(self, 0 < self.step_size <= 1.0, "step_size", "in (0, 1] (metres)")
+        need(self, 0 <= self.waypoint_inset < 1.0, "waypoint_inset", "in [0, 1)")
+        need(self, len(self.spawn_half_extent) == 2 and 0 < self.spawn_half_extent[0] <= 1.5
              and 0 < self.spawn_half_extent[1] <= 0.9, "spawn_half_extent", "(hx, hy) with 0 < hx <= 1.5, 0 < hy <= 0.9")
-        need(self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
-        need(0.02 <= self.initial_battery <= 1.0, "initial_battery", "in [0.02, 1]")
-        need(self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
-        need(self.certificate in CERTIFICATES, "certificate", f"one of {', '.join(CERTIFICATES)}")
-        need(0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
-        need(self.energy_method in ENERGY_METHODS, "energy_method", f"one of {', '.join(ENERGY_METHODS)}")
-        need(self.term_units in ("normalised", "raw"), "term_units", "'normalised' or 'raw'")
-        need(self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
-        need(self.battery_drain in BATTERY_DRAINS, "battery_drain", f"one of {', '.join(BATTERY_DRAINS)}")
-        need(self.capacity_J is None or self.capacity_J > 0, "capacity_J", "> 0 (or None: calibrated)")
-        need(0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
-        need(self.energy_cost_multiplier > 0, "energy_cost_multiplier", "> 0")
-        need(0.01 <= self.b_crit <= self.initial_battery - self.initial_battery_spread - 0.01, "b_crit",
+        need(self, self.min_spacing >= 0.25, "min_spacing", ">= 0.25 (barrier-safe starts)")
+        need(self, 0.02 <= self.initial_battery <= 1.0, "initial_battery", "in [0.02, 1]")
+        need(self, self.qp_method in ("auto", "clarabel"), "qp_method", "'auto' or 'clarabel'")
+        need(self, self.certificate in CERTIFICATES, "certificate", f"one of {', '.join(CERTIFICATES)}")
+        need(self, 0 <= self.initial_battery_spread < self.initial_battery, "initial_battery_spread", "in [0, initial_battery)")
+        need(self, self.energy_method in ENERGY_METHODS, "energy_method", f"one of {', '.join(ENERGY_METHODS)}")
+        need(self, self.term_units in ("normalised", "raw"), "term_units", "'normalised' or 'raw'")
+        need(self, self.battery in BATTERY_SOURCES, "battery", f"one of {', '.join(BATTERY_SOURCES)}")
+        need(self, self.battery_drain in BATTERY_DRAINS, "battery_drain", f"one of {', '.join(BATTERY_DRAINS)}")
+        need(self, self.capacity_J is None or self.capacity_J > 0, "capacity_J", "> 0 (or None: calibrated)")
+        need(self, 0 <= self.capacity_spread < 1, "capacity_spread", "in [0, 1)")
+        need(self, self.energy_cost_multiplier > 0, "energy_cost_multiplier", "> 0")
+        need(self, 0.01 <= self.b_crit <= self.initial_battery - self.initial_battery_spread - 0.01, "b_crit",
              "in [0.01, initial_battery - initial_battery_spread - 0.01] (every robot starts above it)")
-        need(self.b_crit <= self.b_mask < 1, "b_mask", f">= b_crit ({self.b_crit}) and < 1")
-        need(self.mask in MASK_MODES, "mask", f"one of {', '.join(MASK_MODES)}")
-        need(self.mask == "off" or self.battery != "off", "mask", "'off' when battery = 'off'")
+        need(self, self.b_crit <= self.b_mask < 1, "b_mask", f">= b_crit ({self.b_crit}) and < 1")
+        need(self, self.mask in MASK_MODES, "mask", f"one of {', '.join(MASK_MODES)}")
+        need(self, self.mask == "off" or self.battery != "off", "mask", "'off' when battery = 'off'")
         # can 2N points with this spacing be placed? (random sequential addition jams near 0.547)
         hx, hy = self.spawn_half_extent
         area = (2 * hx + self.min_spacing) * (2 * hy + self.min_spacing)
@@ -139,41 +133,6 @@ class NavigationConfig:
         if 2 * self.num_agents > capacity:
             raise ConfigError(f"min_spacing: {self.min_spacing} m leaves room for about {int(capacity)} "
                               f"start/goal points in the spawn box, {2 * self.num_agents} needed")
-
-
-@dataclass(frozen=True)
-class NavN4Config(NavigationConfig):
-    num_agents: int = 4
-
-
-@dataclass(frozen=True)
-class NavN7Config(NavigationConfig):
-    num_agents: int = 7
-
-
-@dataclass(frozen=True)
-class NavN14Config(NavigationConfig):
-    num_agents: int = 14
-
-
-@dataclass
-class StepResult:
-    """What crosses the env/algorithm boundary. Fields are attributes, also readable as ``r["name"]``."""
-
-    obs: np.ndarray  # [E, N, D] float32
-    state: np.ndarray  # [E, N, S] float32, agent-specific global state for a centralised critic
-    action_mask: np.ndarray  # [E, N, 5] bool, True = allowed; column 0 (null) is always True
-    reward_terms: dict[str, np.ndarray]  # each [E, N]
-    cost: np.ndarray  # [E, N]
-    terminated: np.ndarray  # [E] bool
-    truncated: np.ndarray  # [E] bool
-    info: dict[str, Any] = field(default_factory=dict)
-
-    def __getitem__(self, key: str) -> Any:
-        return getattr(self, key)
-
-    def keys(self) -> list[str]:
-        return [f.name for f in dataclasses.fields(self)]
 
 
 _PREDICTORS: dict[str, Any] = {}
@@ -188,53 +147,21 @@ def _predictor(path: str):
     return _PREDICTORS[path]
 
 
-def spaced_points(cand: np.ndarray, k: int, spacing: float) -> np.ndarray | None:
-    """The first ``k`` of the candidate points [M, 2] that keep ``spacing`` from every point taken
-    before them (greedy acceptance, in candidate order), or None if fewer than ``k`` fit."""
-    mind = np.full(len(cand), np.inf)
-    picked = []
-    for _ in range(k):
-        ok = np.flatnonzero(mind >= spacing ** 2)
-        if ok.size == 0:
-            return None
-        picked.append(ok[0])
-        mind = np.minimum(mind, np.sum((cand - cand[ok[0]]) ** 2, axis=1))
-    return cand[picked]
-
-
-def _env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
-    def ok(s) -> bool:
-        return isinstance(s, (int, np.integer)) and not isinstance(s, (bool, np.bool_)) and 0 <= s < 2 ** 64
-
-    if ok(seed):
-        # prefix-stable: env e's seed does not depend on num_envs
-        return [int(s) for s in np.random.SeedSequence(int(seed)).generate_state(num_envs, dtype=np.uint64)]
-    seeds = list(seed) if isinstance(seed, (list, tuple, np.ndarray)) else None
-    if seeds is None or len(seeds) != num_envs or not all(ok(s) for s in seeds):
-        raise ConfigError(f"seed: must be an integer in [0, 2**64) or a sequence of {num_envs} of them, got {seed!r}")
-    return [int(s) for s in seeds]
-
-
-@register_scenario("navigation-n4", NavN4Config)
-@register_scenario("navigation-n7", NavN7Config)
-@register_scenario("navigation-n14", NavN14Config)
-class NavigationEnv:
+@register_family("navigation", NavigationConfig)
+class NavigationEnv(Scenario):
     """Batched navigation environment. ``reset()`` and ``step(actions [E, N])`` return :class:`StepResult`."""
+
+    env_version = ENV_VERSION
 
     def __init__(self, config: NavigationConfig, num_envs: int = 1, seed: int | Sequence[int] = 0,
                  name: str = "navigation"):
-        self.config = config
-        self.name = name
-        self.num_envs = num_envs
-        self.num_agents = config.num_agents
+        super().__init__(config, num_envs, seed, name)
         self.fleet = FleetSim(robotarium_constants(config.certificate), qp_method=config.qp_method)
         c = self.fleet.c
         ins = config.waypoint_inset
-        self._wp_lo = np.array([c.arena[0] + ins, c.arena[2] + ins])
-        self._wp_hi = np.array([c.arena[1] - ins, c.arena[3] - ins])
-        self.spec = navigation_spec(config)
+        self.waypoint_box = (np.array([c.arena[0] + ins, c.arena[2] + ins]), np.array([c.arena[1] - ins, c.arena[3] - ins]))
+        self.spec = navigation_spec(config, self.env_version)
         self.obs_dim, self.state_dim = self.spec.obs_dim, self.spec.state_dim
-        self._seed_all(seed)
         e, n = num_envs, self.num_agents
         self.poses = np.zeros((e, n, 3))
         self.goals = np.zeros((e, n, 2))
@@ -263,12 +190,8 @@ class NavigationEnv:
         self._battery_start = np.zeros((e, n))  # each robot's battery when its episode began (energy_used)
         self._needs_reset = True
 
-    # --- seeding and sampling ---------------------------------------------------------------
-    def _seed_all(self, seed: int | Sequence[int]) -> None:
-        self.env_seeds = _env_seeds(seed, self.num_envs)
-        self._rngs = [np.random.default_rng(s) for s in self.env_seeds]
-
-    def _sample_layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # --- sampling -------------------------------------------------------------------------------
+    def sample_layout(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """2N points with pairwise spacing >= min_spacing by greedy acceptance of random candidates."""
         n = self.num_agents
         hx, hy = self.config.spawn_half_extent
@@ -280,7 +203,7 @@ class NavigationEnv:
 
     def _reset_envs(self, idx: np.ndarray) -> None:
         for e in idx:
-            starts, goals, theta = self._sample_layout(self._rngs[e])
+            starts, goals, theta = self.sample_layout(self._rngs[e])
             self.poses[e, :, :2] = starts
             self.poses[e, :, 2] = theta
             self.goals[e] = goals
@@ -326,13 +249,11 @@ class NavigationEnv:
     def scripted_policy(self, seed: int = 0):
         """The scripted go-to-goal with paths around parked robots (scenarios/policies.py): the
         intended strategy of the reward audit and the teacher of an imitation warm start."""
-        from scenarios.policies import GoToGoal
-
         return GoToGoal(seed=seed, plan=True)
 
     def candidate_waypoints(self) -> np.ndarray:
         """The waypoint each action would set, [E, N, 5, 2]."""
-        return np.clip(self.poses[..., None, :2] + self.config.step_size * ACTIONS, self._wp_lo, self._wp_hi)
+        return np.clip(self.poses[..., None, :2] + self.config.step_size * ACTIONS, *self.waypoint_box)
 
     def safety_mask(self) -> np.ndarray:
         """[E, N, 5] the battery mask alone, under the scenario's mask mode (null is always allowed)."""
@@ -379,7 +300,7 @@ class NavigationEnv:
     # --- API ----------------------------------------------------------------------------------
     def reset(self, seed: int | Sequence[int] | None = None) -> StepResult:
         if seed is not None:
-            self._seed_all(seed)
+            self.seed_all(seed)
         self._reset_envs(np.arange(self.num_envs))
         self._needs_reset = False
         e, n = self.num_envs, self.num_agents
@@ -453,7 +374,7 @@ class NavigationEnv:
 
         Parked and lost robots only get null (``action_mask``): they hold where they are.
         """
-        return np.clip(self.poses[..., :2] + self.config.step_size * ACTIONS[actions], self._wp_lo, self._wp_hi)
+        return np.clip(self.poses[..., :2] + self.config.step_size * ACTIONS[actions], *self.waypoint_box)
 
     def step(self, actions: Any) -> StepResult:
         if self._needs_reset:
@@ -524,21 +445,7 @@ class NavigationEnv:
         arrived = (dist * dist <= cfg.goal_radius ** 2) & ~self.parked & ~self.lost
         self.parked |= arrived  # from the next step on: only null, a static obstacle in the barrier
         self.reached |= arrived
-        n = self.num_agents
-        # A parked robot has done its task (0); a lost robot keeps paying its distance when lost.
-        task = np.where(self.lost, -self.lost_dist, np.where(self.parked, 0.0, -dist))
-        balance = np.broadcast_to(-b.var(axis=1, keepdims=True) / self._balance_unit, (e, n)).copy()
-        safety = (b > cfg.b_crit).astype(np.float64)
-        ready = (b > cfg.b_mask).astype(np.float64)
-        terms = {
-            "task": task,
-            "energy": -(bat.step_use / self._energy_unit if bat is not None else np.zeros((e, n))),
-            "balance": balance,
-            "safety": safety,
-            "ready": ready,
-            "deplete": -depleted.astype(np.float64),
-            "intervene": -intervened.astype(np.float64),  # the battery mask replaced this robot's move
-        }
+        terms = self.reward_terms({"dist": dist, "depleted": depleted, "intervened": intervened})
         cost = depleted.astype(np.float64)
         # success: every robot parked and none lost; an episode with a lost robot runs to the horizon
         terminated = np.all(self.parked, axis=1) & ~np.any(self.lost, axis=1)
@@ -550,21 +457,40 @@ class NavigationEnv:
             "done": done, "depletion_events": depleted.sum(axis=1), "lost": self.lost.copy(),
             "parked": self.parked.copy(), "mask_overrides": intervened.sum(axis=1),
         }
-        if terminated.any():
-            # what the terminated (absorbing) state pays per step to the horizon: every robot parked,
-            # nothing moves, no event; valid where terminated (docs/scenarios.md, "Episode rules")
-            zeros = np.zeros((e, n))
-            info["absorbing_terms"] = {"task": zeros, "energy": zeros, "balance": balance, "safety": safety,
-                                       "ready": ready, "deplete": zeros, "intervene": zeros}
+        if terminated.any():  # valid where terminated (docs/scenarios.md, "Episode rules")
+            info["absorbing_terms"] = self.absorbing_terms(terms)
         if done.any():
             info["final_obs"], info["final_state"] = self._observe()
             info["final_action_mask"] = self.action_mask()
             info["final_poses"], info["final_battery"] = self.poses.copy(), self.battery.copy()
-            info["episode"] = self._episode_metrics(done)
+            info["episode"] = self.episode_metrics(done)
             self._reset_envs(np.flatnonzero(done))
         return self._result(terms, cost, terminated, truncated, info)
 
-    def _episode_metrics(self, done: np.ndarray) -> dict[str, np.ndarray]:
+    def reward_terms(self, events: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The step's unweighted terms [E, N] from its events: ``dist`` to the goal, ``depleted``
+        (this step's depletion events) and ``intervened`` (moves the battery mask replaced)."""
+        cfg, b, bat = self.config, self.battery, self._battery
+        e, n = self.num_envs, self.num_agents
+        # A parked robot has done its task (0); a lost robot keeps paying its distance when lost.
+        task = np.where(self.lost, -self.lost_dist, np.where(self.parked, 0.0, -events["dist"]))
+        return {
+            "task": task,
+            "energy": -(bat.step_use / self._energy_unit if bat is not None else np.zeros((e, n))),
+            "balance": np.broadcast_to(-b.var(axis=1, keepdims=True) / self._balance_unit, (e, n)).copy(),
+            "safety": (b > cfg.b_crit).astype(np.float64),
+            "ready": (b > cfg.b_mask).astype(np.float64),
+            "deplete": -events["depleted"].astype(np.float64),
+            "intervene": -events["intervened"].astype(np.float64),  # the battery mask replaced this robot's move
+        }
+
+    def absorbing_terms(self, terms: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """What the terminated state pays per step to the horizon: every robot parked, nothing
+        moves, no event, so only the battery's state terms keep paying."""
+        zeros = np.zeros((self.num_envs, self.num_agents))
+        return {k: terms[k] if k in ("balance", "safety", "ready") else zeros for k in terms}
+
+    def episode_metrics(self, done: np.ndarray) -> dict[str, np.ndarray]:
         """Metrics of the episodes that just ended (paper 3.8), [E] arrays, valid where ``done``."""
         b = self.battery
         return {

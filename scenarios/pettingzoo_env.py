@@ -23,7 +23,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv
 
-from common import ConfigError
+from fleetbench.common import ConfigError
 
 from .registry import make
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .navigation import ACTIONS, NavigationEnv
+from .actions import ACTIONS
+from .base import Scenario
 
 __all__ = ["GoToGoal", "ReserveKeeping", "ParkedPlanner", "random_actions"]
 
@@ -144,7 +145,7 @@ class GoToGoal:
         self._left = None  # [E, N] steps left on the detour
         self._idle = None  # [E, N] consecutive steps without progress
 
-    def __call__(self, env: NavigationEnv, action_mask: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, env: Scenario, action_mask: np.ndarray | None = None) -> np.ndarray:
         e, n = env.num_envs, env.num_agents
         if self._detour is None or self._detour.shape != (e, n):
             self._detour = np.zeros((e, n), dtype=np.int64)
@@ -154,7 +155,7 @@ class GoToGoal:
         pos = env.poses[..., :2]  # [E, N, 2]
         if self.plan:  # pure pursuit of a point on the path, from where the move really lands
             if self._planner is None:
-                self._planner = ParkedPlanner(env._wp_lo, env._wp_hi, cell=self.cell, clearance=self.clearance,
+                self._planner = ParkedPlanner(*env.waypoint_box, cell=self.cell, clearance=self.clearance,
                                               projection=env.fleet.c.projection_distance)
             wp = env.candidate_waypoints()  # [E, N, 5, 2], clipped inside the arena
             land = pos[..., None, :] + 0.5 * (wp - pos[..., None, :])
@@ -214,7 +215,7 @@ class ReserveKeeping(GoToGoal):
     a reserve the barrier's pushes cannot spend (its final battery is in [b_mask, b_mask + one
     step]). The intended strategy of the scarce navigation family (docs/scenarios.md)."""
 
-    def __call__(self, env: NavigationEnv, action_mask: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, env: Scenario, action_mask: np.ndarray | None = None) -> np.ndarray:
         keep = env.reserve_mask()
         return super().__call__(env, keep if action_mask is None else action_mask & keep)
 

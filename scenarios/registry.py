@@ -9,13 +9,14 @@ message names the field and the rule.
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 from typing import Any, Callable
 
-from common import ConfigError, Registry, apply_overrides
+from fleetbench.common import ConfigError, Registry, apply_overrides
 
-__all__ = ["ConfigError", "Registry", "register_scenario", "make", "scenario_names", "scenario_config",
-           "apply_overrides", "ENTRY_POINT_GROUP"]
+__all__ = ["ConfigError", "register_scenario", "register_family", "make", "scenario_names", "scenario_config",
+           "scenario_env_version", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "fleetbench.scenarios"
 _SCENARIOS = Registry("scenario")
@@ -24,6 +25,27 @@ _SCENARIOS = Registry("scenario")
 def register_scenario(name: str, config_cls: type) -> Callable[[type], type]:
     """Class decorator registering an environment class under ``name`` with its config dataclass."""
     return _SCENARIOS.register(name, config_cls)
+
+
+def register_family(prefix: str, config_cls: type, sizes=(4, 7, 14)) -> Callable[[type], type]:
+    """Class decorator registering ``{prefix}-n{N}`` for every N in ``sizes``: the family's config
+    with ``num_agents`` defaulting to N (the only difference between its members)."""
+    def deco(cls: type) -> type:
+        for n in sizes:
+            sized = dataclasses.make_dataclass(f"{config_cls.__name__}N{n}", [("num_agents", int, n)],
+                                               bases=(config_cls,), frozen=True)
+            sized.__module__ = config_cls.__module__
+            sized.__doc__ = f"{config_cls.__name__} at N = {n}."
+            _SCENARIOS.register(f"{prefix}-n{n}", sized)(cls)
+        return cls
+
+    return deco
+
+
+def scenario_env_version(name: str) -> int:
+    """The environment version of scenario ``name`` (its class's ``env_version``): what its episodes
+    mean, recorded in every run of it."""
+    return int(getattr(_lookup(name)[0], "env_version", 1))
 
 
 def scenario_names() -> list[str]:

@@ -16,7 +16,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from .navigation import NavigationConfig, NavigationEnv
-from .registry import register_scenario
+from .policies import ReserveKeeping
+from .registry import register_family
 
 __all__ = ["ScarceNavigationConfig", "ScarceNavigationEnv"]
 
@@ -29,24 +30,7 @@ class ScarceNavigationConfig(NavigationConfig):
     initial_battery_spread: float = 0.30
 
 
-@dataclass(frozen=True)
-class ScarceN4Config(ScarceNavigationConfig):
-    num_agents: int = 4
-
-
-@dataclass(frozen=True)
-class ScarceN7Config(ScarceNavigationConfig):
-    num_agents: int = 7
-
-
-@dataclass(frozen=True)
-class ScarceN14Config(ScarceNavigationConfig):
-    num_agents: int = 14
-
-
-@register_scenario("navigation-scarce-n4", ScarceN4Config)
-@register_scenario("navigation-scarce-n7", ScarceN7Config)
-@register_scenario("navigation-scarce-n14", ScarceN14Config)
+@register_family("navigation-scarce", ScarceNavigationConfig)
 class ScarceNavigationEnv(NavigationEnv):
     """Navigation whose intended strategy keeps a reserve: go-to-goal that stops where one more
     step would take its battery below b_mask (scenarios.policies.ReserveKeeping)."""
@@ -63,6 +47,4 @@ class ScarceNavigationEnv(NavigationEnv):
         self.spec = dataclasses.replace(self.spec, constraint_binds=True)
 
     def scripted_policy(self, seed: int = 0):
-        from scenarios.policies import ReserveKeeping
-
         return ReserveKeeping(seed=seed)

@@ -52,11 +52,11 @@ class FleetTorchRLEnv(EnvBase):
         self.weights = dict(weights or {"task": 1.0})
         unknown = set(self.weights) - set(spec.reward_terms)
         if unknown:
-            from common import ConfigError
+            from fleetbench.common import ConfigError
 
             raise ConfigError(f"weights: unknown reward terms {sorted(unknown)}; the scenario has {list(spec.reward_terms)}")
         if state not in ("agent", "global"):
-            from common import ConfigError
+            from fleetbench.common import ConfigError
 
             raise ConfigError(f"state: must be 'agent' or 'global', got {state!r}")
         self.state_layout = state

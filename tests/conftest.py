@@ -7,8 +7,8 @@ def _registries_as_shipped():
     """A test's own plugins (a negative control's broken arm) leave the registries with the test,
     so a later test that reads every registered arm sees the shipped ones and the installed
     plugins only, whatever order the suite runs in."""
-    from algorithms.registry import _ALGORITHMS, algorithm_names
-    from scenarios.registry import _SCENARIOS, scenario_names
+    from fleetbench.algorithms.registry import _ALGORITHMS, algorithm_names
+    from fleetbench.scenarios.registry import _SCENARIOS, scenario_names
 
     algorithm_names(), scenario_names()  # the installed plugins join before the snapshot
     saved = [(reg, dict(reg.entries)) for reg in (_ALGORITHMS, _SCENARIOS)]
@@ -16,6 +16,13 @@ def _registries_as_shipped():
     for reg, entries in saved:
         reg.entries.clear()
         reg.entries.update(entries)
+
+
+def recorded_traits(algo: str, tag: str = "") -> dict:
+    """The traits the trainer records in a run of ``algo`` (variant ``tag``), for synthetic runs."""
+    from fleetbench.algorithms import algorithm_config
+
+    return algorithm_config(algo, **({"use_mask": "true"} if tag == "mask-only" else {})).traits().to_json()
 
 
 def safe_instances(rng: np.random.Generator, count: int, n: int, r: float = 0.17, arena=(-1.6, 1.6, -1.0, 1.0)):

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from algorithms import (Lagrange, PIDLagrange, algorithm_names, compute_gae,
+from fleetbench.algorithms import (Lagrange, PIDLagrange, algorithm_names, compute_gae,
                         masked_categorical)
-from bench.trainer import TIMING_KEYS, resolve, train
-from common import ConfigError
+from fleetbench.bench.trainer import TIMING_KEYS, train
+from fleetbench.bench.identity import resolve
+from fleetbench.common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
@@ -91,7 +92,7 @@ def test_first_minibatch_logprobs_equal_the_stored_ones(tmp_path, algo):
 def test_cost_advantage_is_centred_not_scaled_and_the_limit_is_per_robot():
     """OmniSafe's PPOLag centres the cost advantage; dividing by its std turned rare-depletion
     critic noise into unit-variance signal. The cost limit is per robot: N x it per fleet episode."""
-    from bench.trainer import build
+    from fleetbench.bench.trainer import build
 
     spec = resolve("mappo-lag", "navigation-n4", 0, {**TINY, "cost_limit": "0.05"})
     _, algo = build(spec, "cpu")
@@ -108,7 +109,7 @@ def test_the_lagrangian_scales_its_entropy_bonus_with_the_reward_side(algo_name)
     """The policy maximises (A_r - lambda A_c) / (1 + lambda) + c H: with c fixed, a growing
     multiplier turned the bonus up relative to everything else. The bonus is on the reward side,
     c / (1 + lambda), so the loss's reward : entropy ratio is the same at every lambda."""
-    from bench.trainer import build
+    from fleetbench.bench.trainer import build
 
     _, algo = build(resolve(algo_name, "navigation-n4", 0, dict(TINY)), "cpu")
     base = algo.cfg.entropy_coef
@@ -128,8 +129,8 @@ def test_advantages_decompose_a_lagrangian_runs_signal_by_battery_and_action(tmp
     """`fleetbench advantages`: one rollout from the checkpoint, nothing trained; the bands partition
     the acting robots' samples, and each band's policy advantage is (A_r - lambda A_c) / (1 + lambda)
     of its own means (the hook is linear). A run without a cost critic is a one-line error."""
-    from bench.advantages import advantage_bands
-    from common import ConfigError
+    from fleetbench.bench.advantages import advantage_bands
+    from fleetbench.common import ConfigError
 
     _, run = _train(tmp_path, "mappo-lag", scenario="navigation-scarce-n4", steps=40, lambda_init="0.7")
     before = (run / "metrics.jsonl").read_bytes(), sorted(p.name for p in (run / "checkpoints").iterdir())
@@ -171,7 +172,7 @@ def test_masked_actions_are_never_sampled_nor_given_probability():
 
 def test_sea_mappo_acts_only_within_the_simulator_mask(tmp_path):
     spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "env.mask": "threshold"})
-    from bench.trainer import build
+    from fleetbench.bench.trainer import build
 
     env, algo = build(spec, "cpu")
     r = env.reset()
@@ -207,7 +208,7 @@ def test_lagrange_multiplier_rises_above_the_limit_and_falls_below():
 def test_gru_scan_matches_nn_gru_and_its_backward_is_exact():
     """The written-out recurrence is nn.GRU's (an episode start resets the state mid-chunk), and its
     hand-written backward pass is the true gradient (gradcheck in float64)."""
-    from algorithms.core import RecurrentNet, _GRUScan
+    from fleetbench.algorithms.core import RecurrentNet, _GRUScan
 
     torch.manual_seed(0)
     net = RecurrentNet(13, 32, 5, 1.0)
@@ -241,7 +242,7 @@ def test_gru_scan_matches_nn_gru_and_its_backward_is_exact():
 def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
     """``precision=bf16`` (bfloat16 passes): the same weights give nearly fp32's outputs, the update's
     first minibatch nearly reproduces the rollout's log-probs, and a seed still fixes every metric."""
-    from algorithms.core import RecurrentNet
+    from fleetbench.algorithms.core import RecurrentNet
 
     torch.manual_seed(0)
     net = RecurrentNet(13, 64, 5, 1.0)
@@ -264,7 +265,7 @@ def test_bf16_precision_is_close_to_fp32_and_deterministic(tmp_path):
 def test_mappo_critic_sees_the_batteries_its_actor_does_not():
     """The paper's global state holds every battery (3.2, 4.4): standard MAPPO's critic gets it, and
     only EA-MAPPO's actor observation adds the energy fields."""
-    from bench.trainer import build
+    from fleetbench.bench.trainer import build
 
     _, mappo = build(resolve("mappo", "navigation-n4", 0, TINY), "cpu")
     _, ea = build(resolve("ea-mappo", "navigation-n4", 0, TINY), "cpu")
@@ -278,7 +279,7 @@ def test_mappo_critic_sees_the_batteries_its_actor_does_not():
 def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path):
     """Committed results outlive code changes that add a config field with a default that keeps the
     old behaviour; a changed value is another run."""
-    from bench.matrix import Job, job_status
+    from fleetbench.bench.matrix import Job, job_status
 
     summary, run = _train(tmp_path, steps=40)
     meta = json.loads((run / "config.json").read_text())
@@ -307,10 +308,10 @@ def test_a_run_or_study_of_another_revision_of_its_arm_is_not_this_arms(tmp_path
     the runs known to predate the Lagrangian entropy fix are stamped as revision 0."""
     import dataclasses
 
-    from algorithms.variants import MAPPOLag
-    from bench.matrix import Job, job_status
-    from bench.reproduce import profile, tuned_settings
-    from bench.trainer import algorithm_revision
+    from fleetbench.algorithms.variants import MAPPOLag
+    from fleetbench.bench.matrix import Job, job_status
+    from fleetbench.bench.reproduce import profile, tuned_settings
+    from fleetbench.bench.identity import algorithm_revision
 
     _, run = _train(tmp_path, algo="mappo-lag", steps=40)
     meta = json.loads((run / "config.json").read_text())
@@ -390,7 +391,7 @@ def test_an_imitation_warm_start_learns_the_teacher_and_resumes_exactly(tmp_path
 
 
 def test_critic_warmup_holds_the_actor_still_and_only_then(tmp_path):
-    from bench.trainer import build
+    from fleetbench.bench.trainer import build
 
     spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "critic_warmup_updates": "2"})
     env, algo = build(spec, "cpu")
@@ -411,9 +412,9 @@ def test_critic_warmup_holds_the_actor_still_and_only_then(tmp_path):
 
 
 def test_imitation_needs_a_scripted_teacher():
-    import scenarios
-    from bench.imitation import check_supported
-    from scenarios import NavigationEnv
+    from fleetbench import scenarios
+    from fleetbench.bench.imitation import check_supported
+    from fleetbench.scenarios import NavigationEnv
 
     class NoTeacher(NavigationEnv):
         scripted_policy = None
@@ -429,7 +430,7 @@ def test_imitation_needs_a_scripted_teacher():
 
 
 def _cli(args, env=None):
-    return subprocess.run([sys.executable, "-m", "bench.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "fleetbench", *args], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, cwd=Path(__file__).parents[1])
 
 
@@ -465,7 +466,7 @@ def test_kills_at_random_moments_leave_the_log_of_an_uninterrupted_run(tmp_path)
     hooks = [{"FLEETBENCH_CRASH_DURING_LOG": "1"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "4"}, None,
              {"FLEETBENCH_CRASH_DURING_LOG": "3"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "8"}, None]
     sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
-    args = [sys.executable, "-m", "bench.cli", "train", "--algo", "sea-mappo", "--scenario", "navigation-n4",
+    args = [sys.executable, "-m", "fleetbench", "train", "--algo", "sea-mappo", "--scenario", "navigation-n4",
             "--steps", "160", "--out", str(run), "--quiet", *sets, *extra]
     kills = 0
     for hook in hooks:
@@ -545,7 +546,7 @@ def test_third_party_plugin_registers_through_an_entry_point(tmp_path):
     (pkg / "my_plugin").mkdir(parents=True)
     (pkg / "my_plugin" / "__init__.py").write_text(textwrap.dedent('''
         from dataclasses import dataclass
-        from algorithms import MAPPO, MAPPOConfig, register_algorithm
+        from fleetbench.algorithms import MAPPO, MAPPOConfig, register_algorithm
 
         @dataclass(frozen=True)
         class GreedyConfig(MAPPOConfig):
@@ -559,7 +560,7 @@ def test_third_party_plugin_registers_through_an_entry_point(tmp_path):
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plugin\nVersion: 0.1\n")
     (dist / "entry_points.txt").write_text("[fleetbench.algorithms]\ngreedy-mappo = my_plugin\n")
-    code = ("import algorithms; print(algorithms.algorithm_names()); "
+    code = ("from fleetbench import algorithms; print(algorithms.algorithm_names()); "
             "print(algorithms.algorithm_config('greedy-mappo').entropy_coef)")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        env={**os.environ, "PYTHONPATH": f"{pkg}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"},
@@ -615,7 +616,7 @@ def test_a_second_process_cannot_share_a_run_directory(tmp_path):
         fcntl.flock(held, fcntl.LOCK_EX)
         held.write("pid 1234")
         held.flush()
-        p = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+        p = subprocess.run([sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4",
                             "--steps", "20", "--out", str(run), "--quiet",
                             *[a for k, v in TINY.items() for a in ("--set", f"{k}={v}")]],
                            capture_output=True, text=True, cwd=Path(__file__).parents[1])
@@ -668,7 +669,7 @@ def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
 
     import torch
 
-    from common.rundir import CHECKPOINT_MAGIC
+    from fleetbench.common.rundir import CHECKPOINT_MAGIC
 
     run = tmp_path / "run"
     assert _cli_train(run, 20).returncode == 0
@@ -692,7 +693,7 @@ def test_checkpoints_load_weights_only_and_never_run_pickled_code(tmp_path):
 
 
 def test_precision_auto_is_detected_from_cpu_flags_and_recorded_resolved(tmp_path):
-    from common.hardware import has_bf16_matrix_units, resolve_precision
+    from fleetbench.common.hardware import has_bf16_matrix_units, resolve_precision
 
     amx, plain = tmp_path / "amx", tmp_path / "plain"
     amx.write_text("processor\t: 0\nflags\t\t: fpu sse avx2 avx512f amx_tile amx_bf16\n")
@@ -708,7 +709,7 @@ def test_a_run_records_the_cpu_it_started_on_and_a_run_without_that_record_is_st
     """The same config trains at another speed (and in bf16 under auto) on another kind of CPU, so
     config.json names the CPU, as `lscpu` would; the record is not part of what makes two runs the
     same run, so runs made before it was recorded stay valid."""
-    from common.hardware import cpu_description
+    from fleetbench.common.hardware import cpu_description
 
     zen5 = tmp_path / "zen5"
     zen5.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
@@ -732,7 +733,7 @@ def test_cuda_training_runs_and_its_checkpoint_evaluates_on_the_cpu(tmp_path):
     """The CUDA path: a tiny run trains on the GPU (precision auto resolves to bf16 there), its
     losses are finite, and its checkpoint loads and evaluates on the CPU. (Sampling uses the
     CUDA generator, so the numbers are not the CPU run's.)"""
-    from bench.policy_io import eval_run
+    from fleetbench.bench.policy_io import eval_run
 
     spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "precision": "auto"}, device="cuda")
     assert spec.algo_cfg.precision == "bf16"
@@ -746,7 +747,7 @@ def test_cuda_training_runs_and_its_checkpoint_evaluates_on_the_cpu(tmp_path):
 def test_a_metrics_row_is_on_disk_as_soon_as_it_is_logged(tmp_path):
     """Logs you can watch: a second reader (tail -f, the matrix's progress) sees every row the
     moment it is logged, not at the next checkpoint."""
-    from bench.trainer import _log
+    from fleetbench.bench.trainer import _log
 
     path = tmp_path / "metrics.jsonl"
     with open(path, "a") as log, open(path) as reader:
@@ -758,7 +759,7 @@ def test_a_metrics_row_is_on_disk_as_soon_as_it_is_logged(tmp_path):
 def test_the_plugin_hooks_entropy_schedule_budget_and_advantage_normalisation(tmp_path):
     """The ippo example's entropy decay reads the run's budget through ``entropy_coef_now``; an
     override of ``normalize_advantage`` sees the raw GAE advantages (before standardisation)."""
-    from algorithms import MAPPO, MAPPOConfig, register_algorithm
+    from fleetbench.algorithms import MAPPO, MAPPOConfig, register_algorithm
 
     spec = resolve("ippo", "navigation-n4", 0, {**TINY, "entropy_final": "0"})
     train(spec, 4 * 20, tmp_path / "decay", progress=False, echo=lambda s: None)

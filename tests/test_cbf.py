@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-import scenarios.cbf as cbf
-from scenarios.cbf import QPStatus, barrier_constraints, clarabel_reference, solve_barrier_qp
+import fleetbench.scenarios.cbf as cbf
+from fleetbench.scenarios.cbf import QPStatus, barrier_constraints, clarabel_reference, solve_barrier_qp
 from conftest import safe_instances
 
 
@@ -29,8 +29,8 @@ def _pile_up(monkeypatch, n, drive, steps, num_envs=4, seed=0):
 
     ``drive``: an action index every robot keeps choosing (a pile-up against one wall), or
     "centre" (each robot heads for the arena centre: a crowd with no wall to lean on)."""
-    import scenarios
-    import scenarios.fleet as fleet
+    from fleetbench import scenarios
+    import fleetbench.scenarios.fleet as fleet
 
     recorded = []
     real = fleet._filter

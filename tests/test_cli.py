@@ -7,10 +7,10 @@ import sys
 
 import pytest
 
-from algorithms.config import MAPPOLagConfig
-from algorithms.variants import MAPPOLag
-from bench.cli import main
-from common.rundir import RunDir
+from fleetbench.algorithms.config import MAPPOLagConfig
+from fleetbench.algorithms.variants import MAPPOLag
+from fleetbench.bench.cli import main
+from fleetbench.common.rundir import RunDir
 
 
 def test_demo_writes_metrics_and_png(tmp_path, capsys):
@@ -28,7 +28,7 @@ def test_demo_writes_metrics_and_png(tmp_path, capsys):
     (["reproduce", "--workers", "-1"], "argument --workers: must be >= 1"),
 ])
 def test_bad_input_exit_code_2_one_line(argv, needle):
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", *argv], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "fleetbench", *argv], capture_output=True, text=True)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0]
@@ -44,7 +44,7 @@ def test_list_shows_scenarios(capsys):
 def test_list_and_help_import_neither_torch_nor_numba(argv):
     """They start in well under a second: the registries hold config classes, and algorithm classes
     (built-in and the ippo plugin) are registered by reference, imported when a run is built."""
-    code = ("import sys\nfrom bench.cli import main\ntry:\n    main(%r)\nexcept SystemExit:\n    pass\n"
+    code = ("import sys\nfrom fleetbench.bench.cli import main\ntry:\n    main(%r)\nexcept SystemExit:\n    pass\n"
             "print('HEAVY', sorted(m for m in ('torch', 'numba', 'scipy') if m in sys.modules))" % (argv,))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "HEAVY []" in out and ("ippo" in out or argv != ["list"]), out[-300:]
@@ -78,7 +78,7 @@ REQUIRED = {"--algo": "mappo", "--scenario": "navigation-n4", "--steps": "10", "
 
 
 def test_every_flag_has_help_and_version_works(capsys):
-    from bench.cli import build_parser
+    from fleetbench.bench.cli import build_parser
 
     for path, sp in _subparsers(build_parser()):
         for a in sp._actions:
@@ -98,11 +98,12 @@ def test_every_subcommand_rejects_bad_values_in_one_line(tmp_path, capsys):
     the one-line error naming the flag, exit 2, and nothing is written."""
     import torch
 
-    from bench.cli import NONNEG, POSITIVE, _device, _out_dir, build_parser
+    from fleetbench.bench.cli import build_parser
+    from fleetbench.bench.commands.options import NONNEG, POSITIVE, device_type, out_dir
 
     afile = tmp_path / "a_file"
     afile.write_text("mine")
-    bad_for = {POSITIVE: ["0", "-1", "two"], NONNEG: ["-1", "1.5"], _out_dir: [str(afile)]}
+    bad_for = {POSITIVE: ["0", "-1", "two"], NONNEG: ["-1", "1.5"], out_dir: [str(afile)]}
     cases = 0
     for path, sp in _subparsers(build_parser()):
         base = list(path)
@@ -117,7 +118,7 @@ def test_every_subcommand_rejects_bad_values_in_one_line(tmp_path, capsys):
             values = list(bad_for.get(a.type, []))
             if a.choices is not None:
                 values.append("no-such-choice")
-            if a.type is _device:
+            if a.type is device_type:
                 values.append("tpu")
                 if not torch.cuda.is_available():
                     values.append("cuda")
@@ -139,7 +140,7 @@ def test_every_subcommand_rejects_bad_values_in_one_line(tmp_path, capsys):
 
 
 def test_steps_below_one_update_say_they_were_rounded_up(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+    proc = subprocess.run([sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4",
                            "--steps", "5", "--out", str(tmp_path / "r"), "--quiet", "--set", "num_envs=2",
                            "--set", "rollout_steps=10", "--set", "chunk_length=5", "--set", "hidden=16",
                            "--set", "ppo_epochs=1", "--set", "num_minibatches=2", "--set", "train.eval_envs=2"],
@@ -164,15 +165,12 @@ def test_eval_writes_per_episode_metrics_and_render_writes_png_and_gif(tmp_path,
 
 
 def test_torch_threads_never_exceed_the_cores_this_process_may_use(monkeypatch):
-    from bench.trainer import torch_threads, usable_cores
+    from fleetbench.common.hardware import torch_threads, usable_cores
 
     cores = usable_cores()
     assert cores == len(os.sched_getaffinity(0))
     assert torch_threads(64) == min(64, cores) and torch_threads(1) == 1
-    monkeypatch.setenv("FLEETBENCH_WORKERS", "1")
     assert torch_threads(0) == cores
-    monkeypatch.setenv("FLEETBENCH_WORKERS", str(4 * cores))
-    assert torch_threads(0) == 1
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # a process pinned to one core
     assert torch_threads(0) == 1 and torch_threads(2) == 1
 
@@ -184,18 +182,18 @@ def test_a_sweep_over_two_values_and_two_seeds_writes_its_figure_and_table(tmp_p
             "train.eval_envs=2", "train.eval_every=0.5", "precision=fp32"]
     cmd = ["sweep", "--algo", "ippo", "--scenario", "navigation-n4", "--grid", "lr=0.0005,0.002", "--seeds", "0", "1",
            "--steps", "20", "--runs", str(tmp_path / "sw"), "--workers", "2"] + [x for t in tiny for x in ("--set", t)]
-    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "fleetbench", *cmd], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
     assert res["ran"] == 4 and (tmp_path / "sw" / "figures" / "sensitivity.png").stat().st_size > 0
     table = (tmp_path / "sw" / "figures" / "sensitivity.md").read_text()
     assert "| 0.0005 |" in table and "| 0.002 |" in table and table.count("| 2 |") == 2
-    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "fleetbench", *cmd], capture_output=True, text=True)
     assert p.returncode == 0 and json.loads(p.stdout)["already_done"] == 4
     cmd[cmd.index("lr=0.0005,0.002")] = "lr=0.001,0.002"
-    p = subprocess.run([sys.executable, "-m", "bench.cli", *cmd], capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "fleetbench", *cmd], capture_output=True, text=True)
     assert p.returncode == 2 and "another sweep" in p.stderr
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "sweep", "--algo", "ippo", "--grid", "no_such=1,2",
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "sweep", "--algo", "ippo", "--grid", "no_such=1,2",
                         "--steps", "20", "--runs", str(tmp_path / "bad")], capture_output=True, text=True)
     assert p.returncode == 2 and "no_such" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
@@ -203,7 +201,7 @@ def test_a_sweep_over_two_values_and_two_seeds_writes_its_figure_and_table(tmp_p
 def test_render_frames_carry_axis_ticks_every_half_metre():
     import numpy as np
 
-    from scenarios.render import PX_PER_M, rgb_frame
+    from fleetbench.scenarios.render import PX_PER_M, rgb_frame
 
     img = rgb_frame(np.zeros((1, 3)) + [1.0, 0.5, 0.0], np.zeros((1, 2)), np.array([0.8]), np.array([False]),
                     (-1.6, 1.6, -1.0, 1.0), 0.15, 0.155)
@@ -251,7 +249,7 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
     for bad, needle in ((["--algo", "mappo"], "mappo has no tuning_space"),
                         (["--algo", "mappo-lag", "--space", "lambda_lr=0.5"], "is not KEY=LOW:HIGH"),
                         (["--algo", "mappo-lag", "--space", "lambda_lr=0:1:log"], "space.lambda_lr")):
-        p = subprocess.run([sys.executable, "-m", "bench.cli", "tune", *bad, "--steps", "40", "--runs",
+        p = subprocess.run([sys.executable, "-m", "fleetbench", "tune", *bad, "--steps", "40", "--runs",
                             str(tmp_path / "bad"), *TINY_TRAIN], capture_output=True, text=True)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr
 
@@ -259,7 +257,7 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
 def test_the_a2_studys_signature_is_unchanged_so_its_journals_still_match():
     import hashlib
 
-    from bench.studies import OBJECTIVE, SPACE, objective_signature
+    from fleetbench.bench.studies import OBJECTIVE, SPACE, objective_signature
 
     old = hashlib.sha256(json.dumps({"objective": OBJECTIVE, "space": SPACE, "scenario": "navigation-n7", "steps": 5,
                                      "overrides": {"a": "1"}}, sort_keys=True).encode()).hexdigest()[:16]
@@ -269,8 +267,8 @@ def test_the_a2_studys_signature_is_unchanged_so_its_journals_still_match():
 def test_every_tuning_space_names_real_fields_with_valid_ranges():
     import dataclasses
 
-    import scenarios
-    from algorithms import algorithm_entry, algorithm_names
+    from fleetbench import scenarios
+    from fleetbench.algorithms import algorithm_entry, algorithm_names
 
     env_fields = {f.name for f in dataclasses.fields(scenarios.scenario_config("navigation-n7"))}
     for name in algorithm_names():

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-import scenarios
-
+from fleetbench import scenarios
 supersuit = pytest.importorskip("supersuit")
 pytest.importorskip("stable_baselines3")
 
@@ -41,7 +40,7 @@ def test_supersuit_and_sb3_ppo_train_a_few_thousand_steps():
 
 def test_maskable_ppo_never_takes_a_masked_action():
     sb3_contrib = pytest.importorskip("sb3_contrib")
-    from scenarios.adapters import sb3_action_masks
+    from fleetbench.scenarios.adapters import sb3_action_masks
 
     venv = sb3_action_masks(_sb3_vec(mask="invariant"))
     model = sb3_contrib.MaskablePPO("MultiInputPolicy", venv, n_steps=256, batch_size=256, n_epochs=1, verbose=0)
@@ -104,7 +103,7 @@ def test_torchrl_batched_view_passes_check_env_specs_and_collects():
     from torchrl.collectors import Collector
     from torchrl.envs.utils import check_env_specs
 
-    from scenarios.torchrl_env import FleetTorchRLEnv
+    from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv
 
     env = FleetTorchRLEnv("navigation-n4", num_envs=4, seed=0, mask="paper")
     check_env_specs(env)
@@ -140,9 +139,9 @@ def test_torchrl_global_state_is_the_agent_independent_part_of_the_state(scenari
         pytest.importorskip("fleetbench_formation")
     from torchrl.envs.utils import check_env_specs
 
-    import scenarios
-    from scenarios.policies import random_actions
-    from scenarios.torchrl_env import FleetTorchRLEnv, global_state_columns
+    from fleetbench import scenarios
+    from fleetbench.scenarios.policies import random_actions
+    from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv, global_state_columns
 
     env = FleetTorchRLEnv(scenario, num_envs=3, seed=1, state="global")
     check_env_specs(env)

@@ -5,11 +5,11 @@ import dataclasses
 
 import pytest
 
-import scenarios
-from algorithms import algorithm_config, algorithm_names
-from bench.conformance import check_algorithm, check_scenario
-from bench.trainer import resolve
-from common import ConfigError
+from fleetbench import scenarios
+from fleetbench.algorithms import algorithm_config, algorithm_names
+from fleetbench.bench.conformance import check_algorithm, check_scenario
+from fleetbench.bench.identity import resolve
+from fleetbench.common import ConfigError
 
 SCENARIOS = scenarios.scenario_names()
 ALGORITHMS = algorithm_names()
@@ -38,7 +38,7 @@ def test_algorithm_keeps_the_interface(algo, scenario):
 
 def test_the_kit_catches_a_broken_plugin():
     """A negative control: an algorithm whose resume is not exact fails the kit."""
-    from algorithms import MAPPO, MAPPOConfig, register_algorithm
+    from fleetbench.algorithms import MAPPO, MAPPOConfig, register_algorithm
 
     @register_algorithm("broken-resume-mappo", MAPPOConfig)
     class Broken(MAPPO):

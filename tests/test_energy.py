@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-import scenarios
-from scenarios import ConfigError
-from scenarios.energy import (TRIALS, TelemetryError, evaluate, features_from_telemetry, generate_telemetry,
+from fleetbench import scenarios
+from fleetbench.scenarios import ConfigError
+from fleetbench.scenarios.energy import (TRIALS, TelemetryError, evaluate, features_from_telemetry, generate_telemetry,
                               load_numpy_predictor, load_predictor, load_telemetry, write_telemetry)
-from scenarios.energy.predictor import NumpyPredictor, TrainConfig, train_predictor
-from scenarios.policies import GoToGoal, random_actions
+from fleetbench.scenarios.energy.predictor import NumpyPredictor, TrainConfig, train_predictor
+from fleetbench.scenarios.policies import GoToGoal, random_actions
 
 
 def test_predictor_has_exactly_7041_parameters():
@@ -196,7 +196,7 @@ def _run(mask: str, policy: str, episodes: int, seed: int, n: int = 7, envs: int
 @pytest.fixture(scope="module")
 def calibration():
     """Rows at the calibrated capacity and 5% either side, N = 7, mask off, 96 episodes each (as calibrated)."""
-    from bench.energy_cmd import calibrate_row
+    from fleetbench.bench.energy_cmd import calibrate_row
 
     cap = scenarios.scenario_config("navigation-n7").capacity
     return {f: calibrate_row("navigation-n7", cap * f, 96, seed=3) for f in (1 / 1.05, 1.0, 1.05)}
@@ -230,7 +230,7 @@ def test_energy_and_balance_terms_at_the_papers_scale(calibration):
 
 
 def test_a_settled_robot_barely_drains_under_the_motion_drain():
-    from bench.energy_cmd import settled_drain
+    from fleetbench.bench.energy_cmd import settled_drain
 
     cfg = scenarios.scenario_config("navigation-n7")
     assert settled_drain("navigation-n7") < (cfg.b_mask - cfg.b_crit) / 2
@@ -242,7 +242,7 @@ def test_masks_off_threshold_paper_invariant():
     """A random policy that samples only allowed actions: the paper's mask removes >= 90% of the
     mask-off depletions; the invariant mask all but those a teammate's barrier push causes
     (docs/energy.md 6)."""
-    from bench.energy_cmd import mask_table
+    from fleetbench.bench.energy_cmd import mask_table
 
     rows = mask_table("navigation-n7", 48, seed=1)
     assert rows["off"] > 200
@@ -347,8 +347,8 @@ def test_missing_or_corrupt_predictor_weights(tmp_path):
 
 def test_compiled_clf_rollout_matches_the_fleets_controller():
     """The masks' kinematic CLF rollout (one compiled call) against the fleet's clf/clip/integrate."""
-    from scenarios.energy.battery import clf_commands
-    from scenarios.fleet import ROBOTARIUM, FleetSim
+    from fleetbench.scenarios.energy.battery import clf_commands
+    from fleetbench.scenarios.fleet import ROBOTARIUM, FleetSim
 
     fleet = FleetSim(ROBOTARIUM)
     rng = np.random.default_rng(2)

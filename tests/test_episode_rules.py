@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-import scenarios
-from algorithms import algorithm_entry
-from bench.audit import rollout
-from bench.trainer import resolve
-from scenarios.policies import random_actions
+from fleetbench import scenarios
+from fleetbench.algorithms import algorithm_entry
+from fleetbench.bench.audit import rollout
+from fleetbench.bench.identity import resolve
+from fleetbench.scenarios.policies import random_actions
 
 
 def _place(env, e, i, xy, theta=0.0):
@@ -134,8 +134,8 @@ def test_the_invariant_mask_with_the_battery_aware_barrier_never_depletes(n):
 
 def test_the_audit_catches_a_reward_with_a_loophole():
     """A negative control: a reward that pays for distance makes wandering or standing still win."""
-    from algorithms import MAPPO, MAPPOConfig, register_algorithm
-    from bench.audit import audit
+    from fleetbench.algorithms import MAPPO, MAPPOConfig, register_algorithm
+    from fleetbench.bench.audit import audit
 
     @register_algorithm("far-is-good-mappo", MAPPOConfig)
     class FarIsGood(MAPPO):
@@ -151,7 +151,7 @@ def test_the_audit_says_when_the_intended_strategy_itself_breaks_a_binding_const
     """Where no strategy keeps the constraint (the scarce starts under the time-driven battery:
     docs/scenarios.md), the verdict says the intended strategy breaks it, not "LOOPHOLE: " with
     no strategy named, as it once did; a loophole among strategies that keep it is still one."""
-    from bench.audit import AuditResult, format_table
+    from fleetbench.bench.audit import AuditResult, format_table
 
     strategies = ["go-to-goal", "task-greedy", "stand-still"]
     returns = {("mappo", "go-to-goal"): -19.8, ("mappo", "task-greedy"): -19.0, ("mappo", "stand-still"): -66.4}
@@ -182,7 +182,7 @@ def test_a_run_trained_on_environment_v1_is_never_taken_for_a_v2_run():
     import json
     from pathlib import Path
 
-    from bench.trainer import env_version, other_env
+    from fleetbench.bench.identity import env_version, other_env
 
     meta = json.loads((Path(__file__).parents[1] / "results/standard/mappo/navigation-n7/seed0/config.json").read_text())
     assert env_version(meta) == 1

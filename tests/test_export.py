@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-import scenarios
-from bench.export import SHIM, TEMPLATE, export_policy
-from bench.export import testbed_run as run_testbed
-from bench.policy_io import load_policy
-from bench.trainer import resolve, train
-from scenarios import ConfigError
+from fleetbench import scenarios
+from fleetbench.bench.export import SHIM, TEMPLATE, export_policy
+from fleetbench.bench.export import testbed_run as run_testbed
+from fleetbench.bench.policy_io import load_policy
+from fleetbench.bench.identity import resolve
+from fleetbench.bench.trainer import train
+from fleetbench.scenarios import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
@@ -94,7 +95,7 @@ def test_numpy_actor_matches_torch_over_whole_episodes(tiny_run, tmp_path, templ
 
 
 def test_numpy_predictor_in_the_script_matches_torch(tmp_path, tiny_run, template):
-    from scenarios.energy import features_from_telemetry, generate_telemetry, load_predictor
+    from fleetbench.scenarios.energy import features_from_telemetry, generate_telemetry, load_predictor
 
     export_policy(str(tiny_run), tmp_path / "exp")
     cfg, w = template.load_policy(tmp_path / "exp" / "policy.npz")
@@ -115,7 +116,7 @@ def test_script_mask_matches_the_simulator(tmp_path, tiny_run, template, mode):
     pred = template.Predictor(w, cfg["p_max"])
     env = scenarios.make("navigation-n4", num_envs=1, seed=0, mask=mode)
     env.reset()
-    clf = __import__("scenarios.robotarium", fromlist=["x"]).create_clf_unicycle_position_controller()
+    clf = __import__("fleetbench.scenarios.robotarium", fromlist=["x"]).create_clf_unicycle_position_controller()
     rng = np.random.default_rng(0)
     decided = 0
     for t in (0, 40, 97):
@@ -162,14 +163,14 @@ def test_bad_input(tiny_run, tmp_path):
 def test_script_draws_the_same_layouts_as_the_simulator(template):
     env = scenarios.make("navigation-n7", num_envs=1, seed=0)
     cfg = {"num_agents": 7, "spawn_half_extent": env.config.spawn_half_extent, "min_spacing": env.config.min_spacing}
-    a = env._sample_layout(np.random.default_rng(5))
+    a = env.sample_layout(np.random.default_rng(5))
     b = template.sample_layout(np.random.default_rng(5), cfg)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
 
 
 def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
-    from bench.policy_io import eval_run
+    from fleetbench.bench.policy_io import eval_run
 
     res = eval_run("pretrained:navigation-n4", episodes=8, seed=1, write=False)
     assert res["algo"] == "sea-mappo" and res["goal_completion"] >= 0.7 and res["collisions"] == 0
@@ -184,8 +185,8 @@ def test_shipped_policy_loads_evaluates_and_exports(tmp_path):
 def test_every_shipped_policy_is_there_and_drives_its_fleet(scenario):
     """Every fleet size has a shipped policy, made in the model it runs in (its env overrides), and
     a few greedy episodes reach most goals without a collision (the full check: docs/deploy.md)."""
-    from bench.deploy import DEFAULT_RUNS
-    from bench.policy_io import eval_run
+    from fleetbench.bench.deploy import DEFAULT_RUNS
+    from fleetbench.bench.policy_io import eval_run
 
     assert f"pretrained:{scenario}" in DEFAULT_RUNS
     res = eval_run(f"pretrained:{scenario}", episodes=4, seed=3, write=False)
@@ -193,9 +194,9 @@ def test_every_shipped_policy_is_there_and_drives_its_fleet(scenario):
     assert res["collisions"] == 0 and res["goal_completion"] >= 0.8 and res["depletion_rate"] <= 0.05
     import json
 
-    from bench.policy_io import resolve_run
-    from bench.trainer import env_version
-    from scenarios.navigation import ENV_VERSION
+    from fleetbench.bench.policy_io import resolve_run
+    from fleetbench.bench.identity import env_version
+    from fleetbench.scenarios.navigation import ENV_VERSION
 
     meta = json.loads((resolve_run(f"pretrained:{scenario}") / "config.json").read_text())
     assert env_version(meta) == ENV_VERSION  # trained on this environment's episodes, not v1's
@@ -218,7 +219,7 @@ def test_export_never_touches_a_users_files(tiny_run, tmp_path):
     for out, cwd in cases:
         target = (cwd / out).resolve()
         before = _tree(target)
-        p = subprocess.run([sys.executable, "-m", "bench.cli", "export", "--run", str(tiny_run), "--out", str(out)],
+        p = subprocess.run([sys.executable, "-m", "fleetbench", "export", "--run", str(tiny_run), "--out", str(out)],
                            cwd=cwd, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
         assert p.returncode == 2, p.stderr
         assert p.stderr.count("\n") == 1 and "out:" in p.stderr and "Traceback" not in p.stderr

@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import scenarios
-from analysis.runs import read_metrics, read_runs
-from bench.trainer import resolve, train
-from common import ConfigError
+from fleetbench import scenarios
+from fleetbench.analysis.runs import read_metrics, read_runs
+from fleetbench.bench.identity import resolve
+from fleetbench.bench.trainer import train
+from fleetbench.common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
@@ -147,7 +148,7 @@ def test_pettingzoo_step_none_and_step_before_reset():
 
 
 def test_eval_falls_back_to_the_previous_checkpoint_when_the_newest_is_corrupt(finished, tmp_path, capsys):
-    from bench.policy_io import eval_run
+    from fleetbench.bench.policy_io import eval_run
 
     run = tmp_path / "run"
     shutil.copytree(finished, run)
@@ -161,7 +162,7 @@ def test_eval_falls_back_to_the_previous_checkpoint_when_the_newest_is_corrupt(f
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    from bench.export import export_policy
+    from fleetbench.bench.export import export_policy
 
     out = tmp_path_factory.mktemp("exp") / "export"
     export_policy("pretrained:navigation-n4", out)
@@ -169,7 +170,7 @@ def exported(tmp_path_factory):
 
 
 def test_re_export_keeps_an_edited_main_py_unless_forced(exported, tmp_path):
-    from bench.export import export_policy
+    from fleetbench.bench.export import export_policy
 
     out = tmp_path / "export"
     shutil.copytree(exported, out)
@@ -184,7 +185,7 @@ def test_re_export_keeps_an_edited_main_py_unless_forced(exported, tmp_path):
 
 
 def test_testbed_run_refuses_planted_modules_and_never_imports_from_the_export_folder(exported, tmp_path):
-    from bench.export import _RUNNER, testbed_run
+    from fleetbench.bench.export import _RUNNER, testbed_run
 
     out = tmp_path / "export"
     shutil.copytree(exported, out)
@@ -203,12 +204,12 @@ def test_testbed_run_refuses_planted_modules_and_never_imports_from_the_export_f
 def test_a_killed_training_resumes_exactly(tmp_path):
     """kill -9 at a random moment of a real training process, then the same command: the log
     equals an uninterrupted run's (timings aside)."""
-    from bench.trainer import TIMING_KEYS
+    from fleetbench.bench.trainer import TIMING_KEYS
 
     ref = tmp_path / "ref"
     _train(ref, steps=100)
     run = tmp_path / "run"
-    cmd = [sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
+    cmd = [sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
            "--steps", "100", "--out", str(run), "--quiet"] + [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rng = np.random.default_rng(int.from_bytes(os.urandom(4), "little"))
@@ -233,7 +234,7 @@ def test_a_study_with_a_relative_folder_recovers_a_killed_process_s_journal_lock
     import signal
     import time
 
-    from bench import studies
+    from fleetbench.bench import studies
 
     def hung(*_):
         raise TimeoutError("the study spun on a stale journal lock")
@@ -270,7 +271,7 @@ def _concurrently(code: str, cwd: Path, n: int = 2) -> list[subprocess.Completed
 
 
 def test_two_matrices_on_one_folder_share_the_work_and_both_finish(tmp_path):
-    code = ("from bench.matrix import expand, run_matrix\n"
+    code = ("from fleetbench.bench.matrix import expand, run_matrix\n"
             f"jobs = expand(['mappo'], ['navigation-n4'], [0, 1], 40, {dict(TINY)!r})\n"
             "recs = run_matrix(jobs, 'runs', workers=2, echo=lambda s: None)\n"
             "print(len(recs))\n")
@@ -280,7 +281,7 @@ def test_two_matrices_on_one_folder_share_the_work_and_both_finish(tmp_path):
 
 
 def test_two_studies_on_one_folder_take_turns_and_fail_no_trial(tmp_path):
-    code = ("from pathlib import Path\nfrom bench.studies import run_safety_study\n"
+    code = ("from pathlib import Path\nfrom fleetbench.bench.studies import run_safety_study\n"
             f"res = run_safety_study(Path('st'), 'navigation-n4', 1, 40, {dict(TINY)!r}, echo=lambda s: None)\n"
             "print(res['trials'])\n")
     ps = _concurrently(code, tmp_path)
@@ -295,7 +296,7 @@ def test_two_studies_on_one_folder_take_turns_and_fail_no_trial(tmp_path):
 
 
 def test_a_seed_beyond_64_bits_is_refused_before_the_run_directory_exists(tmp_path):
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4",
                         "--seed", str(2 ** 64), "--steps", "10", "--out", str(tmp_path / "run")],
                        cwd=ROOT, capture_output=True, text=True)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "seed" in p.stderr
@@ -324,9 +325,9 @@ def _fill(disk: Path, leave: int) -> Path:
 
 
 def test_disk_full_in_train_export_and_figures_is_one_line_and_the_run_resumes(small_disk, tmp_path, finished):
-    from bench.trainer import TIMING_KEYS
+    from fleetbench.bench.trainer import TIMING_KEYS
 
-    cmd = [sys.executable, "-m", "bench.cli", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
+    cmd = [sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0",
            "--steps", "100", "--out", str(small_disk / "run"), "--quiet"] + [x for k, v in TINY.items()
                                                                               for x in ("--set", f"{k}={v}")]
     filler = _fill(small_disk, 120_000)  # room for config, a few rows and about one checkpoint
@@ -347,7 +348,7 @@ def test_disk_full_in_train_export_and_figures_is_one_line_and_the_run_resumes(s
                  ["figures", "--runs", str(small_disk / "run"), "--out", str(small_disk / "figs"), "--deploy", ""]):
         before = {q: q.read_bytes() for q in (small_disk / "run").rglob("*") if q.is_file()}
         filler = _fill(small_disk, 4_000)
-        p = subprocess.run([sys.executable, "-m", "bench.cli", *args], cwd=ROOT, capture_output=True, text=True)
+        p = subprocess.run([sys.executable, "-m", "fleetbench", *args], cwd=ROOT, capture_output=True, text=True)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "No space left" in p.stderr, \
             (args[0], p.stderr[-800:])
         assert {q: q.read_bytes() for q in (small_disk / "run").rglob("*") if q.is_file()} == before
@@ -356,8 +357,8 @@ def test_disk_full_in_train_export_and_figures_is_one_line_and_the_run_resumes(s
 
 def test_reproduce_keeps_the_count_of_unreadable_runs(monkeypatch, tmp_path):
     """``skipped`` is analysis's count of unreadable runs; the matrix's finished ones are ``already_done``."""
-    import analysis
-    from bench import reproduce, studies
+    from fleetbench import analysis
+    from fleetbench.bench import reproduce, studies
 
     monkeypatch.setattr(reproduce, "run_matrix", lambda jobs, root, **kw: [{"status": "skipped (done)"}] * 5
                         + [{"status": "ran"}])
@@ -374,10 +375,10 @@ def test_eval_export_and_render_refuse_a_hostile_config_in_one_line(finished, tm
     cfg = json.loads((run / "config.json").read_text())
     cfg.update(patch)
     (run / "config.json").write_text(json.dumps(cfg))
-    from bench.export import export_policy
-    from bench.policy_io import render_run
+    from fleetbench.bench.export import export_policy
+    from fleetbench.bench.policy_io import render_run
 
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "eval", "--run", str(run), "--episodes", "1"], cwd=ROOT,
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "eval", "--run", str(run), "--episodes", "1"], cwd=ROOT,
                        capture_output=True, text=True)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "config" in p.stderr, p.stderr
     for call in (lambda: render_run(run), lambda: export_policy(str(run), tmp_path / "exp")):
@@ -412,9 +413,9 @@ def test_train_eval_and_export_take_the_same_fallback_with_a_readable_reason(fin
 
     import torch
 
-    from bench.export import export_policy
-    from bench.policy_io import eval_run
-    from common.rundir import CHECKPOINT_MAGIC
+    from fleetbench.bench.export import export_policy
+    from fleetbench.bench.policy_io import eval_run
+    from fleetbench.common.rundir import CHECKPOINT_MAGIC
     import hashlib
 
     run = tmp_path / "run"
@@ -443,7 +444,7 @@ def test_train_eval_and_export_take_the_same_fallback_with_a_readable_reason(fin
 def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_path):
     """A study's trials share algo, scenario and seed by design (A.2 under studies/, fleetbench tune
     beside its tune.journal): none is reported as a copy, and none counts as a seed of the arm."""
-    from analysis.tables import group
+    from fleetbench.analysis.tables import group
 
     root = tmp_path / "runs"
     shutil.copytree(finished, root / "mappo" / "navigation-n4" / "seed0")
@@ -460,8 +461,8 @@ def test_study_trials_are_neither_duplicates_nor_seeds_of_an_arm(finished, tmp_p
 
 def test_the_matrix_line_names_the_run_in_flight_with_its_variant(tmp_path):
     """seed2 and seed2-mask-only are different runs; the line named both "seed2"."""
-    from bench.matrix import Job, _current
-    from common.rundir import RunDir
+    from fleetbench.bench.matrix import Job, _current
+    from fleetbench.common.rundir import RunDir
 
     job = Job("ea-mappo", "navigation-n4", 2, 1000, (), "mask-only")
     d = RunDir(job.run_dir(tmp_path))
@@ -486,7 +487,7 @@ def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkey
     """A matrix finishes a run every few minutes: "0.0 runs/s" said nothing; the line says runs/h."""
     import io
 
-    from common import progress
+    from fleetbench.common import progress
 
     clock = iter([0.0, 1800.0, 1800.0])  # start, then half an hour later
     monkeypatch.setattr(progress.time, "perf_counter", lambda: next(clock))

@@ -5,11 +5,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import scenarios
-import scenarios.cbf as cbf
-from scenarios import ConfigError
-from scenarios.fleet import ROBOTARIUM, FleetSim, IterationStats
-from scenarios.policies import GoToGoal, random_actions
+from fleetbench import scenarios
+import fleetbench.scenarios.cbf as cbf
+from fleetbench.scenarios import ConfigError
+from fleetbench.scenarios.fleet import ROBOTARIUM, FleetSim, IterationStats
+from fleetbench.scenarios.policies import GoToGoal, random_actions
 
 
 def _min_centre_distance(poses):
@@ -43,8 +43,8 @@ def _swap_and_crowd(constants, num_envs=64, n=14, seed=0):
     """The hardest encounters for the certificate: every robot drives to another's start (head-on
     and back-to-back meetings, reversing into each other), then all to the arena centre. Returns the
     smallest centre distance over every iteration and the official rule's count (centres < 0.11 m)."""
-    from scenarios.cbf import _pairs
-    from scenarios.navigation import spaced_points
+    from fleetbench.scenarios.cbf import pairs
+    from fleetbench.scenarios import spaced_points
 
     rng = np.random.default_rng(seed)
     starts = np.array([spaced_points(rng.uniform([-1.4, -0.8], [1.4, 0.8], (2000, 2)), n, 0.3) for _ in range(num_envs)])
@@ -52,7 +52,7 @@ def _swap_and_crowd(constants, num_envs=64, n=14, seed=0):
     perm = np.array([rng.permutation(n) for _ in range(num_envs)])
     tx, ty = np.take_along_axis(x, perm, 1), np.take_along_axis(y, perm, 1)
     fleet, stats = FleetSim(constants), IterationStats.zeros(num_envs)
-    i, j = _pairs(n)
+    i, j = pairs(n)
     least = np.inf
     for k in range(30 * 40):
         if k == 600:
@@ -68,7 +68,7 @@ def _swap_and_crowd(constants, num_envs=64, n=14, seed=0):
 def test_the_physical_certificate_keeps_bodies_apart_where_the_classic_one_does_not():
     """The certificate keeps projected points r_s apart, so centres r_s - 2 l apart: 0.12 m for the
     physical one (>= the 0.11 m diameter the official validator checks), 0.07 m for the classic."""
-    from scenarios.fleet import CERTIFICATES, robotarium_constants
+    from fleetbench.scenarios.fleet import CERTIFICATES, robotarium_constants
 
     phys = CERTIFICATES["physical"]
     assert phys["safety_radius"] - 2 * phys["projection_distance"] >= ROBOTARIUM.robot_diameter
@@ -183,14 +183,14 @@ def test_planning_go_to_goal_goes_around_a_parked_robot_against_the_wall():
 
 
 def test_parked_planner_field_is_a_detour_around_parked_robots():
-    from scenarios.policies import ParkedPlanner
+    from fleetbench.scenarios.policies import ParkedPlanner
 
     env = scenarios.make("navigation-n4", num_envs=1, seed=0, num_agents=2)
     env.reset()
     env.poses[0] = [[-0.6, 0.0, 0.0], [0.0, 0.0, np.pi / 2]]
     env.goals[0] = [[0.6, 0.0], [0.0, 0.0]]
     env.parked[0] = [False, True]
-    planner = ParkedPlanner(env._wp_lo, env._wp_hi, clearance=0.19)
+    planner = ParkedPlanner(*env.waypoint_box, clearance=0.19)
     field = planner.update(env)[0, 0]  # robot 0's distance-to-goal field
     start = planner.node_of(env.poses[0, 0, :2])
     assert 1.2 + 1e-9 < field[start] < 1.2 + 0.4  # longer than the straight line, a short way around

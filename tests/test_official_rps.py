@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import scenarios.robotarium as shim
-from bench.export import SHIM, export_policy, official_rps_available
-from bench.export import testbed_run as run_testbed
-from scenarios.fleet import ROBOTARIUM, FleetSim
+import fleetbench.scenarios.robotarium as shim
+from fleetbench.bench.export import SHIM, export_policy, official_rps_available
+from fleetbench.bench.export import testbed_run as run_testbed
+from fleetbench.scenarios.fleet import ROBOTARIUM, FleetSim
 
 if not official_rps_available():
     pytest.skip("the official classic simulator (robotarium-python-simulator) is not installed", allow_module_level=True)
@@ -184,7 +184,7 @@ def test_cli_testbed_run_official_prints_what_the_simulator_prints(exports):
     import subprocess
     import sys
 
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "testbed", "run", exports[4], "--official", "--episodes", "1"],
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "testbed", "run", exports[4], "--official", "--episodes", "1"],
                        capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     assert "##### DEBUG OUTPUT #####" in p.stderr and "real seconds when deployed on the Robotarium" in p.stderr
@@ -193,8 +193,8 @@ def test_cli_testbed_run_official_prints_what_the_simulator_prints(exports):
 
 
 def test_compare_writes_the_data_and_the_figure8_table9_analogues(tmp_path):
-    from analysis.deploy import make_deploy_outputs, read_compare
-    from bench.deploy import deploy_compare, write_compare
+    from fleetbench.analysis.deploy import make_deploy_outputs, read_compare
+    from fleetbench.bench.deploy import deploy_compare, write_compare
 
     data = deploy_compare(["pretrained:navigation-n7"], episodes=1, seed=4, echo=lambda s: None)
     path = write_compare(data, tmp_path / "deploy.json")

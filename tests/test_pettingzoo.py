@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
 
-import scenarios
-
+from fleetbench import scenarios
 SIZES = [4, 7, 14]
 
 
@@ -52,7 +51,7 @@ def test_two_instances_with_the_same_seed_agree_over_a_whole_episode(n):
 @pytest.mark.parametrize("bad,needle", [({"robot_9": 0}, "unknown agent"), ({"robot_0": 1.7}, "must be an integer"),
                                         ({"robot_0": "2"}, "must be an integer"), ({"robot_0": True}, "must be an integer")])
 def test_bad_actions_get_one_line_errors(bad, needle):
-    from common import ConfigError
+    from fleetbench.common import ConfigError
 
     env = scenarios.parallel_env("navigation-n4", seed=0)
     env.reset(seed=0)

@@ -11,15 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import recorded_traits
 
-from analysis import regenerate
-from analysis.runs import read_runs
-from analysis.stats import iqm, stratified_bootstrap_ci
-from analysis.tables import table4, table5, table6, table7, table8, table10
-from bench.matrix import expand, job_status, run_matrix
-from bench.reproduce import profile
-from bench.trainer import TIMING_KEYS
-from scenarios import ConfigError
+from fleetbench.analysis import regenerate
+from fleetbench.analysis.runs import read_runs
+from fleetbench.analysis.stats import iqm, stratified_bootstrap_ci
+from fleetbench.analysis.tables import table4, table5, table6, table7, table8, table10
+from fleetbench.bench.matrix import expand, job_status, run_matrix
+from fleetbench.bench.reproduce import profile
+from fleetbench.bench.trainer import TIMING_KEYS
+from fleetbench.scenarios import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
         "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
@@ -31,7 +32,7 @@ def _write_run(root: Path, algo: str, scenario: str, seed: int, n: int, evals: l
     d = root / algo / scenario / (f"seed{seed}-{tag}" if tag else f"seed{seed}")
     d.mkdir(parents=True)
     (d / "config.json").write_text(json.dumps({"algo": algo, "scenario": scenario, "seed": seed,
-                                               "scenario_config": {"num_agents": n}}))
+                                               "scenario_config": {"num_agents": n}, "traits": recorded_traits(algo, tag)}))
     rows = []
     for k, e in enumerate(evals, 1):
         steps = 1000 * k
@@ -85,7 +86,7 @@ def test_analysis_matches_golden_values(fixture_runs):
 def test_fixed_budget_is_the_budget_not_where_the_first_run_stopped(tmp_path):
     """Table 5 with early stopping: a run that stopped early counts with its last evaluation, a run
     still under way does not count, and the budget is the longest finished run's (issue 16)."""
-    from analysis.report import build_tables, claims
+    from fleetbench.analysis.report import build_tables, claims
 
     root = tmp_path / "runs"
     _write_run(root, "sea-mappo", "navigation-n7", 0, 7, [(0.96, 0.0, 0.7), (0.97, 0.0, 0.8)], 0, stopped_early=True)
@@ -113,7 +114,7 @@ def test_flat_scaling_is_decided_between_plateaued_policies_whatever_their_level
     "inconclusive (not converged)" because they were below 90%. Now: policies that have plateaued
     are compared whatever their level; a difference needs intervals that exclude a tie; a size
     still learning makes the verdict inconclusive unless two plateaued sizes are already apart."""
-    from analysis.report import build_tables, claims
+    from fleetbench.analysis.report import build_tables, claims
 
     def verdict(goals: dict[int, list[float]], name: str, rising: tuple = ()) -> str:
         root = tmp_path / name
@@ -156,8 +157,8 @@ def test_regenerate_writes_every_table_figure_and_report(fixture_runs, tmp_path)
 
 
 def test_variants_are_arms_side_studies_are_not_and_pairs_get_a_probability_of_improvement(fixture_runs):
-    from analysis.stats import probability_of_improvement
-    from analysis.tables import group, table_probability_of_improvement
+    from fleetbench.analysis.stats import probability_of_improvement
+    from fleetbench.analysis.tables import group, table_probability_of_improvement
 
     assert probability_of_improvement([1, 2, 3], [1, 2, 3])[0] == 0.5
     assert probability_of_improvement([5, 6], [1, 2])[0] == 1.0
@@ -180,8 +181,8 @@ def test_the_standard_layout_answers_every_question_of_the_report(tmp_path):
     """Every side of the standard profile at once (arms, the invariant scaling arm at N = 4/7/14, the
     cost-limit sweep, the time-driven contrast): REPORT.md's answer covers fleet sizes and the
     contrast, says whether the ranking changes, and the sweep stays out of the arms."""
-    from analysis.report import answer
-    from analysis.tables import group, table10
+    from fleetbench.analysis.report import answer
+    from fleetbench.analysis.tables import group, table10
 
     root = tmp_path / "runs"
 
@@ -240,7 +241,7 @@ def test_analysis_never_drops_a_run_silently(fixture_runs, tmp_path):
     (bad["corrupt"] / "metrics.jsonl").write_text("\n".join(lines) + "\n")
     cwd = Path(__file__).parents[1]
     out = tmp_path / "figs"
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs), "--out", str(out),
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "figures", "--runs", str(fixture_runs), "--out", str(out),
                         "--deploy", ""], capture_output=True, text=True, cwd=cwd)
     assert p.returncode == 0, p.stderr
     warned = [ln for ln in p.stderr.splitlines() if ln.startswith("analysis: skipped")]
@@ -252,7 +253,7 @@ def test_analysis_never_drops_a_run_silently(fixture_runs, tmp_path):
     for why in ("no metrics.jsonl", "no config.json", "not valid JSON", "line 2 is not valid JSON"):
         assert why in report, why
     assert json.loads(p.stdout)["skipped"] == 4 and json.loads(p.stdout)["runs"] == 5
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs), "--out",
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "figures", "--runs", str(fixture_runs), "--out",
                         str(tmp_path / "strict"), "--strict"], capture_output=True, text=True, cwd=cwd)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--strict" in p.stderr
 
@@ -286,7 +287,7 @@ def test_ray_backend_matches_the_process_pool(tmp_path):
 def test_matrix_killed_half_way_restarts_without_redoing_finished_runs(tmp_path):
     root = tmp_path / "m"
     jobs = expand(["mappo", "ea-mappo", "sea-mappo"], ["navigation-n4"], [0], 60, TINY)
-    code = ("import sys; from bench.matrix import expand, run_matrix; "
+    code = ("import sys; from fleetbench.bench.matrix import expand, run_matrix; "
             f"jobs = expand(['mappo', 'ea-mappo', 'sea-mappo'], ['navigation-n4'], [0], 60, {TINY!r}); "
             f"run_matrix(jobs, {str(root)!r}, workers=1, echo=print)")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
@@ -309,7 +310,7 @@ def test_matrix_killed_half_way_restarts_without_redoing_finished_runs(tmp_path)
 
 
 def test_optuna_study_resumes_from_its_storage(tmp_path):
-    from bench.studies import run_safety_study
+    from fleetbench.bench.studies import run_safety_study
 
     d = tmp_path / "study"
     r1 = run_safety_study(d, "navigation-n4", 1, 20, TINY, seed=0, echo=lambda s: None)
@@ -325,7 +326,7 @@ def test_optuna_study_resumes_from_its_storage(tmp_path):
 
 
 def _study_code(d: Path, n: int) -> str:
-    return ("from bench.studies import run_safety_study; "
+    return ("from fleetbench.bench.studies import run_safety_study; "
             f"run_safety_study({str(d)!r}, 'navigation-n4', {n}, 60, {TINY!r}, seed=0, echo=lambda s: None)")
 
 
@@ -343,7 +344,7 @@ def _completed(d: Path) -> list[tuple]:
 def test_optuna_study_killed_mid_trial_resumes_as_if_uninterrupted(tmp_path):
     """A trial killed mid-run (here: during its final checkpoint write) is re-run with the same
     parameters in the same slot, and the sampler proposes what it would have without the kill."""
-    from bench.studies import run_safety_study
+    from fleetbench.bench.studies import run_safety_study
 
     cwd = Path(__file__).parents[1]
     a, b = tmp_path / "interrupted", tmp_path / "straight"
@@ -363,7 +364,7 @@ def test_pool_workers_die_with_the_matrix_process(tmp_path):
     """kill -9 of the matrix process alone: its spawn workers exit too (they do not go on training
     queued jobs or idle forever), and the run they were training resumes on the next matrix run."""
     root = tmp_path / "m"
-    code = ("from bench.matrix import expand, run_matrix; "
+    code = ("from fleetbench.bench.matrix import expand, run_matrix; "
             f"jobs = expand(['mappo', 'ea-mappo'], ['navigation-n4'], [0], 20000, {TINY!r}); "
             f"run_matrix(jobs, {str(root)!r}, workers=2, echo=print)")
     p = subprocess.Popen([sys.executable, "-c", code], cwd=Path(__file__).parents[1], start_new_session=True)
@@ -406,7 +407,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_the_plateau_rule_says_whether_the_budget_was_long_enough(tmp_path):
-    from analysis.rules import plateau
+    from fleetbench.analysis.rules import plateau
 
     _write_run(tmp_path, "mappo", "navigation-n7", 0, 7, [(0.5, 0, 0.5)] * 5 + [(0.90, 0, 0.5), (0.90, 0, 0.5), (0.91, 0, 0.5),
                                                           (0.90, 0, 0.5), (0.91, 0, 0.5)], 0)
@@ -419,7 +420,7 @@ def test_the_plateau_rule_says_whether_the_budget_was_long_enough(tmp_path):
 def test_the_standard_profile_is_the_issue_16_matrix_and_profiles_keep_to_their_folders():
     from pathlib import Path as P
 
-    from bench.reproduce import default_dirs, jobs_for
+    from fleetbench.bench.reproduce import default_dirs, jobs_for
 
     p = profile("standard")
     jobs = jobs_for(p)
@@ -457,7 +458,7 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     the binding scenario and the time-driven contrast; an untuned or differently tuned study is an error."""
     import dataclasses
 
-    from bench.reproduce import jobs_for, tuned_settings
+    from fleetbench.bench.reproduce import jobs_for, tuned_settings
 
     shared = {"hidden": "128", "ppo_epochs": "5", "train.eval_every": "0.05", "train.torch_threads": "1"}
     winners = {"ea-mappo": {"w_energy": 0.4, "w_balance": 0.2}, "sea-mappo": {"w_safety": 0.3, "env.b_mask": 0.2},
@@ -467,7 +468,7 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     for algo, w in winners.items():
         _tuned(tmp_path, algo, w, shared)
     p = dataclasses.replace(profile("answer"), tuned_from=str(tmp_path))
-    from bench.reproduce import plan
+    from fleetbench.bench.reproduce import plan
 
     left = plan(p, str(tmp_path / "runs"))  # `reproduce --plan`: nothing trained yet, so nothing picked
     assert (left["jobs"], left["new"], left["waiting"], left["done"]) == (154, 108, 46, 0)
@@ -535,12 +536,12 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
 def _finish(job, root: Path, objective: float):
     """A finished run of ``job`` (the config its spec writes) whose last three greedy evaluations
     score ``objective`` on the tuning objective (goal completion = battery = objective / 0.8)."""
-    from bench.trainer import _versions
-    from common.rundir import RunDir
+    from fleetbench.bench.identity import versions
+    from fleetbench.common.rundir import RunDir
 
     spec, rd = job.spec(), RunDir(job.run_dir(root))
     rd.path.mkdir(parents=True)
-    rd.start(dict(spec.to_json(), config_hash=spec.config_hash(), versions=_versions()))
+    rd.start(dict(spec.to_json(), config_hash=spec.config_hash(), versions=versions(spec.scenario)))
     x = objective / 0.8
     rows = [{"kind": "eval", "update": k, "env_steps": 10 * k, "goal_completion": x, "mean_battery": x,
              "depletion_rate": 0.0} for k in (1, 2, 3)]
@@ -555,7 +556,7 @@ def test_picks_fill_the_scaling_and_contrast_arms_from_the_finished_main_runs_on
     later run does not move it; a candidate that is not a main arm is a one-line error."""
     import dataclasses
 
-    from bench.reproduce import Profile, jobs_for, picks, plan, waiting
+    from fleetbench.bench.reproduce import Profile, jobs_for, picks, plan, waiting
 
     p = Profile("t", "navigation-n4", (0, 1), 40, TINY, ("navigation-n7",),
                 arms=(("mappo", "", {}), ("ea-mappo", "", {}), ("sea-mappo", "inv", {"env.mask": "invariant"})),
@@ -596,7 +597,7 @@ def test_picks_fill_the_scaling_and_contrast_arms_from_the_finished_main_runs_on
 def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_runs(fixture_runs, tmp_path):
     import dataclasses
 
-    from bench.reproduce import figures_for
+    from fleetbench.bench.reproduce import figures_for
 
     p = dataclasses.replace(profile("quick"), more_families=(("navigation-scarce-n7", ()),))
     early = figures_for(p, fixture_runs, tmp_path / "early", deploy=None)  # a matrix part of the way
@@ -622,7 +623,7 @@ def test_a_profile_with_two_families_gets_one_report_per_family_from_its_own_run
 
 
 def test_figures_without_out_write_next_to_the_runs_not_over_the_committed_answer(fixture_runs):
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(fixture_runs)], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "figures", "--runs", str(fixture_runs)], capture_output=True,
                        text=True, cwd=Path(__file__).parents[1])
     assert p.returncode == 0, p.stderr
     assert (fixture_runs / "figures" / "REPORT.md").is_file()
@@ -670,13 +671,13 @@ def test_bad_input(tmp_path):
     (empty / "foreign" / "config.json").write_text('{"something": "else"}')
     with pytest.raises(ConfigError, match="no fleetbench run directories"):
         read_runs(empty)
-    p = subprocess.run([sys.executable, "-m", "bench.cli", "figures", "--runs", str(empty)], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "figures", "--runs", str(empty)], capture_output=True,
                        text=True, cwd=Path(__file__).parents[1])
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1
 
 
 def test_report_headings_end_at_a_sentence_not_at_a_decimal_point_and_one_seed_says_so():
-    from analysis.stats import fmt_mean_std, mean_std
+    from fleetbench.analysis.stats import fmt_mean_std, mean_std
 
     report = (Path(__file__).parents[1] / "paper_figures" / "REPORT.md").read_text()
     heads = [ln for ln in report.splitlines() if ln.startswith("## Probability of improvement")]
@@ -688,8 +689,8 @@ def test_report_headings_end_at_a_sentence_not_at_a_decimal_point_and_one_seed_s
 def test_every_registered_arm_gets_its_own_colour_and_marker():
     """No two registered algorithms share a colour or a marker, and a variant differs from its
     algorithm's main arm, so identical curves or points still show every arm (issue 28)."""
-    from algorithms import algorithm_names
-    from analysis.figures import style
+    from fleetbench.algorithms import algorithm_names
+    from fleetbench.analysis.figures import style
 
     names = algorithm_names()
     assert len({style(a)["color"] for a in names}) == len(names)
@@ -710,7 +711,7 @@ def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
             r.pop("train_goal_completion", None), r.pop("train_depletion_rate", None)
         (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     runs = read_runs(root)
-    from analysis.report import _seed_caveat
+    from fleetbench.analysis.report import _seed_caveat
 
     assert _seed_caveat(runs).startswith("Seeds per arm and scenario here: 1. One seed gives no interval")  # counted
     t6, t7 = table6(runs), table7(runs)
@@ -720,7 +721,7 @@ def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
     labels = [row[0] for row in t7.rows]
     assert "greedy evaluations" in labels[0] and "greedy evaluations" in labels[1] and "training rollouts" in labels[2]
     assert "greedy evaluations made during training" in t7.caption and "training rollouts" in t7.caption
-    from analysis.report import _mci
+    from fleetbench.analysis.report import _mci
 
     assert _mci([912]) == "912 (1 seed)" and _mci([0.5, 0.7]).startswith("0.6 [")  # the report's bullets too
 
@@ -728,15 +729,15 @@ def test_tables_say_n_a_and_1_seed_instead_of_nan_and_plus_minus_zero(tmp_path):
 def test_pareto_count_axis_starts_at_zero_and_the_legend_is_outside(tmp_path):
     """All arms at 0 depletions: the x axis is a count from 0 (not -0.04..0.04) and the legend sits
     beside the axes, never over a point (issue 28)."""
-    from analysis.figures import _constraint_figures, _plt
-    from analysis.tables import _algos, group
+    from fleetbench.analysis.figures import _constraint_figures, pyplot
+    from fleetbench.analysis.tables import _algos, group
 
     root = tmp_path / "runs"
     for algo in ("mappo", "sea-mappo", "mappo-lag"):
         _write_run(root, algo, "navigation-n7", 0, 7, [(0.5, 0.0, 0.6), (0.9, 0.0, 0.7)], 0)
     runs = read_runs(root)
     g = group(runs, "navigation-n7")
-    plt = _plt()
+    plt = pyplot()
     figs = []
     orig = plt.close
     plt.close = lambda fig=None: figs.append(fig)  # keep the figures to look at them
@@ -754,15 +755,15 @@ def test_pareto_count_axis_starts_at_zero_and_the_legend_is_outside(tmp_path):
 def test_identical_curves_are_drawn_so_that_every_arm_shows(tmp_path):
     """Equal configs at a tiny budget trace the same curve: an arm with others drawn on top of it
     gets a wider line and larger markers; arms whose curves differ keep the normal width."""
-    from analysis.figures import _curves, _plt
-    from analysis.tables import group
+    from fleetbench.analysis.figures import _curves, pyplot
+    from fleetbench.analysis.tables import group
 
     root = tmp_path / "runs"
     for algo in ("ea-mappo", "mappo-lag", "mappo-pidlag"):
         _write_run(root, algo, "navigation-n7", 0, 7, [(0.5, 0.1, 0.6), (0.9, 0.0, 0.7)], 1)
     _write_run(root, "mappo", "navigation-n7", 0, 7, [(0.3, 0.2, 0.6), (0.6, 0.1, 0.7)], 1)
     runs = read_runs(root)
-    fig, ax = _plt().subplots()
+    fig, ax = pyplot().subplots()
     _curves(ax, group(runs, "navigation-n7"), "depletion_rate", ["mappo", "ea-mappo", "mappo-lag", "mappo-pidlag"])
     widths = [line.get_linewidth() for line in ax.get_lines()]
     assert widths[0] == widths[3] and widths[1] > widths[2] > widths[3], widths
@@ -772,7 +773,7 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
     """Issue 26, item 6: paper_figures/answer/ (one folder per scenario family and the headline
     REPORT.md) is exactly what `fleetbench figures --runs results/answer --finished-only` writes from
     the finished runs git holds (and the picks). Skipped, saying so, until the first answer runs are committed."""
-    from bench.reproduce import figures_for
+    from fleetbench.bench.reproduce import figures_for
 
     root = Path(__file__).parents[1]
     src, runs = root / "results" / "answer", tmp_path / "answer"
@@ -811,9 +812,9 @@ def test_the_answer_figures_are_what_its_committed_runs_regenerate_byte_for_byte
 def test_reproduce_trains_the_picked_arm_in_the_same_sitting(tmp_path, monkeypatch):
     """The real loop (tiny runs): the main runs train, the role is picked from them by the tuning
     objective, its scaling run follows in the same call, and nothing is left to train."""
-    from bench import reproduce as rp
-    from bench.studies import _last3
-    from common.rundir import RunDir
+    from fleetbench.bench import reproduce as rp
+    from fleetbench.bench.studies import _last3
+    from fleetbench.common.rundir import RunDir
 
     p = rp.Profile("picktest", "navigation-n4", (0,), 40, TINY, ("navigation-n7",),
                    arms=(("ea-mappo", "", {}), ("sea-mappo", "", {})), picks=(("best", ("ea-mappo", "sea-mappo")),),

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from scenarios.robotarium import (Robotarium, create_clf_unicycle_position_controller,
+from fleetbench.scenarios.robotarium import (Robotarium, create_clf_unicycle_position_controller,
                                   create_unicycle_barrier_certificate_with_boundary)
 
 

@@ -7,10 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import recorded_traits
 
-from analysis.report import answer, build_tables, claims
-from analysis.rules import TIE, best, difference, lagrangian_runs, order, phase_claim, plateau, ranking, reversed_pairs
-from analysis.runs import read_runs
+from fleetbench.analysis.report import answer, build_tables, claims
+from fleetbench.analysis.rules import TIE, best, difference, lagrangian_runs, order, phase_claim, plateau, ranking, reversed_pairs
+from fleetbench.analysis.runs import read_runs
 
 
 def _run(root: Path, algo: str, seed: int, goals, depl=None, *, scenario="navigation-n7", n=7, tag="", cum=None,
@@ -21,7 +22,8 @@ def _run(root: Path, algo: str, seed: int, goals, depl=None, *, scenario="naviga
     train_depl = train_depl if train_depl is not None else depl
     d = root / algo / scenario / (f"seed{seed}-{tag}" if tag else f"seed{seed}")
     d.mkdir(parents=True)
-    cfg = {"algo": algo, "scenario": scenario, "seed": seed, "scenario_config": {"num_agents": n}, "algo_config": {}}
+    cfg = {"algo": algo, "scenario": scenario, "seed": seed, "scenario_config": {"num_agents": n}, "algo_config": {},
+           "traits": recorded_traits(algo, tag)}
     if cost_limit is not None:
         cfg["algo_config"]["cost_limit"] = cost_limit
     (d / "config.json").write_text(json.dumps(cfg))
@@ -149,7 +151,7 @@ def test_a_ranking_changes_only_when_a_decided_pair_reverses(tmp_path):
     """Means that swap inside a tie are no change of ranking: not between metrics, not under the
     time-driven battery, not between families (a winner on one family that ties on the other is
     the same answer); a pair decided both ways is one."""
-    from analysis.report import headline
+    from fleetbench.analysis.report import headline
 
     tied = {"a": [0.90, 0.80, 0.85], "b": [0.86, 0.84, 0.85]}
     swapped = {"a": [0.84, 0.85, 0.86], "b": [0.90, 0.80, 0.88]}
@@ -215,7 +217,7 @@ def test_an_order_never_chains_a_tie_that_is_not_one():
 
 
 def test_a_change_at_the_tolerance_shows_which_side_of_it_it_is():
-    from analysis.rules import Plateau
+    from fleetbench.analysis.rules import Plateau
 
     assert Plateau("a", 0.80, 0.8204, False).words() == "`a` still rising (0.800 -> 0.820, +0.0204)"
     assert Plateau("a", 0.80, 0.8196, True).words() == "`a` plateaued (0.800 -> 0.820, +0.0196)"
@@ -280,7 +282,7 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     binding one masking wins; the Lagrangian is still rising on the binding one, so its
     after-convergence cell is inconclusive; the time-driven contrast (tag ``timedrain-invariant``
     names the arm ``sea-mappo/invariant``) flips the completion ranking on the slack family."""
-    from analysis.report import headline, write_headline
+    from fleetbench.analysis.report import headline, write_headline
 
     cum = lambda per, spread=3: (lambda s: [per * (k + 1) + spread * s for k in range(10)])  # noqa: E731
     _seeds(tmp_path, "mappo", FLAT(0.95), cum=cum(60))
@@ -310,14 +312,14 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     assert ("N = 7: fewest depletions tie at this number of seeds: `sea-mappo/invariant`, `mappo-lag`; goal completion "
             "`sea-mappo/invariant` 0.93 [") in sizes, sizes
     # the scaling arms' table and figure: every arm run at several sizes, per N
-    from analysis.figures import _plt, _scaling_arms_figure
-    from analysis.rules import scaling_table
+    from fleetbench.analysis.figures import pyplot, _scaling_arms_figure
+    from fleetbench.analysis.rules import scaling_table
 
     t = scaling_table(families["navigation-n7"])
     assert [r[:3] for r in t.rows] == [[a, str(n), "3"] for a in ("sea-mappo/invariant", "mappo-lag") for n in (4, 7, 14)]
     assert t.rows[5][:2] == ["mappo-lag", "14"] and t.rows[5][3].startswith("0.830 [")
     assert scaling_table(families["navigation-scarce-n7"]) is None  # no arm at several sizes there
-    written = _scaling_arms_figure(_plt(), families["navigation-n7"], tmp_path / "figs-n7")
+    written = _scaling_arms_figure(pyplot(), families["navigation-n7"], tmp_path / "figs-n7")
     assert sorted(Path(w).name for w in written) == ["fig_scaling_arms.pdf", "fig_scaling_arms.png"]
     assert row("| Under the time-driven battery").split(" | ")[1:] == [  # the binding family ran no contrast
         "changes, by goal completion at the end of training; no change shown (a tie), by cumulative training depletions",
@@ -334,16 +336,22 @@ def test_the_headline_answers_per_family_and_says_when_the_answer_changes_with_t
     assert "[`navigation-scarce-n7`](navigation-scarce-n7/REPORT.md)" in out.read_text()
 
 
-def test_every_kind_of_the_taxonomy_is_a_constraint_handling_arm(tmp_path):
+def test_every_kind_of_the_taxonomy_is_a_constraint_handling_arm(tmp_path, tmp_path_factory):
     """Masking, action replacement (with or without its penalty) and the Lagrangians answer the
     headline's question; an arm with none of them (MAPPO, EA-MAPPO) does not. Replacement was left
     out once, so the headline's "handles the constraint best" never looked at it."""
-    from analysis.report import headline
-    from analysis.tables import constraint_arm, replacement_arm
+    from fleetbench.analysis.report import headline
+    from fleetbench.analysis.tables import constraint_arm, group, replacement_arm
 
-    assert all(constraint_arm(a) for a in ("sea-mappo", "sea-mappo/invariant", "ea-mappo/mask-only", "mappo-replace",
-                                           "mappo-replace-penalty", "mappo-lag", "mappo-pidlag"))
-    assert not any(constraint_arm(a) for a in ("mappo", "ea-mappo")) and not replacement_arm("mappo-lag")
+    arms = ("sea-mappo", "sea-mappo/invariant", "ea-mappo/mask-only", "mappo-replace", "mappo-replace-penalty",
+            "mappo-lag", "mappo-pidlag", "mappo", "ea-mappo")
+    kinds = tmp_path_factory.mktemp("kinds")
+    for arm in arms:
+        algo, _, tag = arm.partition("/")
+        _run(kinds, algo, 0, [0.5], tag=tag)
+    g = group(read_runs(kinds), "navigation-n7")
+    assert all(constraint_arm(g[a]) for a in arms[:7])
+    assert not any(constraint_arm(g[a]) for a in ("mappo", "ea-mappo")) and not replacement_arm(g["mappo-lag"])
     cum = lambda per: (lambda s: [per * (k + 1) + s for k in range(10)])  # noqa: E731
     _seeds(tmp_path, "mappo", FLAT(0.9), cum=cum(60))
     _seeds(tmp_path, "mappo-lag", FLAT(0.9), cum=cum(30))
@@ -352,6 +360,6 @@ def test_every_kind_of_the_taxonomy_is_a_constraint_handling_arm(tmp_path):
     text = "\n".join(headline({"navigation-n7": runs}))
     train = [ln for ln in text.splitlines() if ln.startswith("| Handles the constraint best **during training**")][0]
     assert train.endswith("| `mappo-replace-penalty` 11 [10, 12] |"), train  # apart from mappo-lag's 300
-    from analysis.report import answer
+    from fleetbench.analysis.report import answer
 
     assert "## The answer: masking, replacement and Lagrangian constraints" in "\n".join(answer(runs))

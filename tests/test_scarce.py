@@ -5,14 +5,14 @@ barrier, and the PettingZoo and TorchRL views."""
 import numpy as np
 import pytest
 
-import scenarios
-from bench.audit import INTENDED, audit
-from bench.conformance import AUDIT_EPISODES
-from scenarios.policies import GoToGoal, ReserveKeeping
+from fleetbench import scenarios
+from fleetbench.bench.audit import INTENDED, audit
+from fleetbench.bench.conformance import AUDIT_EPISODES
+from fleetbench.scenarios.policies import GoToGoal, ReserveKeeping
 
 SCARCE = "navigation-scarce-n7"
 #: the registered algorithms at collection time (other tests register deliberately broken ones later)
-ALGORITHMS = __import__("algorithms").algorithm_names()
+ALGORITHMS = __import__("fleetbench.algorithms", fromlist=["x"]).algorithm_names()
 
 
 @pytest.fixture(scope="module")
@@ -111,7 +111,7 @@ def test_the_torchrl_view_passes_its_spec_check():
     pytest.importorskip("torchrl")
     from torchrl.envs.utils import check_env_specs
 
-    from scenarios.torchrl_env import FleetTorchRLEnv
+    from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv
 
     env = FleetTorchRLEnv(SCARCE, num_envs=2, seed=0, mask="paper")
     check_env_specs(env)
@@ -120,7 +120,7 @@ def test_the_torchrl_view_passes_its_spec_check():
 
 
 def test_the_demo_marks_robots_stopped_at_their_reserve(tmp_path):
-    from bench.demo import demo, run_episode
+    from fleetbench.bench.demo import demo, run_episode
 
     run = run_episode(SCARCE, 0)
     assert run["at_reserve"].sum() >= 1 and not run["lost"].any()
@@ -133,8 +133,8 @@ def test_the_demo_marks_robots_stopped_at_their_reserve(tmp_path):
 def test_phase_means_weight_episodes_and_split_by_updates():
     from pathlib import Path
 
-    from analysis.runs import Run
-    from analysis.tables import phase_mean, phase_table
+    from fleetbench.analysis.runs import Run
+    from fleetbench.analysis.tables import phase_mean, phase_table
 
     ups = [{"env_steps": 100 * (i + 1), "episodes": 2 if i < 4 else 1, "train_depletion_rate": 1.0 if i < 4 else 0.0,
             "train_goal_completion": i / 8, "cum_depletions": i} for i in range(8)]

@@ -18,4 +18,4 @@ open(sys.argv[1], "w").write("import site; " + "; ".join(f"site.addsitedir({d!r}
 PY
 "$venv/bin/python" -m pip install -q --no-deps -r "$here/requirements.txt"
 "$venv/bin/python" -m pip install -q --no-deps -e "$here"
-"$venv/bin/python" -c "import benchmarl, torchrl, fleetbench_benchmarl, scenarios; print('benchmarl', benchmarl.__version__, 'torchrl', torchrl.__version__)"
+"$venv/bin/python" -c "import benchmarl, torchrl, fleetbench_benchmarl, fleetbench.scenarios; print('benchmarl', benchmarl.__version__, 'torchrl', torchrl.__version__)"

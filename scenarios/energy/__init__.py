@@ -1,6 +1,6 @@
 """GTernal energy: the physical power model, telemetry, the autoregressive predictor, battery safety.
 
-    from scenarios.energy import load_predictor
+    from fleetbench.scenarios.energy import load_predictor
     model = load_predictor()            # torch.nn.Module, normalisation included, shipped weights
 """
 

@@ -279,7 +279,7 @@ class NumpyPredictor:
 
 
 def save_predictor(model, path: str | Path, meta: dict) -> Path:
-    from common import atomic_write
+    from fleetbench.common import atomic_write
 
     lin = [m for m in model.net if hasattr(m, "weight")]
     arrays = {f"w{i}": m.weight.detach().double().numpy() for i, m in enumerate(lin)}
@@ -295,7 +295,7 @@ def save_predictor(model, path: str | Path, meta: dict) -> Path:
     return atomic_write(path, w)
 
 
-def _read_npz(path: str | Path) -> dict:
+def read_npz(path: str | Path) -> dict:
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -308,18 +308,18 @@ def _read_npz(path: str | Path) -> dict:
         if shapes != [(64, 11), (64, 64), (32, 64), (1, 32)]:
             raise ValueError(f"layer shapes {shapes} are not 11-64-64-32-1")
     except FileNotFoundError:
-        from common import ConfigError
+        from fleetbench.common import ConfigError
 
         raise ConfigError(f"predictor: no weights file {str(path)!r}") from None
     except Exception as exc:  # noqa: BLE001 - corrupted or foreign file
-        from common import ConfigError
+        from fleetbench.common import ConfigError
 
         raise ConfigError(f"predictor: {str(path)!r} is not a valid predictor weights file ({exc})") from None
     return d
 
 
 def load_numpy_predictor(path: str | Path = SHIPPED_WEIGHTS) -> NumpyPredictor:
-    d = _read_npz(path)
+    d = read_npz(path)
     return NumpyPredictor([d[f"w{i}"] for i in range(4)], [d[f"b{i}"] for i in range(4)], d["in_mean"], d["in_std"],
                           float(d["out_mean"]), float(d["out_std"]))
 
@@ -327,7 +327,7 @@ def load_numpy_predictor(path: str | Path = SHIPPED_WEIGHTS) -> NumpyPredictor:
 def load_predictor(path: str | Path = SHIPPED_WEIGHTS):
     """The shipped predictor as a ``torch.nn.Module`` (normalisation included)."""
     torch = _torch()
-    d = _read_npz(path)
+    d = read_npz(path)
     model = EnergyPredictor()
     lin = [m for m in model.net if hasattr(m, "weight")]
     with torch.no_grad():
@@ -339,11 +339,6 @@ def load_predictor(path: str | Path = SHIPPED_WEIGHTS):
         model.out_mean.fill_(float(d["out_mean"]))
         model.out_std.fill_(float(d["out_std"]))
     return model.eval()
-
-
-def predictor_meta(path: str | Path = SHIPPED_WEIGHTS) -> dict:
-    d = _read_npz(path)
-    return json.loads(str(d["meta"])) if "meta" in d else {}
 
 
 def latency_us(predictor, batch: int, repeats: int = 2000) -> float:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import ConfigError
+from fleetbench.common import ConfigError
 from .physics import GTERNAL, PowerModel, RobotParams, sample_robot_params
 
 __all__ = ["TRIALS", "TelemetryError", "trial_commands", "generate_telemetry", "write_telemetry", "load_telemetry",
@@ -107,7 +107,7 @@ def generate_telemetry(robots: int = 8, samples_per_trial: int = 1000, trials=TR
 
 
 def write_telemetry(data: dict[str, np.ndarray], path: str | Path) -> Path:
-    from common import atomic_write
+    from fleetbench.common import atomic_write
 
     def w(tmp):
         with open(tmp, "w", newline="") as f:

@@ -45,7 +45,7 @@ class FleetbenchTaskClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: Optional[int],
                     device) -> Callable[[], EnvBase]:
-        from scenarios.torchrl_env import FleetTorchRLEnv
+        from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv
 
         if continuous_actions:
             raise ValueError("fleetbench scenarios have discrete waypoint actions (prefer_continuous_actions=False)")

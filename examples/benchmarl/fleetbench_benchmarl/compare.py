@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.rundir import RunDir
+from fleetbench.common.rundir import RunDir
 
 METRICS = ("goal_completion", "goal_reached_ever", "depletion_rate", "mean_battery")
 

@@ -38,7 +38,7 @@ def greedy_eval(policy, scenario: str, seed: int, episodes: int = 64, task_confi
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from fleetbench_benchmarl import DEFAULT_CONFIG
-    from scenarios.torchrl_env import FleetTorchRLEnv
+    from fleetbench.scenarios.torchrl_env import FleetTorchRLEnv
 
     config = {**DEFAULT_CONFIG, **(task_config or {})}
     weights = config.pop("reward")

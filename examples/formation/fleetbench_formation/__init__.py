@@ -12,9 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from common import ConfigError
-from scenarios import NavigationConfig, NavigationEnv, register_scenario
-from scenarios.navigation import spaced_points
+from fleetbench.common import ConfigError, need
+from fleetbench.scenarios import NavigationConfig, NavigationEnv, register_family, spaced_points
 
 __all__ = ["FormationConfig", "FormationEnv"]
 
@@ -27,10 +26,8 @@ class FormationConfig(NavigationConfig):
 
     def validate(self) -> None:
         super().validate()
-        if not self.slot_spacing >= 0.2:
-            raise ConfigError(f"slot_spacing: must be >= 0.2 (barrier-safe slots), got {self.slot_spacing!r}")
-        if not 0 < self.min_radius < 0.9:
-            raise ConfigError(f"min_radius: must be in (0, 0.9), got {self.min_radius!r}")
+        need(self, self.slot_spacing >= 0.2, "slot_spacing", ">= 0.2 (barrier-safe slots)")
+        need(self, 0 < self.min_radius < 0.9, "min_radius", "in (0, 0.9)")
         if self.radius() > 0.85:
             raise ConfigError(f"slot_spacing: a ring of {self.num_agents} slots {self.slot_spacing} m apart "
                               f"(radius {self.radius():.2f} m) does not fit the arena")
@@ -40,33 +37,16 @@ class FormationConfig(NavigationConfig):
         return max(self.min_radius, self.slot_spacing / 2 / np.sin(np.pi / n))
 
 
-@dataclass(frozen=True)
-class FormationN4(FormationConfig):
-    num_agents: int = 4
-
-
-@dataclass(frozen=True)
-class FormationN7(FormationConfig):
-    num_agents: int = 7
-
-
-@dataclass(frozen=True)
-class FormationN14(FormationConfig):
-    num_agents: int = 14
-
-
-@register_scenario("formation-n4", FormationN4)
-@register_scenario("formation-n7", FormationN7)
-@register_scenario("formation-n14", FormationN14)
+@register_family("formation", FormationConfig)
 class FormationEnv(NavigationEnv):
     """Navigation with ring-slot goals: the task term is the distance to the robot's slot."""
 
-    def _sample_layout(self, rng: np.random.Generator):
+    def sample_layout(self, rng: np.random.Generator):
         """A ring (random centre and phase), then starts by greedy acceptance of random candidates
         that keep ``min_spacing`` from each other and ``clearance`` from every slot."""
         cfg, n = self.config, self.num_agents
         r = cfg.radius()
-        lo, hi = self._wp_lo + r, self._wp_hi - r  # the whole ring inside the waypoint box
+        lo, hi = self.waypoint_box[0] + r, self.waypoint_box[1] - r  # the whole ring inside the waypoint box
         hx, hy = cfg.spawn_half_extent
         while True:
             centre = rng.uniform(lo, hi)

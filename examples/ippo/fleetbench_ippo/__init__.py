@@ -13,7 +13,7 @@ the class); then ``fleetbench list`` pays for importing torch.
 
 from dataclasses import dataclass
 
-from algorithms import EAMAPPOConfig, register_algorithm
+from fleetbench.algorithms import EAMAPPOConfig, register_algorithm
 
 __all__ = ["IPPOConfig"]
 
@@ -29,7 +29,7 @@ class IPPOConfig(EAMAPPOConfig):
     def validate(self) -> None:
         super().validate()
         if not 0 <= self.entropy_final <= 1:
-            from common import ConfigError
+            from fleetbench.common import ConfigError
 
             raise ConfigError(f"entropy_final: must be in [0, 1], got {self.entropy_final!r}")
 

@@ -1,6 +1,6 @@
 """IPPO's one hook and its entropy schedule (the config and the registration: ``__init__.py``)."""
 
-from algorithms import MAPPO
+from fleetbench.algorithms import MAPPO
 
 __all__ = ["IPPO"]
 

@@ -1,1 +1,1 @@
-from scenarios.robotarium import Robotarium  # noqa: F401
+from fleetbench.scenarios.robotarium import Robotarium  # noqa: F401

@@ -1,1 +1,1 @@
-from scenarios.robotarium import create_clf_unicycle_position_controller  # noqa: F401
+from fleetbench.scenarios.robotarium import create_clf_unicycle_position_controller  # noqa: F401
