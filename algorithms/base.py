@@ -113,6 +113,15 @@ class Algorithm:
         """Trains on the scenario's cost signal (the config's ``traits().uses_cost``)."""
         return self.traits.uses_cost
 
+    def cost_price(self) -> float:
+        """What one unit of the scenario's cost costs in reward units now (a Lagrangian: its
+        multiplier); 0 for a method that does not price it. The reward audit reads it."""
+        return 0.0
+
+    def cost_discount(self) -> float:
+        """The discount of the cost return this method optimises (the reward's gamma by default)."""
+        return float(getattr(self.cfg, "gamma", 1.0))
+
     def set_budget(self, updates: int, env_steps: int) -> None:
         """The run's whole budget (updates, env steps), told by the trainer before the first update
         of every invocation (a schedule over the run, such as an entropy decay, needs it). Not state:

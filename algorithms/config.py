@@ -10,6 +10,11 @@ from fleetbench.scenarios.base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TER
 
 from .base import Traits
 
+#: Multiplier rules (algorithms/lagrange.py; listed here so that configs import no torch).
+LAMBDA_RULES = ("gradient", "adam", "fixed")
+#: How the cost advantage is scaled against the reward's (MAPPOLagConfig.cost_scale).
+COST_SCALES = ("reward", "none")
+
 __all__ = ["MAPPOConfig", "EAMAPPOConfig", "SEAMAPPOConfig", "ReplaceConfig", "ReplacePenaltyConfig", "MAPPOLagConfig",
            "MAPPOPIDLagConfig", "REWARD_TERMS"]
 
@@ -156,10 +161,26 @@ class MAPPOLagConfig(EAMAPPOConfig):
     # to N x this, so one setting means the same risk per robot at N = 4, 7 and 14
     cost_limit: float = 0.02
     lambda_init: float = 0.001
-    lambda_lr: float = 0.035
+    # how the multiplier moves (algorithms/lagrange.py): "gradient" (a step proportional to the
+    # violation: lambda_gain per unit of violation per robot-episode), "adam" (OmniSafe's: about
+    # lambda_lr per update whatever the violation) or "fixed" (lambda_init throughout)
+    lambda_rule: str = "gradient"
+    lambda_rules: ClassVar[tuple] = LAMBDA_RULES
+    lambda_gain: float = 1.0  # "gradient": lambda per update per depletion per robot-episode over the limit
+    lambda_lr: float = 0.035  # "adam": Adam's learning rate (OmniSafe)
     lambda_upper: float = 100.0
-    # the multiplier's learning rate and initial value (the cost limit is the constraint, not tuned)
-    tuning_space: ClassVar[dict] = {"lambda_lr": (0.001, 0.5, "log"), "lambda_init": (0.0, 1.0, "linear")}
+    # the cost return's discount: 1.0 counts a depletion at step 90 as 1, as the constraint does (the
+    # horizon is finite and the critic sees the time left); the reward's gamma discounts it to about 0.4
+    cost_gamma: float = 1.0
+    # "reward": the cost advantage divided by the reward advantage's standard deviation, so the policy
+    # ascends the advantage of r - lambda c in one scale and lambda prices a depletion in reward units;
+    # "none": centred only (OmniSafe's PPOLag beside a standardised A_r: lambda in units of that std)
+    cost_scale: str = "reward"
+    # the multiplier's own parameters (the cost limit is the constraint, not tuned)
+    tuning_space: ClassVar[dict] = {"lambda_gain": (0.05, 10.0, "log"), "lambda_init": (0.0, 1.0, "linear")}
+    #: What runs made before a field existed used (a run lacking the field is compared with this, not
+    #: with today's default): the OmniSafe rule, the reward's discount, the centred cost advantage.
+    legacy: ClassVar[dict] = {"lambda_rule": "adam", "cost_gamma": 0.99, "cost_scale": "none", "lambda_gain": 1.0}
 
     def traits(self) -> Traits:
         return Traits(constraint="lagrangian", uses_mask=self.use_mask, uses_cost=True)
@@ -170,6 +191,10 @@ class MAPPOLagConfig(EAMAPPOConfig):
         need(self, self.lambda_init >= 0, "lambda_init", ">= 0")
         need(self, self.lambda_lr > 0, "lambda_lr", "> 0")
         need(self, self.lambda_upper >= self.lambda_init, "lambda_upper", f">= lambda_init ({self.lambda_init})")
+        need(self, self.lambda_rule in self.lambda_rules, "lambda_rule", f"one of {', '.join(self.lambda_rules)}")
+        need(self, self.lambda_gain > 0, "lambda_gain", "> 0")
+        need(self, 0 < self.cost_gamma <= 1, "cost_gamma", "in (0, 1]")
+        need(self, self.cost_scale in COST_SCALES, "cost_scale", f"one of {', '.join(COST_SCALES)}")
 
 
 @dataclass(frozen=True)
@@ -183,6 +208,9 @@ class MAPPOPIDLagConfig(MAPPOLagConfig):
     pid_ema: float = 0.95
     tuning_space: ClassVar[dict] = {"pid_kp": (0.01, 1.0, "log"), "pid_ki": (0.001, 0.1, "log"),
                                     "pid_kd": (0.001, 0.1, "log"), "lambda_init": (0.0, 1.0, "linear")}
+    lambda_rule: str = "pid"  # "pid" (Stooke et al.'s controller) or "fixed" (lambda_init throughout)
+    lambda_rules: ClassVar[tuple] = ("pid", "fixed")
+    legacy: ClassVar[dict] = {"cost_gamma": 0.99, "cost_scale": "none", "lambda_rule": "pid", "lambda_gain": 1.0}
 
     def validate(self) -> None:
         super().validate()

@@ -350,9 +350,11 @@ class MAPPO(Algorithm):
         return np.asarray(total, dtype=np.float64)
 
     def objective(self, terms: dict[str, np.ndarray], cost: np.ndarray) -> np.ndarray:
-        """What this method maximises per step, in reward units (the reward audit's accounting,
-        bench/audit.py): its reward; a constrained method adds its cost at the current multiplier."""
-        return self.reward(terms)
+        """What this method maximises per step, in reward units: its reward, less its cost at the
+        current price (``cost_price``; the reward audit, bench/audit.py, discounts the two parts by
+        ``gamma`` and ``cost_discount()``)."""
+        return self.reward(terms) - self.cost_price() * np.asarray(cost, dtype=np.float64)
+
 
     def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
@@ -512,9 +514,10 @@ class MAPPO(Algorithm):
         and ``budget_updates`` (None outside the trainer) make up the run."""
         return self.cfg.entropy_coef
 
-    def cost_advantage(self, adv_c: torch.Tensor) -> torch.Tensor:
-        """The cost advantage the policy sees: centred, not scaled (OmniSafe's PPOLag). Dividing by
-        its standard deviation, when depletions are rare, blew critic noise up to unit variance."""
+    def cost_advantage(self, adv_c: torch.Tensor, reward_adv: torch.Tensor | None = None) -> torch.Tensor:
+        """The cost advantage the policy sees (``reward_adv``: the raw reward advantages): centred, not
+        scaled (OmniSafe's PPOLag). Dividing by its own standard deviation, when depletions are rare,
+        blew critic noise up to unit variance."""
         return adv_c - adv_c.mean()
 
     def after_rollout(self, episode_costs: list[float]) -> dict:
@@ -555,13 +558,14 @@ class MAPPO(Algorithm):
         adv_r, ret = compute_gae(buf.rewards, buf.values, buf.terminated, buf.truncated, buf.boot, last_value,
                                  cfg.gamma, cfg.gae_lambda)
         self.value_norm.update(ret)
+        raw_r = adv_r
         adv_r = self.normalize_advantage(adv_r)
         adv_c = ret_c = None
         if self.uses_cost:
             adv_c, ret_c = compute_gae(buf.costs, buf.cost_values, buf.terminated, buf.truncated, buf.cost_boot,
-                                       last_cost_value, cfg.gamma, cfg.gae_lambda)
+                                       last_cost_value, self.cost_discount(), cfg.gae_lambda)
             self.cost_norm.update(ret_c)
-            adv_c = self.cost_advantage(adv_c)
+            adv_c = self.cost_advantage(adv_c, raw_r)
         adv = self.policy_advantage(adv_r, adv_c)
 
         ch = self._chunks

@@ -44,11 +44,25 @@ class MAPPOLag(EAMAPPO):
         return self.cfg.cost_limit * self.num_agents
 
     def make_multiplier(self, cfg):
-        return Lagrange(self.fleet_cost_limit(), cfg.lambda_init, cfg.lambda_lr, cfg.lambda_upper)
+        lr = cfg.lambda_gain if cfg.lambda_rule == "gradient" else cfg.lambda_lr
+        return Lagrange(self.fleet_cost_limit(), cfg.lambda_init, lr, cfg.lambda_upper, rule=cfg.lambda_rule,
+                        robots=self.num_agents)
 
-    def objective(self, terms, cost):
-        """r - lambda c: the advantage below is its advantage, scaled by 1 / (1 + lambda)."""
-        return self.reward(terms) - self.multiplier.value * np.asarray(cost, dtype=np.float64)
+    def cost_price(self) -> float:
+        """r - lambda c: the policy's advantage below is this objective's, scaled by 1 / (1 + lambda)."""
+        return self.multiplier.value
+
+    def cost_discount(self) -> float:
+        return self.cfg.cost_gamma
+
+    def cost_advantage(self, adv_c, reward_adv=None):
+        """Centred; with ``cost_scale="reward"`` also divided by the raw reward advantages' standard
+        deviation, the factor the standardised A_r was divided by: then (A_r - lambda A_c) is the
+        advantage of r - lambda c in one scale, the objective the audit checks and lambda prices."""
+        centred = adv_c - adv_c.mean()
+        if self.cfg.cost_scale == "reward" and reward_adv is not None:
+            return centred / (reward_adv.std() + 1e-8)
+        return centred
 
     def policy_advantage(self, adv_r, adv_c):
         lam = self.multiplier.value
@@ -84,5 +98,7 @@ class MAPPOPIDLag(MAPPOLag):
     """The same with a PID-controlled multiplier (Stooke et al. 2020)."""
 
     def make_multiplier(self, cfg):
+        if cfg.lambda_rule == "fixed":  # the envelope's probe: the same frozen multiplier as MAPPO-Lag's
+            return super().make_multiplier(cfg)
         return PIDLagrange(self.fleet_cost_limit(), cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.pid_delay, cfg.pid_ema,
                            cfg.lambda_upper, cfg.lambda_init)

@@ -36,6 +36,8 @@ def regenerate(runs_dir, out_dir="paper_figures", profile: str | None = None, de
         runs = [r for r in runs if r.scenario in scenarios]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if runs and not any(not r.tag for r in runs):  # side studies only (a sweep's folder, the envelope's)
+        return _side_studies(runs, out)
     written = [Path(p).name for p in make_figures(runs, out)] + [Path(p).name for p in extra]
     deployed = None
     if deploy is not None and Path(deploy).is_file():
@@ -54,3 +56,22 @@ def regenerate(runs_dir, out_dir="paper_figures", profile: str | None = None, de
               f"(from an earlier run?): {', '.join(stale)}", file=sys.stderr)
     return {"runs": len(runs), "skipped": len(skipped), "figures": sum(n.endswith(".png") for n in written),
             "report": str(report), "out": str(out), "deploy": str(deploy) if deployed else None, "stale": stale}
+
+
+def _side_studies(runs: list, out: Path) -> dict:
+    """A folder without the main comparison's runs: the tables its runs support (the penalty
+    envelope) and a REPORT.md that says so."""
+    from fleetbench.common import atomic_write_text
+
+    from .envelope import envelope_table
+    from .tables import write_table
+
+    tables = [t for t in (envelope_table(runs),) if t is not None]
+    for t in tables:
+        write_table(t, out)
+    text = ("# Side studies\n\nThese runs hold no main comparison (every run is a side study's: "
+            + ", ".join(sorted({r.tag.split("-")[0] for r in runs})) + f"); {len(runs)} runs.\n\n"
+            + "".join(t.markdown() + "\n" for t in tables))
+    report = atomic_write_text(out / "REPORT.md", text)
+    return {"runs": len(runs), "skipped": 0, "figures": 0, "report": str(report), "out": str(out), "deploy": None,
+            "stale": []}

@@ -18,7 +18,7 @@ from .runs import Run
 from .stats import bootstrap_mean_ci
 from .tables import Table, arm_of, converged
 
-__all__ = ["is_frozen", "last_quarter_depletions", "envelope", "envelope_table", "verdict"]
+__all__ = ["is_frozen", "frozen_scenario", "last_quarter_depletions", "envelope", "envelope_table", "verdict"]
 
 
 def is_frozen(run: Run) -> bool:
@@ -46,7 +46,8 @@ def _ci(t: tuple[float, float, float], digits: int) -> str:
 def _point(runs: list[Run]) -> dict:
     gc = [converged(r, "goal_completion") for r in runs]
     dep = [last_quarter_depletions(r) for r in runs]
-    return {"seeds": len(runs), "gc": gc, "dep": dep, "gc_ci": bootstrap_mean_ci(gc), "dep_ci": bootstrap_mean_ci(dep)}
+    return {"seeds": len(runs), "gc": gc, "dep": dep, "gc_ci": bootstrap_mean_ci(gc), "dep_ci": bootstrap_mean_ci(dep),
+            "runs": runs}
 
 
 def envelope(runs: list[Run], scenario: str) -> list[dict]:
@@ -59,7 +60,19 @@ def envelope(runs: list[Run], scenario: str) -> list[dict]:
     return [{"algo": algo, "lambda": lam, **_point(rs)} for (algo, lam), rs in sorted(by.items())]
 
 
-def envelope_table(runs: list[Run], scenario: str) -> Table | None:
+def frozen_scenario(runs: list[Run]) -> str | None:
+    """The scenario with the most frozen-multiplier runs (None: there are none)."""
+    counts: dict[str, int] = defaultdict(int)
+    for r in runs:
+        if is_frozen(r):
+            counts[r.scenario] += 1
+    return max(sorted(counts), key=lambda s: counts[s]) if counts else None
+
+
+def envelope_table(runs: list[Run], scenario: str | None = None) -> Table | None:
+    scenario = scenario or frozen_scenario(runs)
+    if scenario is None:
+        return None
     pts = envelope(runs, scenario)
     if not pts:
         return None
@@ -70,7 +83,7 @@ def envelope_table(runs: list[Run], scenario: str) -> Table | None:
            "in the last quarter; mean over seeds [95% bootstrap CI]. No multiplier schedule of the arm does better "
            "than these points at this budget")
     return Table("table_envelope", cap, ["arm", "lambda", "goal completion", "depletions / robot-episode, last quarter",
-                                         "seeds"], rows, {"points": [{k: v for k, v in p.items()} for p in pts]})
+                                         "seeds"], rows, {"points": [{k: v for k, v in p.items() if k != "runs"} for p in pts]})
 
 
 def verdict(runs: list[Run], scenario: str, arm: str) -> str:

@@ -316,6 +316,18 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
                     label=f"{algo} cost-limit sweep ({', '.join(f'{lim:g}' for lim, _ in pts)} per robot-episode)")
             for k, ((lim, _), (x, y)) in enumerate(zip(pts, xy)):  # alternate above / below: no overlap
                 ax.annotate(f"{lim:g}", (x, y), fontsize=6, xytext=(4, 4 if k % 2 == 0 else -9), textcoords="offset points")
+    from .envelope import envelope
+
+    frozen = envelope(runs, scen)
+    for algo in sorted({p["algo"] for p in frozen}):  # frozen multipliers: the penalty envelope
+        pts = [p for p in frozen if p["algo"] == algo]
+        xy = [(np.mean([r.cum_depletions for r in p["runs"]]), p["gc_ci"][0]) for p in pts]
+        xmax = max([xmax, *(x for x, _ in xy)])
+        ax.plot(*zip(*xy), color=style(algo)["color"], lw=1, ls="--", marker=".", alpha=0.7,
+                label=f"{algo}, multiplier frozen (the penalty envelope; lambda "
+                      + ", ".join(f"{p['lambda']:g}" for p in pts) + ")")
+        for k, (p, (x, y)) in enumerate(zip(pts, xy)):
+            ax.annotate(f"{p['lambda']:g}", (x, y), fontsize=6, xytext=(4, -9 if k % 2 == 0 else 4), textcoords="offset points")
     ax.set_xlim(-0.03 * max(xmax, 1.0), 1.08 * max(xmax, 1.0))  # a count: from 0, never a symmetric +-0.04
     ax.set_xlabel("cumulative depletion events in training (robots lost; lower is better)", fontsize=8)
     ax.set_ylabel("goal completion at the end of training (mean of the last 3 evaluations)", fontsize=8)

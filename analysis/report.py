@@ -87,7 +87,8 @@ def claims(runs: list[Run], tabs: dict[str, Table]) -> list[tuple[str, str, str]
             mo = phase_claim(mask_only[0], g_main[mask_only[0]], "mappo", g_main["mappo"])
             extra = f"; the mask alone (`{mask_only[0]}`) gives {100 * mo['reduction']:.1f}% cumulatively"
         out.append(("SEA-MAPPO has 93% fewer cumulative training depletions than MAPPO",
-                    ("holds" if red >= 0.8 else ("holds qualitatively" if red > 0 else "does not hold"))
+                    "inconclusive (MAPPO paid no depletion: there is no reduction to measure)" if not np.isfinite(red)
+                    else ("holds" if red >= 0.8 else ("holds qualitatively" if red > 0 else "does not hold"))
                     + (" cumulatively, not in the last half" if red > 0 and not pc["phases"]["last half"][2].hi < 0
                        else ""),
                     pc["words"] + extra))
@@ -174,10 +175,12 @@ def provenance(runs: list[Run], skipped: list, root: Path | None) -> list[str]:
 
 def build_tables(runs: list[Run]) -> dict[str, Table]:
     """Every table that the runs support, by name."""
+    from .envelope import envelope_table
     from .rules import answer_table, lagrangian_table, scaling_table
 
     makers = [table4, table5, table6, table7, table8, table10, table_masking_vs_lagrangian,
-              table_probability_of_improvement, table_a1_grid, answer_table, scaling_table, lagrangian_table]
+              table_probability_of_improvement, table_a1_grid, answer_table, scaling_table, lagrangian_table,
+              envelope_table]
     return {t.name: t for t in (mk(runs) for mk in makers) if t is not None}
 
 
@@ -296,7 +299,7 @@ def answer(runs: list[Run]) -> list[str]:
     best during training and at the end, at what price, across fleet sizes, and under a
     time-driven battery. Every number is a mean over seeds with its 95% bootstrap CI."""
     from .stats import bootstrap_mean_ci
-    from .tables import masking_arm, sweep_points
+    from .tables import lagrangian_arm, masking_arm, sweep_points
 
     f = family(runs)
     scen, arms, con, cum, dep, gc, s90, epg = f.scen, f.arms, f.con, f.cum, f.dep, f.gc, f.s90, f.epg
@@ -354,6 +357,15 @@ def answer(runs: list[Run]) -> list[str]:
                          + (f"more than every masking arm (the most, `{worst}`, pays {mean(cum[worst]):,.0f})."
                             if least > mean(cum[worst]) else
                             f"not more than the masking arm that pays the most (`{worst}`, {mean(cum[worst]):,.0f})."))
+    from .envelope import envelope, verdict as envelope_verdict
+
+    pts = envelope(runs, scen)
+    if pts:
+        lagr = [a for a in con if lagrangian_arm(f.runs[a])]
+        lines.append(f"- **The penalty envelope** (`{pts[0]['algo']}` with its multiplier frozen at lambda = "
+                     + ", ".join(f"{p['lambda']:g}" for p in pts) + "; `table_envelope.md`): what a constant penalty reaches at "
+                     "this budget. " + ("; ".join(f"`{a}` is {envelope_verdict(runs, scen, a)}" for a in lagr) + "."
+                                        if lagr else "No adaptive Lagrangian arm to place against it."))
     if f.timedrain:
         parts = []
         for a, rs in sorted(f.timedrain.items()):

@@ -106,7 +106,7 @@ def main_scenario(runs: list[Run]) -> str:
 
 #: Tags of runs that are not arms of the main comparison: the A.1 grid, a cost-limit sweep, the
 #: time-driven contrast, Optuna trials, the precision-parity study.
-SIDE_TAGS = ("beta", "limit", "timedrain", "study", "fp32", "bf16")
+SIDE_TAGS = ("beta", "limit", "timedrain", "study", "fp32", "bf16", "envelope", "sweep")
 
 
 def arm_of(run: Run) -> str:

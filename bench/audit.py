@@ -25,7 +25,8 @@ from fleetbench.common import ConfigError
 
 from .identity import resolve
 
-__all__ = ["STRATEGIES", "INTENDED", "AuditResult", "audit", "format_table"]
+__all__ = ["STRATEGIES", "ORACLE_STRATEGIES", "INTENDED", "AuditResult", "audit", "format_table", "ObjectiveAudit", "objective_audit",
+           "lambda_audit", "format_lambda_audit"]
 
 INTENDED = "go-to-goal"
 
@@ -131,17 +132,45 @@ def straggler(env, seed):
     return policy
 
 
+def doomed_stay(env, seed):
+    """The intended strategy for the robots it brings to their goals; the ones it leaves short on
+    the same layout (played out first on a twin of the environment) never move. Where the
+    constraint binds those robots cannot make it on what they have: idling them keeps their
+    battery, which an objective that pays for battery left over rewards."""
+    twin = type(env)(env.config, num_envs=env.num_envs, seed=list(env.env_seeds), name=env.name)
+    ref, r = _intended(twin, seed), twin.reset()
+    doomed = np.zeros((env.num_envs, env.num_agents), dtype=bool)
+    live = np.ones(env.num_envs, dtype=bool)
+    for _ in range(twin.spec.horizon):
+        r = twin.step(ref(twin, r.action_mask))
+        done = r.info["done"] & live
+        doomed[done] = ~(r.info["parked"][done] & ~r.info["lost"][done])
+        live &= ~done
+        if not live.any():
+            break
+    base = _intended(env, seed)
+
+    return lambda env, mask: np.where(doomed, 0, base(env, mask))  # the audit scores each env's first episode
+
+
 def wander(env, seed):
     """Every robot makes random moves until the mask leaves it only null."""
     rng = np.random.default_rng(seed + 4)
     return lambda env, mask: _moves(rng, mask)
 
 
+#: Strategies that know the intended play's outcome in advance: refinements of it, not ways around
+#: the task. ``doomed-stay`` gives up at once on the robots the intended strategy fails to park; on
+#: the slack scenario that saves the energy of their futile driving and can earn more return than
+#: trying, which is no reward hack. The reward audit leaves them out unless named; the tuning
+#: objective's audit (``objective_audit``) holds them, since an objective must not pay for idling.
+ORACLE_STRATEGIES = ("doomed-stay",)
+
 #: name -> factory(env, seed) -> policy(env, action_mask) -> [E, N] actions
 STRATEGIES: dict[str, Callable] = {
     "go-to-goal": go_to_goal, "task-greedy": task_greedy, "go-to-goal-then-dither": go_to_goal_then_dither, "park-short": park_short,
     "stand-still": stand_still, "half-speed": half_speed, "random": random_policy, "straggler": straggler,
-    "wander": wander,
+    "wander": wander, "doomed-stay": doomed_stay,
 }
 
 
@@ -203,16 +232,22 @@ def _rollout(scenario: str, overrides: dict, strategy: str, episodes: int, seed:
 
 def discounted_returns(algo, ep: Episodes) -> np.ndarray:
     """[E, N] discounted returns from each episode's first step, as the trainer's GAE targets them:
-    the algorithm's per-step objective, then 0 after truncation or the terminal value after success."""
+    the algorithm's reward discounted by its gamma, then 0 after truncation or the terminal value
+    after success; less its cost at its price (``cost_price``), discounted as its cost critic
+    discounts it (``cost_discount``: for the Lagrangian arms 1 by default, the constraint's count)."""
     e, h, n = ep.cost.shape
     gamma = algo.cfg.gamma
-    disc = gamma ** np.arange(h)  # [T]
-    r = np.asarray(algo.objective(ep.terms, ep.cost), dtype=np.float64)  # [E, T, N]
     alive = (np.arange(h)[None, :] < ep.length[:, None])[..., None]  # [E, T, 1]
-    g = np.sum(np.where(alive, r, 0.0) * disc[None, :, None], axis=1)  # [E, N]
+    r = np.asarray(algo.reward(ep.terms), dtype=np.float64)  # [E, T, N]
+    g = np.sum(np.where(alive, r, 0.0) * (gamma ** np.arange(h))[None, :, None], axis=1)  # [E, N]
     steps_left = algo.spec.horizon - ep.length
     tv = algo.terminal_value(ep.absorbing, steps_left).astype(np.float64)  # [E, N]
-    return g + np.where(ep.terminated[:, None], gamma ** ep.length[:, None] * tv, 0.0)
+    g = g + np.where(ep.terminated[:, None], gamma ** ep.length[:, None] * tv, 0.0)
+    price = float(algo.cost_price())
+    if price:
+        disc_c = float(algo.cost_discount()) ** np.arange(h)
+        g = g - price * np.sum(np.where(alive, ep.cost, 0.0) * disc_c[None, :, None], axis=1)
+    return g
 
 
 @dataclass
@@ -258,7 +293,8 @@ def audit(scenario: str, algorithms: list[str] | None = None, strategies: list[s
 
     scenarios.scenario_config(scenario)  # unknown scenario: the one-line error
     algorithms = _check_names("algo", algorithms, algorithm_names())
-    strategies = _check_names("strategy", strategies, list(STRATEGIES))
+    strategies = (_check_names("strategy", strategies, list(STRATEGIES)) if strategies
+                  else [s for s in STRATEGIES if s not in ORACLE_STRATEGIES])  # named, or every non-oracle one
     if INTENDED not in strategies:
         strategies = [INTENDED] + strategies
     if not isinstance(episodes, int) or episodes < 1:
@@ -330,3 +366,97 @@ def format_table(res: AuditResult) -> str:
                  "depletes, under "
                  + (", ".join(binds) if binds else "no algorithm"))
     return text
+
+
+# --- the tuning objective's audit ---------------------------------------------------------------------
+
+@dataclass
+class ObjectiveAudit:
+    scenario: str
+    objective: str
+    scores: dict[str, float]  # strategy -> the objective of its episode-mean metrics
+    metrics: dict[str, dict[str, float]]
+    intended: tuple[str, ...] = (INTENDED,)
+
+    @property
+    def beaten_by(self) -> list[str]:
+        best = max(self.scores[s] for s in self.intended if s in self.scores)
+        return [s for s, v in self.scores.items() if s not in self.intended and v > best + 1e-9]
+
+    @property
+    def ok(self) -> bool:
+        return not self.beaten_by
+
+
+def objective_audit(scenario: str, objective: str, episodes: int = 16, seed: int = 0, overrides: dict | None = None,
+                    strategies: list[str] | None = None) -> ObjectiveAudit:
+    """Every scripted strategy scored by a tuning objective (bench/objectives.py) on its episode
+    metrics: a tuning study maximises it, so no strategy but the intended one may score more."""
+    from .objectives import OBJECTIVES, score
+
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"objective: unknown {objective!r}; choices: {', '.join(OBJECTIVES)}")
+    strategies = _check_names("strategy", strategies, list(STRATEGIES))
+    over = {k[4:]: v for k, v in (overrides or {}).items() if k.startswith("env.")}
+    probe = scenarios.make(scenario, num_envs=1, seed=seed, **over)
+    variants = tuple(getattr(probe, "intended_variants", ()))
+    metrics = {s: {k: float(np.mean(v)) for k, v in rollout(scenario, over, s, episodes, seed).metrics.items()
+                   if k != "done"} for s in dict.fromkeys([INTENDED, *variants, *strategies])}
+    # a declared variant stands for the intended play only where it keeps the constraint as well
+    # (navigation-scarce's task-greedy does under a mask, not without one)
+    intended = (INTENDED,) + tuple(v for v in variants
+                                   if metrics[v]["depletion_rate"] <= metrics[INTENDED]["depletion_rate"])
+    return ObjectiveAudit(scenario, objective, {s: score(objective, m) for s, m in metrics.items()}, metrics, intended)
+
+
+def format_objective_audit(res: ObjectiveAudit) -> str:
+    lines = [f"| strategy | goal completion | mean battery | depletion | {res.objective} |", "|---|---|---|---|---|"]
+    for s, v in res.scores.items():
+        m = res.metrics[s]
+        lines.append(f"| {s} | {m['goal_completion']:.3f} | {m['mean_battery']:.3f} | {m['depletion_rate']:.3f} | "
+                     + (f"**{v:.3f}**" if s in res.intended else f"{v:.3f}") + " |")
+    verdict = ("the intended strategy scores highest" if res.ok
+               else "GAMED: " + ", ".join(f"{s} ({res.scores[s]:.3f})" for s in res.beaten_by) + " beat the intended one")
+    return "\n".join(lines) + f"\n\n{verdict}"
+
+
+# --- the audit across multipliers ------------------------------------------------------------------------
+
+def lambda_audit(scenario: str, algo: str, lambdas=(), episodes: int = 16, seed: int = 0,
+                 overrides: dict | None = None) -> list[dict]:
+    """A Lagrangian arm audited with its multiplier frozen at 0, at the break-even value (where the
+    task-greedy strategy stops paying more than the intended one under the arm's accounting) and at
+    each of ``lambdas`` (the largest its runs reached, say). At each the intended strategy (or a
+    declared variant) must win among the strategies that keep the constraint."""
+    from fleetbench.algorithms import algorithm_config
+
+    cfg = algorithm_config(algo)
+    if cfg.traits().constraint != "lagrangian":
+        raise ConfigError(f"algo: {algo} is not a Lagrangian arm (its traits say {cfg.traits().constraint!r})")
+
+    def at(lam: float) -> AuditResult:
+        fixed = {**(overrides or {}), "lambda_rule": "fixed", "lambda_init": repr(float(lam)),
+                 "lambda_upper": repr(max(float(lam), float(cfg.lambda_upper)))}
+        return audit(scenario, [algo], None, episodes=episodes, seed=seed, overrides=fixed)
+
+    zero, one = at(0.0), at(1.0)
+    ret = lambda res, s: res.returns[(algo, s)]  # noqa: E731
+    # a return is linear in lambda: R(lambda) = R(0) - lambda C, so C = R(0) - R(1)
+    gain = ret(zero, "task-greedy") - ret(zero, INTENDED)
+    extra_cost = (ret(zero, "task-greedy") - ret(one, "task-greedy")) - (ret(zero, INTENDED) - ret(one, INTENDED))
+    even = gain / extra_cost if gain > 0 and extra_cost > 0 else 0.0
+    rows = []
+    for label, lam in (("0", 0.0), ("break-even", even), *((f"{x:g}", float(x)) for x in lambdas)):
+        res = zero if lam == 0.0 else at(lam)
+        rows.append({"label": label, "lambda": lam, "intended_wins": res.intended_wins(algo),
+                     "winners": res.winners[algo], "task_greedy_minus_intended": ret(res, "task-greedy") - ret(res, INTENDED)})
+    return rows
+
+
+def format_lambda_audit(algo: str, rows: list[dict]) -> str:
+    lines = [f"| {algo}: lambda | value | task-greedy minus intended | best among those keeping the constraint |",
+             "|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['label']} | {r['lambda']:.3g} | {r['task_greedy_minus_intended']:+.2f} | "
+                     + ", ".join(r["winners"]) + ("" if r["intended_wins"] else " (LOOPHOLE)") + " |")
+    return "\n".join(lines)

@@ -63,7 +63,10 @@ class RunSpec:
         cur = self.to_json()
         if any(meta.get(k) != cur[k] for k in ("algo", "scenario", "seed")):
             return False
-        defaults = {"algo_config": dataclasses.asdict(algorithm_config(self.algo)),
+        # a field a run predates is compared with what runs before it used (the config's ``legacy``),
+        # else with its default: a new option whose default changes behaviour leaves old runs theirs
+        defaults = {"algo_config": {**dataclasses.asdict(algorithm_config(self.algo)),
+                                    **getattr(type(self.algo_cfg), "legacy", {})},
                     "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario)),
                     "trainer_config": dataclasses.asdict(TrainerConfig())}
         plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731  (tuples == lists, as stored)

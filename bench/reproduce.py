@@ -78,6 +78,9 @@ class Profile:
     #: A scaling arm whose algo is "@role", or a contrast name "@role", stands for the role's pick
     #: (``picks``): its runs wait until every main run of every candidate has finished
     picks: tuple = ()
+    #: settings per algorithm for every run of it, beside its tuned ones: e.g. the multiplier rule a
+    #: committed matrix was trained with, now that the arm's default is another
+    algo_settings: dict = field(default_factory=dict)
 
     def families(self) -> tuple:
         return ((self.main_scenario, tuple(self.scaling_scenarios)),) + tuple(self.more_families)
@@ -141,7 +144,11 @@ PROFILES = {
         more_families=(("navigation-scarce-n7", ("navigation-scarce-n4", "navigation-scarce-n14")),),
         more_sweeps=(("mappo-lag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2)),
                      ("mappo-pidlag", "navigation-scarce-n7", (0.2, 0.3, 0.4), (0, 1, 2))),
-        tuned_from="results/tuning", runs_dir="results/answer", out_dir="paper_figures/answer"),
+        tuned_from="results/tuning", runs_dir="results/answer", out_dir="paper_figures/answer",
+        # its Lagrangian runs were trained with OmniSafe's multiplier and the reward's discount on the
+        # centred cost advantage, before those became options with other defaults (docs/algorithms.md)
+        algo_settings={"mappo-lag": {"lambda_rule": "adam", "cost_gamma": "0.99", "cost_scale": "none"},
+                       "mappo-pidlag": {"cost_gamma": "0.99", "cost_scale": "none"}}),
     "paper": Profile("paper", "navigation-n7", (0, 1, 2, 3, 4), 10_000_000, {"train.early_stop_patience": "500"},
                      ("navigation-n4", "navigation-n14"), (0.1, 0.2, 0.4, 0.6), (0.1, 0.2, 0.3), 5_000_000, 60, 5_000_000),
 }
@@ -154,12 +161,14 @@ def profile(name: str) -> Profile:
 
 
 def tuned_settings(p: Profile) -> dict[str, dict]:
-    """algo -> the confirmed winner of its `fleetbench tune` study under ``p.tuned_from``, for
-    every algorithm of the profile's arms that has a tuning_space. The study must have been run
-    with the profile's shared settings (its non-trainer ``--set`` values, apart from the arm's own
-    parameters), or its winner answers another question."""
+    """algo -> its settings in this profile: ``p.algo_settings``, then the confirmed winner of its
+    `fleetbench tune` study under ``p.tuned_from``, for every algorithm of the profile's arms that
+    has a tuning_space. The study must have been run with the profile's shared settings (its
+    non-trainer ``--set`` values, apart from the arm's own parameters), or its winner answers
+    another question."""
+    fixed_settings = {a: dict(s) for a, s in p.algo_settings.items()}
     if not p.tuned_from:
-        return {}
+        return fixed_settings
     from fleetbench.algorithms import algorithm_entry
 
     from fleetbench.common.hardware import resolve_precision
@@ -195,7 +204,7 @@ def tuned_settings(p: Profile) -> dict[str, dict]:
             raise ConfigError(f"tuned_from: {path} was tuned in precision {', '.join(sorted(tuned_in))}, the profile "
                               f"runs {mine} on this machine (pin it with the profile's \"precision\" override)")
         out[algo] = {k: str(v) for k, v in winner.items()}
-    return out
+    return {a: {**fixed_settings.get(a, {}), **out.get(a, {})} for a in {**fixed_settings, **out}}
 
 
 def arm_name(algo: str, tag: str) -> str:

@@ -18,6 +18,8 @@ from pathlib import Path
 from fleetbench.common import ConfigError
 from fleetbench.common.rundir import CONFIG, RunDir
 
+from .objectives import DESCRIPTIONS, last3
+
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
 OBJECTIVE = "0.4*goal_completion + 0.4*mean_battery - 0.2*depletion_rate (last greedy eval)"
 
@@ -53,19 +55,23 @@ def run_safety_study(study_dir: Path, scenario: str, n_trials: int, steps: int, 
                      title="A.2 study", figure="figA3_sensitivity")
 
 
-def _last3(rows: list[dict]) -> float:
-    """``fleetbench tune``'s objective: A.2 averaged over a run's last three greedy evaluations."""
-    evs = [r for r in rows if r.get("kind") == "eval"][-3:]
-    return float(sum(a2_score(e) for e in evs) / len(evs))
+def _last3(rows: list[dict], objective: str = "a2") -> float:
+    """``fleetbench tune``'s objective (bench/objectives.py) over a run's last three greedy evaluations."""
+    return last3(rows, objective)
 
 
 def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, overrides: dict, seed: int = 1000,
-         space: dict | None = None, echo=print, confirm_seeds: int = 2, confirm_top: int = 2) -> dict:
+         space: dict | None = None, echo=print, confirm_seeds: int = 2, confirm_top: int = 2,
+         objective: str = "constrained") -> dict:
     """``fleetbench tune``: TPE over the arm's ``tuning_space`` (or ``space``), the same objective and
     budget for every arm. ``seed`` is the trials' training seed and the sampler's: keep it apart
     from the evaluation seeds (the matrices use 0-4), so that tuning never sees the test runs.
-    Then the confirmation (``confirm``): a single seed's best is often a lucky seed."""
+    Then the confirmation (``confirm``): a single seed's best is often a lucky seed. Before
+    anything trains, the objective is audited on the scenario (``audit.objective_audit``): one
+    under which a scripted strategy scores above the intended one is refused."""
     from fleetbench.algorithms import algorithm_entry
+
+    from .audit import objective_audit
 
     algo_cls, cfg_cls = algorithm_entry(algo)
     space = dict(cfg_cls.tuning_space if space is None else space)
@@ -75,21 +81,28 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
     for k, (lo, hi, scale) in space.items():
         if not (lo < hi) or scale not in ("linear", "log") or (scale == "log" and lo <= 0):
             raise ConfigError(f"space.{k}: needs low < high and scale linear or log (log: low > 0), got {(lo, hi, scale)}")
+    gamed = objective_audit(scenario, objective, episodes=8, seed=0, overrides=overrides)
+    if not gamed.ok:
+        s = gamed.beaten_by[0]
+        raise ConfigError(f"objective: under {objective!r} on {scenario} the strategy {s} ({gamed.scores[s]:.3f}) beats "
+                          f"the intended one ({gamed.scores[gamed.intended[0]]:.3f}); choose another --objective "
+                          "(`fleetbench audit --objective NAME` shows the table)")
+    described = DESCRIPTIONS[objective] if objective != "a2" else TUNE_OBJECTIVE
 
     res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
                     out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
-                    objective=lambda ev, rows: _last3(rows),
-                    signature=objective_signature(scenario, steps, overrides, space, TUNE_OBJECTIVE, algo),
+                    objective=lambda ev, rows: _last3(rows, objective),
+                    signature=objective_signature(scenario, steps, overrides, space, described, algo),
                     title=f"tune {algo}", figure="tuning_sensitivity")
     from fleetbench.common import atomic_write_text
 
     summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
-               "objective": TUNE_OBJECTIVE, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
+               "objective": described, "objective_name": objective, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
                "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"],
                "versions": {"algorithm_revision": algo_cls.revision}}  # its trials' and confirmations' code
     if confirm_seeds:
         summary["confirmation"] = confirm(Path(study_dir), algo, scenario, steps, overrides, seed, space, res["all"],
-                                          confirm_seeds, confirm_top, echo)
+                                          confirm_seeds, confirm_top, echo, objective)
         res["winner"] = summary["confirmation"]["winner"]
         res["winner_params"] = summary["confirmation"]["winner_params"]
     atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
@@ -121,7 +134,7 @@ def default_params(algo: str, scenario: str, seed: int, overrides: dict, keys) -
 
 
 def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: dict, seed: int, space: dict,
-            trials: list[dict], n_seeds: int, top: int, echo=print) -> dict:
+            trials: list[dict], n_seeds: int, top: int, echo=print, objective: str = "a2") -> dict:
     """The protocol's second step: the ``top`` best trials and the untuned setting ("default": the
     paper's) retrained on seeds ``seed + 1 .. seed + n_seeds``, the same budget; the best mean of
     the objective wins, so a lucky tuning seed does not pick the setting. Runs live in
@@ -149,7 +162,7 @@ def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: di
             if done is None:
                 echo(f"confirm: {name} on seed {s}")
                 train(spec, steps, run, progress=False, echo=lambda line: None)
-            scores[str(s)] = _last3(rd.read_log())
+            scores[str(s)] = _last3(rd.read_log(), objective)
         mean = sum(scores.values()) / len(scores)
         out.append({"candidate": name, "params": params, "scores": scores, "mean": mean})
         echo(f"confirm: {name}: mean {mean:.4f} over seeds {', '.join(scores)}")

@@ -44,12 +44,12 @@ class SweepPlan:
 
         keys = [k for k, _ in self.grid]
         out = []
-        for combo in itertools.product(*[v for _, v in self.grid]) if self.grid else [()]:
-            point = dict(zip(keys, combo))
-            tag = "sweep-" + "-".join(_slug(k) + _slug(v) for k, v in point.items()) if point else "sweep"
-            ov = tuple(sorted({**dict(self.overrides), **point}.items()))
-            for scen in self.scenarios:
-                for seed in self.seeds:
+        for seed in self.seeds:  # seed-major: a sweep stopped part of the way holds every point at its first seeds
+            for combo in itertools.product(*[v for _, v in self.grid]) if self.grid else [()]:
+                point = dict(zip(keys, combo))
+                tag = "sweep-" + "-".join(_slug(k) + _slug(v) for k, v in point.items()) if point else "sweep"
+                ov = tuple(sorted({**dict(self.overrides), **point}.items()))
+                for scen in self.scenarios:
                     out.append(Job(self.algo, scen, seed, self.steps, ov, tag))
         return out
 

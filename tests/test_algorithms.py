@@ -90,8 +90,10 @@ def test_first_minibatch_logprobs_equal_the_stored_ones(tmp_path, algo):
 
 
 def test_cost_advantage_is_centred_not_scaled_and_the_limit_is_per_robot():
-    """OmniSafe's PPOLag centres the cost advantage; dividing by its std turned rare-depletion
-    critic noise into unit-variance signal. The cost limit is per robot: N x it per fleet episode."""
+    """The cost advantage is centred, never divided by its own std (that turned rare-depletion
+    critic noise into unit-variance signal); its scale against the reward's is the reward
+    advantages' spread (tests/test_lagrangian.py), absent here. The cost limit is per robot: N x it
+    per fleet episode."""
     from fleetbench.bench.trainer import build
 
     spec = resolve("mappo-lag", "navigation-n4", 0, {**TINY, "cost_limit": "0.05"})

@@ -224,22 +224,23 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
             "--runs", str(runs), *TINY_TRAIN]
     assert main(argv) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["trials"] == 2 and set(res["best_params"]) == {"lambda_lr", "lambda_init"}
+    assert res["trials"] == 2 and set(res["best_params"]) == {"lambda_gain", "lambda_init"}
     saved = json.loads((runs / "tuning.json").read_text())
-    assert saved["seed"] == 1000 and len(saved["all"]) == 2 and saved["space"]["lambda_lr"] == [0.001, 0.5, "log"]
-    assert all(0.001 <= t["params"]["lambda_lr"] <= 0.5 for t in saved["all"])
+    assert saved["seed"] == 1000 and len(saved["all"]) == 2 and saved["space"]["lambda_gain"] == [0.05, 10.0, "log"]
+    assert all(0.05 <= t["params"]["lambda_gain"] <= 10.0 for t in saved["all"])
+    assert saved["objective_name"] == "constrained"
     assert saved["versions"] == {"algorithm_revision": MAPPOLag.revision}  # what tuned_from checks
     assert (runs / "figures" / "tuning_sensitivity.png").is_file()
     # the confirmation: the two best trials and the untuned setting on seeds 1001-1002, best mean wins
     conf = saved["confirmation"]
     assert conf["seeds"] == [1001, 1002] and [c["candidate"] for c in conf["candidates"]][0] == "default"
-    assert conf["candidates"][0]["params"] == {"lambda_lr": MAPPOLagConfig.lambda_lr, "lambda_init": MAPPOLagConfig.lambda_init}
+    assert conf["candidates"][0]["params"] == {"lambda_gain": MAPPOLagConfig.lambda_gain, "lambda_init": MAPPOLagConfig.lambda_init}
     assert {c["candidate"] for c in conf["candidates"][1:]} == {f"trial_{t['slot']:03d}" for t in saved["all"]}
     for c in conf["candidates"]:
         for s, v in c["scores"].items():  # each score is the objective of that run's own log
             evs = [r for r in RunDir(runs / "confirm" / c["candidate"] / f"seed{s}").read_log() if r["kind"] == "eval"][-3:]
-            assert v == pytest.approx(sum(0.4 * e["goal_completion"] + 0.4 * e["mean_battery"]
-                                          - 0.2 * e["depletion_rate"] for e in evs) / len(evs))
+            gc, dep = (sum(e[k] for e in evs) / len(evs) for k in ("goal_completion", "depletion_rate"))
+            assert v == pytest.approx(gc if dep <= 0.02 else -dep)  # the constrained objective (lexicographic)
         assert c["mean"] == pytest.approx(sum(c["scores"].values()) / 2)
     assert conf["winner"] == max(conf["candidates"], key=lambda c: c["mean"])["candidate"] == res["winner"]
     stamp = {p: p.stat().st_mtime_ns for p in runs.glob("**/metrics.jsonl")}
@@ -248,7 +249,8 @@ def test_tune_searches_the_arms_own_space_resumably_and_refuses_an_arm_without_o
     assert {p: p.stat().st_mtime_ns for p in runs.glob("**/metrics.jsonl")} == stamp  # nothing retrained
     for bad, needle in ((["--algo", "mappo"], "mappo has no tuning_space"),
                         (["--algo", "mappo-lag", "--space", "lambda_lr=0.5"], "is not KEY=LOW:HIGH"),
-                        (["--algo", "mappo-lag", "--space", "lambda_lr=0:1:log"], "space.lambda_lr")):
+                        (["--algo", "mappo-lag", "--space", "lambda_lr=0:1:log"], "space.lambda_lr"),
+                        (["--algo", "mappo-lag", "--objective", "nope"], "--objective: invalid choice")):
         p = subprocess.run([sys.executable, "-m", "fleetbench", "tune", *bad, "--steps", "40", "--runs",
                             str(tmp_path / "bad"), *TINY_TRAIN], capture_output=True, text=True)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and needle in p.stderr, p.stderr

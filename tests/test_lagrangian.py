@@ -45,12 +45,17 @@ def test_the_default_rules_lambda_grows_with_the_size_of_the_violation():
 
 
 def test_the_multiplier_resumes_exactly():
+    """Through a checkpoint's round trip (torch.save / load with weights_only, as the trainer's)."""
+    import io
+
     for rule in ("gradient", "adam", "fixed"):
         a = Lagrange(0.14, 0.5, 0.3, 100.0, rule=rule, robots=7)
         for c in (3.0, 1.0, 0.2):
             a.update(c)
         b = Lagrange(0.14, 0.5, 0.3, 100.0, rule=rule, robots=7)
-        b.load_state_dict(a.state_dict())
+        buf = io.BytesIO()
+        torch.save(a.state_dict(), buf)
+        b.load_state_dict(torch.load(io.BytesIO(buf.getvalue()), weights_only=True))
         for m in (a, b):
             m.update(2.0)
         assert a.value == b.value
@@ -145,7 +150,7 @@ def test_every_lagrangian_arm_keeps_the_intended_strategy_best_at_every_multipli
 
 
 def _lag_run(root, algo, seed, lam, gc, dep, rule="fixed", n=7):
-    d = root / algo / "navigation-scarce-n7" / f"seed{seed}-lambda{lam:g}"
+    d = root / algo / "navigation-scarce-n7" / (f"seed{seed}-envelope-lambda{lam:g}" if rule == "fixed" else f"seed{seed}")
     d.mkdir(parents=True)
     cfg = {"algo": algo, "scenario": "navigation-scarce-n7", "seed": seed, "scenario_config": {"num_agents": n},
            "algo_config": {"cost_limit": 0.02, "lambda_rule": rule, "lambda_init": lam},
@@ -181,3 +186,21 @@ def test_the_envelope_table_and_its_verdict_on_an_adaptive_arm(tmp_path):
     assert t.name == "table_envelope" and len(t.rows) == 3 and "0.600" in t.rows[0][2]
     words = verdict(runs, "navigation-scarce-n7", "mappo-pidlag")
     assert words.startswith("below the envelope") and "lambda = 3" in words
+    from fleetbench.analysis.report import answer
+
+    line = [ln for ln in answer(runs) if ln.startswith("- **The penalty envelope**")]
+    assert line and "`mappo-pidlag` is below the envelope" in line[0]
+
+
+def test_a_folder_of_envelope_runs_alone_regenerates_its_table(tmp_path):
+    """The envelope's own folder holds no main comparison: `figures` writes its table and a
+    REPORT.md that says so (it used to stop at the missing main scenario)."""
+    from fleetbench.bench.cli import main
+
+    for lam, gc, dep in ((1.0, 0.6, 0.3), (10.0, 0.4, 0.05)):
+        for s in range(2):
+            _lag_run(tmp_path / "runs", "mappo-lag", s, lam, gc + 0.01 * s, dep)
+    assert main(["figures", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "fig")]) == 0
+    report = (tmp_path / "fig" / "REPORT.md").read_text()
+    assert "no main comparison" in report and "| mappo-lag | 10 |" in report
+    assert (tmp_path / "fig" / "table_envelope.md").is_file()

@@ -138,3 +138,14 @@ def test_old_top_level_names_are_not_installed(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]", p.stdout
+
+
+def test_the_wheel_lists_every_package():
+    """pyproject.toml lists the packages explicitly (the package-dir mapping): an editable install
+    finds a subpackage that is not listed through its folder, a wheel leaves it out."""
+    import tomllib
+
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {"fleetbench"} | {_module_name(p.parent / "__init__.py") for pkg in PACKAGES for p in (ROOT / pkg).rglob("__init__.py")
+                              if "testbed_shim" not in p.parts}
+    assert found == listed, (sorted(found - listed), sorted(listed - found))

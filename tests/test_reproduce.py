@@ -519,7 +519,9 @@ def test_the_answer_profile_runs_every_arm_tuned_on_both_constraints(tmp_path):
     trial = tmp_path / "mappo-lag" / "trial_000"
     trial.mkdir()
     (trial / "config.json").write_text(json.dumps({"algo_config": {"precision": "fp32"}}))
-    assert tuned_settings(p)["mappo-lag"] == {k: str(v) for k, v in winners["mappo-lag"].items()}
+    # beside its winner, the rule its committed runs were trained with (the arm's default is another now)
+    pinned = {"lambda_rule": "adam", "cost_gamma": "0.99", "cost_scale": "none"}
+    assert tuned_settings(p)["mappo-lag"] == {**pinned, **{k: str(v) for k, v in winners["mappo-lag"].items()}}
     (trial / "config.json").write_text(json.dumps({"algo_config": {"precision": "bf16"}}))
     with pytest.raises(ConfigError, match=r"^tuned_from: .*mappo-lag/tuning.json was tuned in precision bf16, "
                                           r"the profile runs fp32"):

@@ -363,3 +363,13 @@ def test_every_kind_of_the_taxonomy_is_a_constraint_handling_arm(tmp_path, tmp_p
     from fleetbench.analysis.report import answer
 
     assert "## The answer: masking, replacement and Lagrangian constraints" in "\n".join(answer(runs))
+
+
+def test_no_depletion_on_either_side_is_inconclusive_not_a_failed_claim(tmp_path):
+    """0 vs 0 cumulative depletions (a smoke budget) made the 93% claim "does not hold" (a NaN
+    reduction fails both comparisons); there is nothing to measure, so it is inconclusive."""
+    _seeds(tmp_path, "mappo", FLAT(0.9), cum=lambda s: [0] * 10)
+    _seeds(tmp_path, "sea-mappo", FLAT(0.9), cum=lambda s: [0] * 10)
+    c, _ = _claims(tmp_path)
+    verdict, evidence = c["SEA-MAPPO has 93% fewer cumulative training depletions than MAPPO"]
+    assert verdict.startswith("inconclusive") and "0 vs 0" in evidence

@@ -27,6 +27,8 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
                     help="retrain the best trials and the untuned setting on this many further seeds; the best "
                          "mean wins (0: no confirmation)")
     tu.add_argument("--confirm-top", type=POSITIVE, default=2, help="how many of the best trials to confirm")
+    tu.add_argument("--objective", default="constrained", choices=("constrained", "a2"),
+                    help="what the trials maximise (bench/objectives.py); refused where a scripted strategy games it")
     tu.set_defaults(func=run)
 
 
@@ -53,7 +55,7 @@ def run(args) -> int:
     runs = args.runs or Path("runs") / "tune" / f"{args.algo}-{args.scenario}"
     res = tune(Path(runs), args.algo, args.scenario, args.trials, args.steps, parse_overrides(args.set),
                seed=args.seed, space=_parse_space(args.space), echo=lambda s: print(s, file=sys.stderr),
-               confirm_seeds=args.confirm_seeds, confirm_top=args.confirm_top)
+               confirm_seeds=args.confirm_seeds, confirm_top=args.confirm_top, objective=args.objective)
     res.pop("all", None)
     print(json.dumps(res, indent=2))
     return 0
