@@ -355,7 +355,6 @@ class MAPPO(Algorithm):
         ``gamma`` and ``cost_discount()``)."""
         return self.reward(terms) - self.cost_price() * np.asarray(cost, dtype=np.float64)
 
-
     def view(self, obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor input and critic input [B, D] from the simulator's [E, N, D] arrays.
 

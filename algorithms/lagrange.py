@@ -4,10 +4,10 @@ One interface: ``value`` and ``update(mean_episode_cost)``, called once per trai
 with the fleet's mean episode cost (depletion events per episode) against the fleet's limit (the
 per-robot limit times N). The rules (``MAPPOLagConfig.lambda_rule``):
 
-- ``"gradient"``: projected gradient ascent on the dual, lambda <- clip(lambda + lr * violation),
-  the violation per robot-episode ((cost - limit) / N, so ``lambda_lr`` means the same at every
-  N): the step is proportional to the violation (Stooke et al. 2020's Lagrangian baseline, the integral
-  term of their PID rule; the classic dual ascent). A violation ten times larger moves lambda ten
+- ``"gradient"``: projected gradient ascent on the dual, lambda <- clip(lambda + gain * violation),
+  the violation per robot-episode ((cost - limit) / N, so the config's ``lambda_gain`` means the
+  same at every N): the step is proportional to the violation (Stooke et al. 2020's Lagrangian
+  baseline, the integral term of their PID rule; the classic dual ascent). A violation ten times larger moves lambda ten
   times faster, so the multiplier can respond within a short budget.
 - ``"adam"``: OmniSafe's rule (and Safety Gym's PPO-Lagrangian, Ray et al. 2019): Adam on the loss
   -lambda * violation. Adam normalises the gradient, so lambda moves by about ``lr`` per update

@@ -3,8 +3,9 @@
 A reward-hacking audit. For a scenario, a library of scripted strategies (the scenario's intended
 one, its ``scripted_policy``, and the ways around it a learner could find) is rolled out on the
 same layouts, and every algorithm's return is computed with that algorithm's own accounting: its
-reward weights on the scenario's terms (``Algorithm.objective``: for a Lagrangian method the cost
-at its current multiplier too), its discount, and the trainer's bootstraps: 0 where an episode is
+reward weights on the scenario's terms (``Algorithm.reward``; for a Lagrangian method less the cost
+at its current multiplier, ``cost_price()``, discounted as its cost critic discounts it,
+``cost_discount()``), its discount, and the trainer's bootstraps: 0 where an episode is
 truncated at the horizon, ``terminal_value`` of the scenario's absorbing terms where it terminates.
 The intended strategy must earn at least as much as every other, for every algorithm; the
 conformance kit runs this audit for every registered scenario and algorithm.

@@ -213,8 +213,9 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
     if official and not official_rps_available():
         raise ConfigError("official: the official Robotarium simulator is not installed "
                           "(pip install robotarium-python-simulator==0.0.0 cvxopt, or the [testbed] extra)")
-    root = Path(__file__).resolve().parents[1]
-    path = [str(root), os.environ.get("PYTHONPATH", "")] if official else [str(SHIM), str(root), os.environ.get("PYTHONPATH", "")]
+    # the shim's rps imports the installed fleetbench; nothing but it goes on the path (the package's
+    # own folder would make its subpackages importable under their bare names)
+    path = [os.environ.get("PYTHONPATH", "")] if official else [str(SHIM), os.environ.get("PYTHONPATH", "")]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in path if p), "MPLBACKEND": "Agg",
            "FLEETBENCH_SEED": str(seed), "FLEETBENCH_EPISODES": str(episodes)}
     p = subprocess.run([sys.executable, "-c", _RUNNER], cwd=d, env=env, capture_output=True, text=True, timeout=timeout)
