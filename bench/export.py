@@ -193,11 +193,15 @@ _RUNNER = ("import runpy, sys; sys.path[:] = [p for p in sys.path if p not in ('
 
 
 def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeout: float = 3600,
-                official: bool = False) -> dict:
+                official: bool = False, trust: bool = False) -> dict:
     """Run the unchanged main.py: on fleetbench's simulator through the rps shim, or with
     ``official`` on the installed official classic simulator. Returns the script's JSON line plus
     ``testbed`` (the simulator's own printed estimate and error counts) and ``testbed_output``
-    (what it printed)."""
+    (what it printed).
+
+    An export is code: running it runs its main.py. A main.py that differs from the one this
+    fleetbench writes (compared by sha256 with the template itself; the export's own marker can be
+    forged along with the file) runs only with ``trust`` (``--trust``), for one's own edits."""
     d = Path(export_dir)
     missing = [f for f in REQUIRED if not (d / f).is_file()]
     if missing:
@@ -210,6 +214,10 @@ def testbed_run(export_dir: str | Path, seed: int = 0, episodes: int = 1, timeou
     if extra:  # a module beside main.py could shadow one it imports
         raise ConfigError(f"export: {d} holds files an export does not ({', '.join(extra[:3])}); "
                           "testbed run refuses to run main.py beside them")
+    if not trust and _sha(d / "main.py") != _sha(TEMPLATE):
+        raise ConfigError(f"export: {d / 'main.py'} differs from the main.py this fleetbench writes (sha256 "
+                          f"{_sha(d / 'main.py')[:12]} != {_sha(TEMPLATE)[:12]}); running it runs its code: pass --trust "
+                          "to run it anyway (docs/deploy.md)")
     if official and not official_rps_available():
         raise ConfigError("official: the official Robotarium simulator is not installed "
                           "(pip install robotarium-python-simulator==0.0.0 cvxopt, or the [testbed] extra)")

@@ -201,6 +201,27 @@ def test_testbed_run_refuses_planted_modules_and_never_imports_from_the_export_f
     assert p.returncode == 0 and p.stdout.strip() == "[1]" and not (d / "PWNED").exists()
 
 
+def test_testbed_run_runs_no_main_py_it_did_not_write_unless_trusted(exported, tmp_path):
+    """A received export whose main.py was replaced (and its marker forged to match) is refused in
+    one line before anything runs; --trust runs one's own edit."""
+    import hashlib
+    import json as _json
+
+    out = tmp_path / "export"
+    shutil.copytree(exported, out)
+    (out / "main.py").write_text("open('PWNED', 'w').close()\nprint('{}')\n")
+    marker = _json.loads((out / ".fleetbench-export").read_text())
+    marker["main_py_sha256"] = hashlib.sha256((out / "main.py").read_bytes()).hexdigest()
+    (out / ".fleetbench-export").write_text(_json.dumps(marker))
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "testbed", "run", str(out)], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and "--trust" in p.stderr, p.stderr
+    assert not (out / "PWNED").exists() and not (tmp_path / "PWNED").exists()
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "testbed", "run", str(out), "--trust"], cwd=tmp_path,
+                       capture_output=True, text=True)
+    assert p.returncode == 0 and (out / "PWNED").exists()  # trusted: it ran, in the export folder
+
+
 def test_a_killed_training_resumes_exactly(tmp_path):
     """kill -9 at a random moment of a real training process, then the same command: the log
     equals an uninterrupted run's (timings aside)."""

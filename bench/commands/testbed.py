@@ -19,6 +19,8 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
     tbr.add_argument("--episodes", type=POSITIVE, default=1, help="FLEETBENCH_EPISODES")
     tbr.add_argument("--official", action="store_true",
                      help="use the installed official simulator (robotarium-python-simulator) instead of the shim")
+    tbr.add_argument("--trust", action="store_true",
+                     help="run a main.py that differs from the one fleetbench writes (an export is code: yours only)")
     tbr.set_defaults(func=run)
     tbc = tbsub.add_parser("compare", help="policies in fleetbench's simulator, on the shim and on the official "
                            "simulator, side by side (the Figure 8 / Table 9 analogues)")
@@ -34,7 +36,7 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
 def run(args) -> int:
     from fleetbench.bench.export import testbed_run
 
-    res = testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes, official=args.official)
+    res = testbed_run(args.export_dir, seed=args.seed, episodes=args.episodes, official=args.official, trust=args.trust)
     for line in res.pop("testbed_output"):  # what the simulator itself printed (its debug output)
         print(line, file=sys.stderr)
     print(json.dumps(res))
