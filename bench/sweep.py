@@ -59,7 +59,10 @@ class SweepPlan:
 
 
 def _slug(s: str) -> str:
-    return re.sub(r"[^A-Za-z0-9.]+", "_", str(s)).strip("_")
+    """A folder-safe spelling of a grid key or value; a sign is spelled out ("-1" -> "m1", "1e+3" ->
+    "1ep3"), so that values differing only in it do not share a folder."""
+    s = str(s).replace("-", "m").replace("+", "p")
+    return re.sub(r"[^A-Za-z0-9.]+", "_", s).strip("_")
 
 
 def parse_grid(items: list[str]) -> dict[str, list[str]]:
@@ -98,9 +101,20 @@ def plan(algo: str, scenario: str, grid: dict[str, list[str]], seeds: list[int],
         raise ConfigError(f"grid: {clash[0]} is both swept and set with --set")
     p = SweepPlan(algo, scens, tuple((k, tuple(v)) for k, v in grid.items()), tuple(int(s) for s in seeds), steps,
                   tuple(sorted(overrides.items())))
+    tags: dict[tuple, tuple] = {}
+    points: dict[str, str] = {}
     for job in p.jobs():
-        if job.seed == p.seeds[0]:
-            resolve(job.algo, job.scenario, job.seed, dict(job.overrides))
+        if job.seed != p.seeds[0]:
+            continue
+        key = (job.scenario, job.tag)
+        if key in tags and tags[key] != job.overrides:  # two points, one folder: one of them never finishes
+            raise ConfigError(f"grid: two points would share the run folder tag {job.tag!r} ({dict(tags[key])} and "
+                              f"{dict(job.overrides)}); write the values so that they differ in letters and digits")
+        tags[key] = job.overrides
+        h = resolve(job.algo, job.scenario, job.seed, dict(job.overrides)).config_hash()
+        if h in points:  # 0.001 and 1e-3: one setting counted twice
+            raise ConfigError(f"grid: the points {points[h]} and {job.tag} are the same setting")
+        points[h] = job.tag
     return p
 
 

@@ -517,3 +517,27 @@ def test_a_slow_progress_line_gives_its_rate_per_hour_not_zero_per_second(monkey
     bar.update(4.5)
     line = out.getvalue()
     assert "4.5/160 runs (3%)  9.0 runs/h  elapsed 30m00s  ETA 17h16m" in line, line  # 4 finished, 0.5 in flight
+
+
+@pytest.mark.parametrize("grid,needle", [
+    ("w_task=1,-1", None),  # a sign spelled out: two folders
+    ("w_energy=1e-3,1e+3", None),
+    ("lr=0.001,1e-3", "are the same setting"),
+])
+def test_sweep_points_never_share_a_folder_or_count_one_setting_twice(grid, needle):
+    from fleetbench.bench.sweep import parse_grid, plan
+
+    if needle is None:
+        p = plan("mappo", "navigation-n4", parse_grid([grid]), [0], 10)
+        assert len({j.tag for j in p.jobs()}) == 2
+    else:
+        with pytest.raises(ConfigError, match=needle):
+            plan("mappo", "navigation-n4", parse_grid([grid]), [0], 10)
+
+
+def test_a_set_key_given_twice_is_refused_not_silently_the_last(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "fleetbench", "train", "--algo", "mappo", "--scenario", "navigation-n4",
+                        "--steps", "10", "--out", str(tmp_path / "r"), "--set", "lr=0.1", "--set", "lr=0.2"],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.strip() == "fleetbench: error: --set: lr is given twice ('0.1' and '0.2'); give it once"
+    assert not (tmp_path / "r").exists()

@@ -92,6 +92,8 @@ def parse_overrides(pairs: list[str]) -> dict:
     for p in pairs or []:
         if "=" not in p:
             raise ConfigError(f"--set: expected KEY=VALUE, got {p!r}")
-        k, v = p.split("=", 1)
-        out[k.strip()] = v.strip()
+        k, v = (x.strip() for x in p.split("=", 1))
+        if k in out:
+            raise ConfigError(f"--set: {k} is given twice ({out[k]!r} and {v!r}); give it once")
+        out[k] = v
     return out
