@@ -5,7 +5,6 @@ eval, export, render, the matrix, the studies) asks this module whether a folder
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import platform
 from dataclasses import dataclass
@@ -18,7 +17,7 @@ from fleetbench import scenarios
 from fleetbench.algorithms import algorithm_config, algorithm_entry
 from fleetbench.algorithms.base import scenario_mask
 from fleetbench.common import ConfigError, apply_overrides
-from fleetbench.common.rundir import RunDir
+from fleetbench.common.rundir import NON_SEMANTIC, RunDir, config_digest
 
 from .config import TrainerConfig
 
@@ -42,12 +41,10 @@ class RunSpec:
                 "trainer_config": dataclasses.asdict(self.trainer_cfg)}
 
     #: Trainer fields that do not change what is learned or logged; a resume may change them.
-    NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
+    NON_SEMANTIC = NON_SEMANTIC
 
     def config_hash(self) -> str:
-        d = self.to_json()
-        d["trainer_config"] = {k: v for k, v in d["trainer_config"].items() if k not in self.NON_SEMANTIC}
-        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        return config_digest(self.to_json())
 
     def same_run(self, meta: dict) -> bool:
         """Does a run directory's config.json (``meta``) hold this run? The same hash, or the same

@@ -29,6 +29,18 @@ from typing import Callable
 
 from . import ConfigError, atomic_write, atomic_write_bytes, atomic_write_text
 
+#: The sections of config.json that make a run what it is (its ``config_hash``), and the trainer
+#: fields that do not change what is learned or logged (a resume may change them).
+CONFIG_SECTIONS = ("algo", "scenario", "seed", "algo_config", "env_overrides", "scenario_config", "trainer_config")
+NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
+
+
+def config_digest(config: dict) -> str:
+    """The run's identity, a short sha256 of its config sections (as config.json stores them)."""
+    d = {k: config.get(k) for k in CONFIG_SECTIONS}
+    d["trainer_config"] = {k: v for k, v in (d["trainer_config"] or {}).items() if k not in NON_SEMANTIC}
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
 __all__ = ["RunDir", "read_metrics", "checkpoint_bytes", "read_checkpoint", "CHECKPOINT_FORMAT", "CHECKPOINT_MAGIC"]
 
 CONFIG, LOG, DONE, CHECKPOINTS, LOCK, TENSORBOARD, SLIM = (
@@ -127,15 +139,25 @@ class RunDir:
     # --- config and DONE ------------------------------------------------------------------------
 
     def read_config(self) -> dict | None:
-        """config.json, or None if there is none; not JSON or not an object is the one-line error."""
+        """config.json, or None if there is none; not JSON, not an object, or a config whose content
+        does not hash to the ``config_hash`` it records (it was edited after the run started) is
+        the one-line error. Every command that reads a run reads it here."""
         if not self.config_path.is_file():
             return None
         try:
             meta = json.loads(self.config_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError, ValueError):
             raise ConfigError(f"run: {self.config_path} is not valid JSON") from None
         if not isinstance(meta, dict):
             raise ConfigError(f"run: {self.config_path} is not a JSON object")
+        if "config_hash" in meta:
+            try:
+                h = config_digest(meta)
+            except (TypeError, ValueError, RecursionError):
+                h = None
+            if h != meta["config_hash"]:
+                raise ConfigError(f"run: {self.config_path} does not hash to its config_hash ({h} != "
+                                  f"{meta['config_hash']!r}): it was edited after the run started; refusing it")
         return meta
 
     def start(self, meta: dict) -> None:

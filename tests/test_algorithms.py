@@ -282,11 +282,12 @@ def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path
     """Committed results outlive code changes that add a config field with a default that keeps the
     old behaviour; a changed value is another run."""
     from fleetbench.bench.matrix import Job, job_status
+    from fleetbench.common.rundir import config_digest
 
     summary, run = _train(tmp_path, steps=40)
     meta = json.loads((run / "config.json").read_text())
-    meta["config_hash"] = "from-older-code"
     del meta["algo_config"]["entropy_coef"], meta["trainer_config"]["early_stop_patience"]  # fields it predates
+    meta["config_hash"] = config_digest(meta)  # what the older code recorded: the hash of what it wrote
     (run / "config.json").write_text(json.dumps(meta))
     spec = resolve("sea-mappo", "navigation-n4", 0, TINY)
     assert spec.same_run(meta)
@@ -295,6 +296,7 @@ def test_a_run_made_before_a_config_field_existed_is_still_the_same_run(tmp_path
     job = Job("sea-mappo", "navigation-n4", 0, 60, tuple(sorted(TINY.items())))
     assert job_status(job, tmp_path / "x") == "new"
     meta["algo_config"]["lr"] = 1.0  # another value: another run
+    meta["config_hash"] = config_digest(meta)
     (run / "config.json").write_text(json.dumps(meta))
     assert not spec.same_run(meta)
     with pytest.raises(ConfigError, match="another config"):
@@ -436,8 +438,14 @@ def _cli(args, env=None):
                           env={**os.environ, **(env or {})}, cwd=Path(__file__).parents[1])
 
 
+def _tiny_sets(extra=()) -> list[str]:
+    """TINY as --set flags, with ``extra``'s --set values in place of TINY's (a key is given once)."""
+    mine = dict(x.split("=", 1) for x in extra[1::2]) if extra else {}
+    return [x for k, v in {**TINY, **mine}.items() for x in ("--set", f"{k}={v}")]
+
+
 def _cli_train(out, steps, env=None, extra=()):
-    sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    sets, extra = _tiny_sets(extra), ()
     return _cli(["train", "--algo", "sea-mappo", "--scenario", "navigation-n4", "--steps", str(steps), "--out", str(out),
                  "--quiet", *sets, *extra], env)
 
@@ -467,9 +475,8 @@ def test_kills_at_random_moments_leave_the_log_of_an_uninterrupted_run(tmp_path)
     rng = random.Random(7)
     hooks = [{"FLEETBENCH_CRASH_DURING_LOG": "1"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "4"}, None,
              {"FLEETBENCH_CRASH_DURING_LOG": "3"}, None, {"FLEETBENCH_CRASH_DURING_CHECKPOINT": "8"}, None]
-    sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
     args = [sys.executable, "-m", "fleetbench", "train", "--algo", "sea-mappo", "--scenario", "navigation-n4",
-            "--steps", "160", "--out", str(run), "--quiet", *sets, *extra]
+            "--steps", "160", "--out", str(run), "--quiet", *_tiny_sets(extra)]
     kills = 0
     for hook in hooks:
         if (run / "DONE").exists():

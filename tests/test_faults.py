@@ -101,16 +101,22 @@ def test_a_copy_of_a_run_is_not_another_seed(finished, tmp_path):
 
 
 def test_hostile_configs_are_skipped_with_a_reason(finished, tmp_path):
+    """A fleetbench run's config edited after it started no longer hashes to its record; a
+    config.json without a record (another tool's) is checked field by field."""
     root = tmp_path / "runs"
     for name, patch in (("list-algo", {"algo": ["mappo"]}), ("bad-sc", {"scenario_config": "x"})):
-        d = root / name
-        shutil.copytree(finished, d)
-        cfg = json.loads((d / "config.json").read_text())
-        cfg.update(patch)
-        (d / "config.json").write_text(json.dumps(cfg))
+        for keep_hash in (True, False):
+            d = root / f"{name}-{keep_hash}"
+            shutil.copytree(finished, d)
+            cfg = json.loads((d / "config.json").read_text())
+            cfg.update(patch)
+            if not keep_hash:
+                del cfg["config_hash"]
+            (d / "config.json").write_text(json.dumps(cfg))
     shutil.copytree(finished, root / "good")
     warned = []
-    assert len(read_runs(root, warn=warned.append)) == 1 and len(warned) == 2
+    assert len(read_runs(root, warn=warned.append)) == 1 and len(warned) == 4
+    assert sum("config_hash" in w for w in warned) == 2
     assert any("algo/scenario" in w for w in warned) and any("scenario_config" in w for w in warned)
 
 
@@ -541,3 +547,25 @@ def test_a_set_key_given_twice_is_refused_not_silently_the_last(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.strip() == "fleetbench: error: --set: lr is given twice ('0.1' and '0.2'); give it once"
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("edit", [{"seed": -1}, {"algo": "os:system"}, {"algo_config": {"lr": 1.0}}])
+def test_a_config_edited_after_the_run_started_is_refused_by_every_reader(finished, tmp_path, edit):
+    """config.json re-hashed on every read: a tampered finished run (its config_hash left as it
+    was) is not resumed, evaluated, exported or reported, each in one line naming the file."""
+    run = tmp_path / "runs" / "mappo" / "navigation-n4" / "seed0"
+    shutil.copytree(finished, run)
+    cfg = json.loads((run / "config.json").read_text())
+    for k, v in edit.items():
+        cfg[k] = {**cfg[k], **v} if isinstance(v, dict) else v
+    (run / "config.json").write_text(json.dumps(cfg))
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and p.name != ".lock"}
+    calls = [["train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "0", "--steps", "80", "--out", str(run),
+              "--quiet", *[x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]],
+             ["eval", "--run", str(run), "--episodes", "1"], ["export", "--run", str(run), "--out", str(tmp_path / "exp")],
+             ["figures", "--runs", str(tmp_path / "runs"), "--out", str(tmp_path / "fig"), "--strict"]]
+    for argv in calls:
+        p = subprocess.run([sys.executable, "-m", "fleetbench", *argv], cwd=ROOT, capture_output=True, text=True)
+        assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, (argv[0], p.stderr)
+        assert "config.json" in p.stderr and ("config_hash" in p.stderr or "edited" in p.stderr), (argv[0], p.stderr)
+    assert {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and p.name != ".lock"} == before  # the lock aside, nothing changed
