@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import os
 import dataclasses
+import os
 
 
 def add(sub, algos: list[str], scens: list[str]) -> None:
