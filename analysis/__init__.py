@@ -34,8 +34,11 @@ def regenerate(runs_dir, out_dir="paper_figures", profile: str | None = None, de
     runs = read_runs(runs_dir, strict=strict, skipped_out=skipped, finished_only=finished_only)
     if scenarios is not None:
         runs = [r for r in runs if r.scenario in scenarios]
+    from fleetbench.common import files
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out)
+    files.remove_stale_temps(out)  # a killed regeneration's half-written figures
     if runs and not any(not r.tag for r in runs):  # side studies only (a sweep's folder, the envelope's)
         return _side_studies(runs, out)
     written = [Path(p).name for p in make_figures(runs, out)] + [Path(p).name for p in extra]

@@ -11,6 +11,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from fleetbench.common import files
+
 from .tables import Table, write_table
 
 COLUMNS = (("simulator", "fleetbench simulator"), ("shim", "exported script, rps shim"),
@@ -61,7 +63,7 @@ def table9(data: dict) -> Table | None:
 def make_deploy_outputs(data: dict, out_dir: Path) -> list[str]:
     from .figures import pyplot, save_figure
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out_dir)
     write_table(deploy_table(data), out_dir)
     written = [str(out_dir / "fig8_deploy.md"), str(out_dir / "fig8_deploy.csv")]
     t9 = table9(data)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbench.common import files
+
 from .runs import Run
 from .stats import bootstrap_mean_ci
 from .tables import _algos, constraint_arm, constraint_kinds, group, main_scenario, scaling_arm, arm_of, sweep_points
@@ -128,7 +130,7 @@ def _curves(ax, g: dict[str, list[Run]], key: str, arms: list[str], kind: str = 
 
 def make_figures(runs: list[Run], out_dir: Path) -> list[str]:
     plt = pyplot()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out_dir)
     scen = main_scenario(runs)
     g = group(runs, scen)
     arms = _algos([r for v in g.values() for r in v])

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fleetbench.common import files
+
 from .runs import Run, read_runs
 from .stats import stratified_bootstrap_ci
 
@@ -101,7 +103,7 @@ def write_parity(root: str | Path, out_dir: str | Path) -> dict:
 
     runs = [r for r in read_runs(root) if r.tag in PRECISIONS]
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out_dir)
     lines, data = parity_table(runs)
     md = out_dir / "parity_bf16_fp32.md"
     atomic_write_text(md, "# bf16 vs float32 learning parity\n\n" + "\n".join(lines) + "\n")

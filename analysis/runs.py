@@ -59,7 +59,7 @@ class Run:
     @property
     def cum_depletions(self) -> float:
         """Depletion events paid in training up to the last update (NaN before the first)."""
-        return float(self.updates[-1]["cum_depletions"]) if self.updates else float("nan")
+        return float(self.updates[-1].get("cum_depletions", float("nan"))) if self.updates else float("nan")
 
     @property
     def env_steps(self) -> int:

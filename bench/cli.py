@@ -39,21 +39,31 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from fleetbench.common import ConfigError
 
+    from fleetbench.common import files
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The folders the user named: nothing fleetbench writes below them follows a link (common/files.py)
+    named = [v for k in ("out", "runs", "run", "export_dir") if isinstance(v := getattr(args, k, None), str)
+             and not v.startswith("pretrained:")]
     try:
-        return args.func(args)
+        with files.root(*named):
+            return args.func(args)
     except ConfigError as exc:  # includes TelemetryError
-        print(f"fleetbench: error: {exc}", file=sys.stderr)
+        print(f"fleetbench: error: {' '.join(str(exc).split())}", file=sys.stderr)  # one line, whatever it quotes
         return 2
     except OSError as exc:
         import errno
 
-        if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+        if exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
+            # results go to a temporary file renamed into place, logs are appended: what was there before is intact
+            where = f" writing {exc.filename}" if exc.filename else ""
+            print(f"fleetbench: error: {exc.strerror}{where}; what was written before is intact", file=sys.stderr)
+            return 2
+        if exc.filename is None:  # not about a file the user gave: a bug to report, with its traceback
             raise
-        # results go to a temporary file renamed into place, logs are appended: what was there before is intact
-        where = f" writing {exc.filename}" if exc.filename else ""
-        print(f"fleetbench: error: {exc.strerror}{where}; what was written before is intact", file=sys.stderr)
+        # a folder where a file must be (eval.json, DONE, metrics.jsonl), a file where a folder must be
+        print(f"fleetbench: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 2
 
 

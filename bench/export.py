@@ -147,15 +147,46 @@ def _check_out(out: Path, force: bool = False) -> bool:
     return False
 
 
+#: The export config's fields main.py relies on, each with its rule (checked before it runs).
+_EXPORT_RULES = {
+    **{k: ("an integer >= 1", lambda v: type(v) is int and 1 <= v <= 10**6)
+       for k in ("num_agents", "horizon", "substeps", "filter_every", "environment")},
+    **{k: ("a finite number > 0", lambda v: _real(v) and v > 0)
+       for k in ("goal_radius", "step_size", "capacity_J", "time_step", "p_max", "safety_radius",
+                 "projection_distance", "energy_cost_multiplier")},
+    **{k: ("a finite number >= 0", lambda v: _real(v) and v >= 0)
+       for k in ("idle_mW", "drain_offset_mW", "waypoint_inset", "min_spacing", "env_steps")},
+    **{k: ("a fraction in [0, 1]", lambda v: _real(v) and 0 <= v <= 1) for k in ("initial_battery", "b_crit", "b_mask")},
+    **{k: ("text", lambda v: isinstance(v, str)) for k in ("scenario", "algo", "mask", "battery_drain")},
+    **{k: ("true or false", lambda v: type(v) is bool) for k in ("energy_obs", "use_mask")},
+    "spawn_half_extent": ("two numbers > 0", lambda v: isinstance(v, list) and len(v) == 2 and all(_real(x) and x > 0 for x in v)),
+    "reserve_mWit": ("a list of finite numbers", lambda v: isinstance(v, list) and all(_real(x) for x in v)),
+}
+
+
+def _real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+
 def _export_npz_problem(path: Path) -> str | None:
-    """None if ``path`` is an export's policy.npz (its config, actor and predictor), else why not."""
+    """None if ``path`` is an export's policy.npz (its config by the rules main.py relies on, its
+    actor and predictor arrays finite), else why not."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            json.loads(str(z["config"]))
-            _ = z["inp_w"], z["pred_w0"]
+            cfg = json.loads(str(z["config"]))
+            arrays = {k: z[k] for k in z.files if k != "config"}
     except Exception as exc:  # noqa: BLE001
         return type(exc).__name__
-    return None
+    if not isinstance(cfg, dict):
+        return "its config is not a mapping"
+    for k, (rule, ok) in _EXPORT_RULES.items():
+        if k in cfg and not ok(cfg[k]):
+            return f"config.{k} must be {rule}, got {cfg[k]!r}"[:200]
+    missing = [k for k in ("inp_w", "pred_w0") if k not in arrays]
+    if missing:
+        return f"it lacks {', '.join(missing)}"
+    bad = sorted(k for k, a in arrays.items() if a.dtype.kind not in "fiub" or (a.dtype.kind == "f" and not np.isfinite(a).all()))
+    return f"{bad[0]} is not a finite numeric array" if bad else None
 
 
 _ERROR_KEYS = (("outside the boundaries", "boundary"), ("robots collided", "collision"),

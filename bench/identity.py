@@ -22,7 +22,7 @@ from fleetbench.common.rundir import NON_SEMANTIC, RunDir, config_digest
 from .config import TrainerConfig
 
 __all__ = ["RunSpec", "resolve", "load_run", "env_version", "algorithm_revision", "other_env", "versions",
-           "MAX_SEED"]
+           "MAX_SEED", "settings_of_run"]
 
 
 @dataclass
@@ -77,6 +77,35 @@ class RunSpec:
                 if plain(old[k] if k in old else dflt.get(k)) != plain(new[k]):
                     return False
         return True
+
+
+    def differences(self, meta: dict, limit: int = 4) -> list[str]:
+        """The fields in which a run directory's config.json (``meta``) differs from this run, as
+        ``section.field: old -> new`` (at most ``limit``; for the one-line mismatch error)."""
+        cur = self.to_json()
+        plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731
+        out = [f"{k}: {meta.get(k)!r} -> {cur[k]!r}" for k in ("algo", "scenario", "seed") if meta.get(k) != cur[k]]
+        for section in ("algo_config", "env_overrides", "trainer_config"):
+            old, new = meta.get(section) or {}, cur[section]
+            for k in sorted(set(old) | set(new)):
+                if section == "trainer_config" and k in self.NON_SEMANTIC:
+                    continue
+                if plain(old.get(k)) != plain(new.get(k)):
+                    out.append(f"{section}.{k}: {old.get(k, '(absent)')!r} -> {new.get(k, '(absent)')!r}")
+        return out[:limit] + ([f"and {len(out) - limit} more"] if len(out) > limit else [])
+
+
+def settings_of_run(meta: dict) -> tuple[str, str, int, dict]:
+    """(algo, scenario, seed, settings) that rebuild a run from its config.json (``train --from``):
+    every algorithm field that still exists, the scenario's overrides as ``env.X`` and the
+    trainer's fields as ``train.X``, typed as stored; fields the code no longer has are left out."""
+    algo, scenario = meta["algo"], meta["scenario"]
+    fields = {f.name for f in dataclasses.fields(algorithm_entry(algo)[1]) if f.init}
+    out = {k: v for k, v in (meta.get("algo_config") or {}).items() if k in fields}
+    out.update({f"env.{k}": v for k, v in (meta.get("env_overrides") or {}).items()})
+    t_fields = {f.name for f in dataclasses.fields(TrainerConfig) if f.init}
+    out.update({f"train.{k}": v for k, v in (meta.get("trainer_config") or {}).items() if k in t_fields})
+    return algo, scenario, int(meta["seed"]), out
 
 
 #: Run seeds lie in [0, MAX_SEED): torch's and numpy's seeds take 64 bits, the test environments add eval_seed.

@@ -10,11 +10,12 @@ import os
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
-from fleetbench.common import ConfigError
+from fleetbench.common import ConfigError, files
 from fleetbench.common.rundir import RunDir
 
 __all__ = ["Job", "expand", "run_matrix", "job_status"]
@@ -99,19 +100,28 @@ def _run_one(job: Job, root: str, device: str = "cpu") -> dict:
     t0 = time.perf_counter()
     # wait=True: a run another matrix on the same folder is training is waited for (and then found
     # done), so two reproduces on one folder share the work instead of both failing
-    summary = train(spec, job.steps, job.run_dir(root), device=device, progress=False, echo=lambda s: None, wait=True)
+    with files.root(root):  # a worker process has none of the parent's roots
+        summary = train(spec, job.steps, job.run_dir(root), device=device, progress=False, echo=lambda s: None,
+                        wait=True)
     return {"run": str(job.run_dir(root)), "wall_s": time.perf_counter() - t0, "env_steps": summary["env_steps"],
             "last_eval": summary.get("last_eval")}
 
 
 def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", workers: int | None = None,
                echo=print) -> list[dict]:
-    """Run every job not yet done. Returns one record per job (skipped ones included)."""
+    """Run every job not yet done. Returns one record per job (skipped ones included). Every run's
+    writes stay inside ``root`` (no link below it is followed: :mod:`fleetbench.common.files`)."""
     root = str(root)
+    with files.root(root):
+        return _run_matrix(jobs, root, backend, workers, echo)
+
+
+def _run_matrix(jobs: list[Job], root: str, backend: str, workers: int | None, echo) -> list[dict]:
     if workers is not None and workers < 1:
         raise ConfigError(f"workers: must be >= 1, got {workers}")
     todo, records = [], []
     for job in jobs:
+        files.check(job.run_dir(root))  # a run folder planted as a link: refused before any run starts
         st = job_status(job, root)
         if st == "done":
             records.append({"run": str(job.run_dir(root)), "status": "skipped (done)"})
@@ -135,7 +145,12 @@ def run_matrix(jobs: list[Job], root: str | Path, backend: str = "process", work
                 finished, pending = wait(pending, timeout=5, return_when=FIRST_COMPLETED)
                 for fut in finished:
                     k += 1
-                    rec = fut.result()
+                    try:
+                        rec = fut.result()
+                    except BrokenProcessPool:  # the OOM killer, a kill -9: one line, and a rerun resumes
+                        raise ConfigError(f"matrix: the worker training {futs[fut].run_dir(root)} died (killed, or "
+                                          "out of memory?); its run resumes from its last checkpoint when you "
+                                          "run the same command again") from None
                     records.append({**rec, "status": "ran"})
                     _progress(echo, k, len(todo), rec, t0)
                 bar.update(k + _fraction_running([futs[f] for f in pending], root), **_current([futs[f] for f in pending], root, began))

@@ -11,7 +11,7 @@ import numpy as np
 from fleetbench import scenarios
 from fleetbench.algorithms import algorithm_config
 from fleetbench.common import ConfigError, atomic_write, atomic_write_text
-from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir, upgrade_checkpoints
+from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir, counters_problem, upgrade_checkpoints
 from .identity import RunSpec, load_run
 from .config import TrainerConfig
 from .trainer import build
@@ -29,8 +29,9 @@ def resolve_run(run: str | Path) -> Path:
     """A run directory, or ``pretrained:SCENARIO`` for a policy shipped with the package."""
     run = str(run)
     if run.startswith("pretrained:"):
-        d = PRETRAINED / run.split(":", 1)[1]
-        if not RunDir(d).slim:
+        name = run.split(":", 1)[1]
+        d = PRETRAINED / name
+        if "/" in name or "\\" in name or name in ("", ".", "..") or not RunDir(d).slim:  # never outside the package
             have = sorted(p.name for p in PRETRAINED.glob("*") if RunDir(p).slim)
             raise ConfigError(f"run: no shipped policy {run!r}; shipped: {', '.join('pretrained:' + h for h in have)}")
         return d
@@ -57,6 +58,9 @@ def load_policy(run_dir: str | Path, device: str = "cpu"):
     env, algo = build(spec, device)
 
     def fit(ck: dict, path: Path) -> None:
+        problem = counters_problem(ck, ("update", "env_steps"))  # what eval, render and export report
+        if problem:
+            raise ConfigError(f"checkpoint: {path} {problem}")
         try:
             if rd.slim:
                 algo.actor.load_state_dict(ck["actor"])

@@ -28,7 +28,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fleetbench.common import ConfigError
+from fleetbench.common import ConfigError, files
 
 from .matrix import expand, run_matrix
 
@@ -339,11 +339,16 @@ def default_dirs(p: Profile) -> tuple[Path, Path]:
 
 def reproduce(name: str, runs: str | None, out: str | None, backend: str = "process", workers: int | None = None,
               echo=print) -> dict:
-    from .studies import run_safety_study
-
     p = profile(name)
     d_runs, d_out = default_dirs(p)
     runs_dir, out = Path(runs or d_runs), Path(out or d_out)
+    with files.root(runs_dir, out):  # the defaults too: no write below either follows a link
+        return _reproduce(p, runs_dir, out, backend, workers, echo)
+
+
+def _reproduce(p: Profile, runs_dir: Path, out: Path, backend: str, workers: int | None, echo) -> dict:
+    from .studies import run_safety_study
+
     jobs = jobs_for(p, runs_dir, record=True)
     records = run_matrix(jobs, runs_dir, backend=backend, workers=workers, echo=echo)
     ran = sum(r["status"] == "ran" for r in records)
@@ -407,7 +412,7 @@ def figures_for(p: Profile | None, runs_dir, out, **kw) -> dict:
     if deploy is not None and Path(deploy).is_file():
         from fleetbench.analysis.deploy import make_deploy_outputs, read_compare
 
-        Path(out).mkdir(parents=True, exist_ok=True)
+        files.make_dirs(out)
         res["deploy"] = [str(f) for f in make_deploy_outputs(read_compare(deploy), Path(out))]
     try:  # the roles picked so far (``picks``), as recorded
         kept = json.loads((Path(runs_dir) / "picks.json").read_text())

@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import os
 from pathlib import Path
 
-from fleetbench.common import ConfigError
+from fleetbench.common import ConfigError, files
 from fleetbench.common.rundir import CONFIG, RunDir
 
 from .objectives import DESCRIPTIONS, last3
@@ -69,44 +71,56 @@ def tune(study_dir: Path, algo: str, scenario: str, n_trials: int, steps: int, o
     Then the confirmation (``confirm``): a single seed's best is often a lucky seed. Before
     anything trains, the objective is audited on the scenario (``audit.objective_audit``): one
     under which a scripted strategy scores above the intended one is refused."""
-    from fleetbench.algorithms import algorithm_entry
+    with files.root(study_dir):  # every trial, confirmation and figure stays inside it
+        from fleetbench.algorithms import algorithm_entry
 
-    from .audit import objective_audit
+        from .audit import objective_audit
+        from .identity import resolve
 
-    algo_cls, cfg_cls = algorithm_entry(algo)
-    space = dict(cfg_cls.tuning_space if space is None else space)
-    if not space:
-        raise ConfigError(f"space: {algo} has no tuning_space of its own (its config class declares none); "
-                          "give --space KEY=LOW:HIGH[:log]")
-    for k, (lo, hi, scale) in space.items():
-        if not (lo < hi) or scale not in ("linear", "log") or (scale == "log" and lo <= 0):
-            raise ConfigError(f"space.{k}: needs low < high and scale linear or log (log: low > 0), got {(lo, hi, scale)}")
-    gamed = objective_audit(scenario, objective, episodes=8, seed=0, overrides=overrides)
-    if not gamed.ok:
-        s = gamed.beaten_by[0]
-        raise ConfigError(f"objective: under {objective!r} on {scenario} the strategy {s} ({gamed.scores[s]:.3f}) beats "
-                          f"the intended one ({gamed.scores[gamed.intended[0]]:.3f}); choose another --objective "
-                          "(`fleetbench audit --objective NAME` shows the table)")
-    described = DESCRIPTIONS[objective] if objective != "a2" else TUNE_OBJECTIVE
+        algo_cls, cfg_cls = algorithm_entry(algo)
+        space = dict(cfg_cls.tuning_space if space is None else space)
+        if not space:
+            raise ConfigError(f"space: {algo} has no tuning_space of its own (its config class declares none); "
+                              "give --space KEY=LOW:HIGH[:log]")
+        for k, (lo, hi, scale) in space.items():
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi) or scale not in ("linear", "log") or (
+                    scale == "log" and lo <= 0):
+                raise ConfigError(f"space.{k}: needs finite low < high and scale linear or log (log: low > 0), got "
+                                  f"{(lo, hi, scale)}")
+            for v in (lo, hi):  # a key the arm lacks, or an integer field: refused before the study folder exists
+                try:
+                    resolve(algo, scenario, seed, {**overrides, k: str(float(v))})
+                except ConfigError as exc:
+                    raise ConfigError(f"space.{k}: TPE proposes real numbers in [{lo}, {hi}] and this setting "
+                                      f"refuses {float(v)} ({exc})") from None
+        gamed = objective_audit(scenario, objective, episodes=8, seed=0, overrides=overrides)
+        if not gamed.ok:
+            s = gamed.beaten_by[0]
+            raise ConfigError(f"objective: under {objective!r} on {scenario} the strategy {s} ({gamed.scores[s]:.3f}) beats "
+                              f"the intended one ({gamed.scores[gamed.intended[0]]:.3f}); choose another --objective "
+                              "(`fleetbench audit --objective NAME` shows the table)")
+        described = DESCRIPTIONS[objective] if objective != "a2" else TUNE_OBJECTIVE
+        for later in ("figures", "tuning.json", "confirm"):  # refused now, not after the trials
+            files.check(Path(study_dir) / later)
 
-    res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
-                    out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
-                    objective=lambda ev, rows: _last3(rows, objective),
-                    signature=objective_signature(scenario, steps, overrides, space, described, algo),
-                    title=f"tune {algo}", figure="tuning_sensitivity")
-    from fleetbench.common import atomic_write_text
+        res = run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed=seed,
+                        out_dir=Path(study_dir) / "figures", echo=echo, name=f"{algo}-tune", journal="tune.journal",
+                        objective=lambda ev, rows: _last3(rows, objective),
+                        signature=objective_signature(scenario, steps, overrides, space, described, algo),
+                        title=f"tune {algo}", figure="tuning_sensitivity")
+        from fleetbench.common import atomic_write_text
 
-    summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
-               "objective": described, "objective_name": objective, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
-               "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"],
-               "versions": {"algorithm_revision": algo_cls.revision}}  # its trials' and confirmations' code
-    if confirm_seeds:
-        summary["confirmation"] = confirm(Path(study_dir), algo, scenario, steps, overrides, seed, space, res["all"],
-                                          confirm_seeds, confirm_top, echo, objective)
-        res["winner"] = summary["confirmation"]["winner"]
-        res["winner_params"] = summary["confirmation"]["winner_params"]
-    atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
-    return {**res, "written": str(Path(study_dir) / "tuning.json")}
+        summary = {"algo": algo, "scenario": scenario, "seed": seed, "steps_per_trial": steps, "trials": res["trials"],
+                   "objective": described, "objective_name": objective, "space": {k: list(v) for k, v in space.items()}, "overrides": overrides,
+                   "best_value": res["best_value"], "best_params": res["best_params"], "all": res["all"],
+                   "versions": {"algorithm_revision": algo_cls.revision}}  # its trials' and confirmations' code
+        if confirm_seeds:
+            summary["confirmation"] = confirm(Path(study_dir), algo, scenario, steps, overrides, seed, space, res["all"],
+                                              confirm_seeds, confirm_top, echo, objective)
+            res["winner"] = summary["confirmation"]["winner"]
+            res["winner_params"] = summary["confirmation"]["winner_params"]
+        atomic_write_text(Path(study_dir) / "tuning.json", json.dumps(summary, indent=2) + "\n")
+        return {**res, "written": str(Path(study_dir) / "tuning.json")}
 
 
 def trial_precisions(study_dir: Path) -> set[str]:
@@ -175,14 +189,21 @@ def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: di
 def run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials: int, steps: int, overrides: dict,
               seed: int, out_dir: Path | None, echo, name: str, journal: str, objective, signature: str,
               title: str, figure: str) -> dict:
+    study_dir = Path(study_dir)
+    with files.root(study_dir):
+        return _locked_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed, out_dir, echo, name,
+                             journal, objective, signature, title, figure)
+
+
+def _locked_study(study_dir: Path, algo, scenario, space, n_trials, steps, overrides, seed, out_dir, echo, name,
+                  journal, objective, signature, title, figure) -> dict:
     import fcntl
 
-    study_dir = Path(study_dir)
-    study_dir.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(study_dir)
     # One study process per folder at a time: a second one waits for the first (and then finds its
     # trials done). Without it, the second took the first's live trial for a killed one and failed
     # it. The kernel drops the lock with its process, so a killed study never blocks the next.
-    guard = open(study_dir / ".study.lock", "a")
+    guard = os.fdopen(files.open_file(study_dir / ".study.lock", os.O_WRONLY | os.O_APPEND | os.O_CREAT), "a")
     fcntl.flock(guard, fcntl.LOCK_EX)
     try:
         return _run_study(study_dir, algo, scenario, space, n_trials, steps, overrides, seed, out_dir, echo, name,
@@ -209,15 +230,24 @@ def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials:
     # dangling link (from an earlier fleetbench) cannot be a live lock of ours: it is removed.
     from optuna.storages.journal import JournalFileOpenLock
 
-    journal = str((study_dir / journal_name).resolve())
+    # Optuna opens both by path itself: a link planted at either is refused (files.check), never
+    # resolved (it used to be: the journal was written wherever a planted link pointed).
+    journal = os.path.abspath(study_dir / journal_name)
     lock = Path(journal + ".lock")
     if lock.is_symlink() and not lock.exists():
-        lock.unlink()
-    storage = JournalStorage(JournalFileBackend(journal, lock_obj=JournalFileOpenLock(journal, STALE_LOCK_S)))
+        files.unlink(lock)
+    files.check(journal)
+    files.check(lock)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(study_name=name, storage=storage, direction="maximize",
-                                sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
-    have = study.user_attrs.get("objective_signature")
+    try:  # the journal is read here, whole: one that Optuna cannot replay is someone else's file
+        storage = JournalStorage(JournalFileBackend(journal, lock_obj=JournalFileOpenLock(journal, STALE_LOCK_S)))
+        study = optuna.create_study(study_name=name, storage=storage, direction="maximize",
+                                    sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
+        have = study.user_attrs.get("objective_signature")
+        study.get_trials(deepcopy=False)
+    except (ValueError, KeyError, TypeError, AssertionError, AttributeError, IndexError, RecursionError) as exc:
+        raise ConfigError(f"study: {journal} is damaged or not an Optuna journal ({type(exc).__name__}); "
+                          "move it away to start the study again") from None
     if have is None:
         study.set_user_attr("objective_signature", sig)
         study.set_user_attr("objective", OBJECTIVE)
@@ -281,7 +311,7 @@ def sensitivity_plots(trials, out_dir: Path, names: list[str] | None = None, tit
 
     names = list(SPACE) if names is None else names
     plt = pyplot()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out_dir)
     fig, axes = plt.subplots(1, len(names), figsize=(4 * len(names), 3.4), sharey=True, squeeze=False)
     axes = axes[0]
     vals = [t.value for t in trials]

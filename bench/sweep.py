@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleetbench.common import ConfigError, atomic_write_text
+from fleetbench.common import ConfigError, atomic_write_text, files
 
 __all__ = ["SweepPlan", "plan", "sweep", "sensitivity", "METRICS"]
 
@@ -123,7 +123,15 @@ def sweep(p: SweepPlan, runs: str | Path, backend: str = "process", workers: int
     from .matrix import run_matrix
 
     runs = Path(runs)
-    runs.mkdir(parents=True, exist_ok=True)
+    with files.root(runs):
+        return _sweep(p, runs, backend, workers, out, echo)
+
+
+def _sweep(p: SweepPlan, runs: Path, backend: str, workers: int | None, out, echo) -> dict:
+    from .matrix import run_matrix
+
+    files.make_dirs(runs)
+    files.check(out or runs / "figures")  # refused now, not after hours of training
     old = runs / SWEEP_FILE
     if old.exists():
         try:
@@ -192,7 +200,7 @@ def sensitivity(runs: str | Path, out: str | Path) -> dict:
         lines.append("| " + " | ".join(str(x) for x in pt) + " | " + " | ".join(cells) + f" | {len(g)} |")
     caption = (f"Sweep of {desc['algo']} on {', '.join(desc['scenarios'])}: {', '.join(keys)} x seeds "
                f"{desc['seeds']}, {desc['steps']:,} env steps each; mean over seeds [95% bootstrap interval]")
-    out.mkdir(parents=True, exist_ok=True)
+    files.make_dirs(out)
     atomic_write_text(out / "sensitivity.md", f"**{caption}**\n\n" + "\n".join(lines) + "\n")
 
     # the figures: one row per key, the other keys averaged over (per seed, then over seeds);

@@ -21,10 +21,10 @@ import torch
 
 from fleetbench import scenarios
 from fleetbench.algorithms import algorithm_entry
-from fleetbench.common import ConfigError
+from fleetbench.common import ConfigError, files
 from fleetbench.common.hardware import cpu_description, torch_threads
 from fleetbench.common.progress import Progress
-from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir
+from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir, training_payload_problem
 
 from .evaluation import evaluate_policy
 from .identity import RunSpec, other_env, versions
@@ -46,14 +46,60 @@ def build(spec: RunSpec, device: str):
     return env, algo
 
 
+def _first_line(exc: BaseException) -> str:
+    """An exception's message cut to one short line (the one-line error quotes it)."""
+    return (str(exc).splitlines() or [""])[0][:120]
+
+
+#: The training process before its run allocates anything (torch, numpy, the simulator's
+#: compiled kernels): 520 MB measured as peak RSS of the smallest run.
+PROCESS_BYTES = 520 * 2**20
+
+
+def memory_need(spec: RunSpec, env_spec) -> int:
+    """About how many bytes a run holds at its peak (fp32): the rollout (observation, state, masks,
+    scalars and chunk-start hidden states per agent step), the update's minibatch activations and
+    gradients (a recurrent actor and critic, a cost critic where the arm has one), the networks with
+    their gradients and Adam moments, and the training and test environments. An upper estimate for
+    the built-in recurrent arms, checked before anything is allocated."""
+    cfg, tc = spec.algo_cfg, spec.trainer_cfg
+    n, hidden = env_spec.num_agents, getattr(cfg, "hidden", 256)
+    e, t = getattr(cfg, "num_envs", 16), getattr(cfg, "rollout_steps", env_spec.horizon)
+    chunk = max(1, getattr(cfg, "chunk_length", t))
+    nets = 3 if cfg.traits().uses_cost else 2
+    width = env_spec.obs_dim + env_spec.state_dim + 2 * env_spec.num_actions + 16 + nets * hidden / chunk
+    rollout = t * e * n * width
+    # measured (peak RSS, N = 14, 2-core AMD EPYC): about 17 x hidden floats per agent step of the
+    # whole rollout, whatever the minibatch count; 18 here keeps the estimate above the measure
+    update = t * e * n * nets * 9 * hidden
+    params = nets * 4 * (4 * hidden * hidden + hidden * (env_spec.obs_dim + env_spec.state_dim + env_spec.num_actions))
+    envs = (e + tc.eval_envs) * n * 256
+    return int(4 * (rollout + update + params + envs)) + PROCESS_BYTES
+
+
+def _check_memory(spec: RunSpec) -> None:
+    """The one-line error, before anything is allocated, for a run this machine cannot hold."""
+    from fleetbench.common.hardware import available_memory
+
+    env_spec = scenarios.make(spec.scenario, num_envs=1, seed=0, **spec.env_overrides).spec
+    need, have = memory_need(spec, env_spec), available_memory()
+    if need > 0.8 * have:
+        cfg = spec.algo_cfg
+        sizes = ", ".join(f"{k} = {getattr(cfg, k):,}" for k in ("num_envs", "rollout_steps", "hidden") if hasattr(cfg, k))
+        raise ConfigError(f"num_envs / rollout_steps / hidden / train.eval_envs: this run needs about {need / 2**30:,.1f} "
+                          f"GiB ({sizes}, train.eval_envs = {spec.trainer_cfg.eval_envs:,}), more than 80% of the "
+                          f"{have / 2**30:.1f} GiB this machine has available; make them smaller")
+
+
 def _open_run(spec: RunSpec, rd: RunDir) -> str:
     """The run directory's config hash; a directory holding something else is the one-line error."""
     h = spec.config_hash()
     old = rd.read_config()
     if old is not None:
         if not spec.same_run(old):
-            raise ConfigError(f"run: {rd} holds a run with another config (hash {old.get('config_hash')} != {h})"
-                              f"{other_env(old)}; use another --out")
+            diff = "; ".join(spec.differences(old)) or "the same fields"
+            raise ConfigError(f"run: {rd} holds a run with another config (hash {old.get('config_hash')} != {h}: "
+                              f"{diff}){other_env(old)}; use another --out")
         h = old.get("config_hash", h)
     elif rd.path.exists() and not rd.partial_start():
         raise ConfigError(f"run: {rd} exists and is not a fleetbench run directory; use another --out")
@@ -76,12 +122,23 @@ def _start(spec: RunSpec, rd: RunDir, h: str, env, algo, device: str, steps_per_
 def _resume(spec: RunSpec, rd: RunDir, env, algo, echo) -> dict:
     """Everything back from the newest valid checkpoint (a corrupt one is skipped with a
     warning); log rows written after it are cut."""
-    ck, _ = rd.load_checkpoint(spec.scenario, env.num_agents, echo=echo)
-    algo.load_state_dict(ck["algo"])
-    env.set_state(ck["env"])
+    def restore(ck: dict, path) -> None:  # a payload that does not restore falls back like a corrupt file
+        problem = training_payload_problem(ck, env.num_envs)
+        if problem:
+            raise ConfigError(f"checkpoint: {path} {problem}")
+        try:
+            algo.load_state_dict(ck["algo"])
+            env.set_state(ck["env"])
+        except ConfigError as exc:
+            raise ConfigError(f"checkpoint: {path}: {exc}") from None
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError, OverflowError) as exc:
+            raise ConfigError(f"checkpoint: {path} holds state this run cannot take ({type(exc).__name__}: "
+                              f"{_first_line(exc)})") from None
+
+    ck, path = rd.load_checkpoint(spec.scenario, env.num_agents, accept=restore, echo=echo)
     rd.cut_log(ck["log_offset"], echo)
     return {"counters": ck["counters"], "result": env.current(), "ep_return": ck["ep_return"],
-            "last_eval": ck["last_eval"]}
+            "last_eval": ck["last_eval"], "checkpoint": path}
 
 
 def _collect(algo, env, st: dict) -> tuple[list[dict], float, float]:
@@ -126,6 +183,7 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     torch.set_num_threads(torch_threads(spec.trainer_cfg.torch_threads))
+    _check_memory(spec)
     rd = RunDir(out)
     if rd.path.exists() and not rd.path.is_dir():
         raise ConfigError(f"out: {rd} exists and is not a directory")
@@ -170,8 +228,10 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
             return {"run": str(run), "resumed": True, **c, "last_eval": st["last_eval"]}
         echo(f"{run}: resumed at update {c['update']} ({c['env_steps']:,} env steps), "
              f"continuing to {num_updates * steps_per_update:,}")
-        rd.clear_done()
     counters = st["counters"]
+    if progress:  # what precision=auto resolved to, said once (and in the summary, also when quiet)
+        echo(f"{run}: {getattr(cfg, 'precision', 'fp32')} precision, {torch.get_num_threads()} torch thread(s), "
+             f"{cpu_description().get('model_name', 'unknown CPU')}")
     tb = _tensorboard(run, echo) if tc.tensorboard else None
     log = rd.open_log()
     t_start = time.perf_counter() - counters["wall"]
@@ -194,12 +254,23 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
     stop_at = counters["update"] + stop_after if stop_after else None
     while counters["update"] < num_updates and not counters["stopped_early"]:
         # collect -> update
-        episodes, t_inf, t_sim = _collect(algo, env, st)
+        try:
+            episodes, t_inf, t_sim = _collect(algo, env, st)
+            extra = algo.after_rollout([ep["cost"] for ep in episodes])
+            t3 = time.perf_counter()
+            stats = algo.update(st["result"])
+            t_upd = time.perf_counter() - t3
+        except (KeyError, TypeError, ValueError, RuntimeError, IndexError, AttributeError, OverflowError) as exc:
+            if "checkpoint" not in st:
+                raise
+            # the first update from a checkpoint whose (checksummed) state restored but does not
+            # train, such as optimizer moments of the wrong kind: nothing of it was written
+            log.close()
+            raise ConfigError(f"checkpoint: {st['checkpoint']} restores but training cannot continue from it "
+                              f"({type(exc).__name__}: {_first_line(exc)})") from None
+        if st.pop("checkpoint", None) is not None:
+            rd.clear_done()  # only now: a checkpoint that cannot continue leaves the folder as it was
         counters["cum_episodes"] += len(episodes)
-        extra = algo.after_rollout([ep["cost"] for ep in episodes])
-        t3 = time.perf_counter()
-        stats = algo.update(st["result"])
-        t_upd = time.perf_counter() - t3
         bad = sorted(k for k, v in stats.items() if isinstance(v, float) and not np.isfinite(v))
         if bad:  # before anything of this update is logged or checkpointed: the run stays resumable
             log.close()
@@ -246,7 +317,8 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
     bar.update(counters["env_steps"])
     bar.close(**_postfix(st["last_eval"], headline))
     rd.mark_done(counters)
-    return {"run": str(run), "resumed": resumed, **counters, "last_eval": st["last_eval"]}
+    return {"run": str(run), "resumed": resumed, **counters, "last_eval": st["last_eval"],
+            "precision": getattr(cfg, "precision", "fp32"), "torch_threads": torch.get_num_threads()}
 
 
 def _postfix(last_eval: dict | None, headline: tuple[str, ...]) -> dict:
@@ -260,7 +332,7 @@ def _tensorboard(run: Path, echo):
     except ImportError:
         echo("tensorboard not installed; logging to metrics.jsonl only")
         return None
-    return SummaryWriter(str(run / "tensorboard"))
+    return SummaryWriter(str(files.make_dirs(run / "tensorboard")))  # it opens its files by path: no link on the way
 
 
 _LOG_ROWS = [0]  # rows written by this process (for the crash test hook)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 import types
 import typing
 from importlib import metadata
@@ -115,6 +114,10 @@ def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
             return None
         inner = [a for a in typing.get_args(hint) if a is not type(None)]
         return _coerce(field, inner[0], value, owner) if len(inner) == 1 else value
+    if hint in (int, float) and isinstance(value, _numpy_number("integer")) and not isinstance(value, bool):
+        value = int(value)  # np.int64(5) is 5, as "5" from the command line is
+    elif hint is float and isinstance(value, _numpy_number("floating")):
+        value = float(value)
     if hint is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
@@ -123,12 +126,22 @@ def _coerce(field: dataclasses.Field, hint: Any, value: Any, owner: str) -> Any:
         raise ConfigError(f"{owner}.{field.name}: expected int, got {value!r}")
     if hint is float and not isinstance(value, (int, float)):
         raise ConfigError(f"{owner}.{field.name}: expected float, got {value!r}")
+    if origin is tuple and isinstance(value, list):  # a config file's or config.json's array
+        value = tuple(value)
     if origin is tuple and isinstance(value, str):
         try:
             return tuple(float(v) for v in value.strip("()[] ").split(","))
         except ValueError:
             raise ConfigError(f"{owner}.{field.name}: expected comma-separated numbers, got {value!r}") from None
     return value
+
+
+def _numpy_number(kind: str) -> tuple[type, ...]:
+    """numpy's integer or floating scalar type, if numpy is already imported (never imported here)."""
+    import sys
+
+    np = sys.modules.get("numpy")
+    return (getattr(np, kind),) if np is not None else ()
 
 
 def _finite(field: dataclasses.Field, value: Any, owner: str) -> Any:
@@ -147,7 +160,11 @@ def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
     changes = {}
     for key, value in overrides.items():
         if key not in fields:
-            raise ConfigError(f"{owner}: unknown config key {key!r}; valid keys: {', '.join(sorted(fields))}")
+            import difflib
+
+            near = difflib.get_close_matches(key, list(fields), n=1, cutoff=0.6)
+            hint = f"did you mean {near[0]!r}? " if near else ""
+            raise ConfigError(f"{owner}: unknown config key {key!r}; {hint}valid keys: {', '.join(sorted(fields))}")
         changes[key] = _finite(fields[key], _coerce(fields[key], hints.get(key), value, owner), owner)
     new = dataclasses.replace(config, **changes)
     if hasattr(new, "validate"):
@@ -155,51 +172,6 @@ def apply_overrides(config: Any, overrides: dict[str, Any], owner: str) -> Any:
     return new
 
 
-# --- files ------------------------------------------------------------------------------------
+# --- files (common/files.py: writes that follow no link below the folder the user named) ----------
 
-def default_mode(directory: bool = False) -> int:
-    """The mode ``open``/``mkdir`` would give a new file or folder under the process's umask
-    (``mkstemp``/``mkdtemp`` make them private, 0600/0700, which hides reports on shared machines)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return (0o777 if directory else 0o666) & ~mask
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
-    """Call ``write(tmp_path)``, fsync, then rename onto ``path``: readers never see a partial file.
-    The file keeps the mode of the one it replaces, or gets the umask's default."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
-        try:
-            mode = os.stat(path).st_mode & 0o7777
-        except FileNotFoundError:
-            mode = default_mode()
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as f:
-            f.write(data)
-
-    return atomic_write(path, w)
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
-    def w(tmp: str) -> None:
-        with open(tmp, "w") as f:
-            f.write(text)
-
-    return atomic_write(path, w)
+from .files import atomic_write, atomic_write_bytes, atomic_write_text, default_mode  # noqa: E402

@@ -72,3 +72,18 @@ def torch_threads(requested: int = 0) -> int:
     matrix gives each of its workers one thread itself (bench/matrix.py)."""
     cores = usable_cores()
     return min(requested, cores) if requested else cores
+
+
+def available_memory(meminfo: str | Path = "/proc/meminfo") -> int:
+    """Bytes this machine can still give a process (MemAvailable; the physical free pages where
+    there is no /proc/meminfo)."""
+    try:
+        for line in Path(meminfo).read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 2**62  # unknown: no bound

@@ -11,7 +11,8 @@ A run directory holds::
 A shipped ("slim") policy is a folder with config.json and policy.pt only. The trainer, eval,
 render, export, the matrix and analysis all go through :class:`RunDir`, so they share one lock,
 one log repair, one checkpoint format and one fallback: the newest checkpoint that loads, a
-corrupt newer one skipped with a warning. Nothing here follows a symbolic link for writing.
+corrupt newer one skipped with a warning. Nothing here follows a symbolic link for writing: every
+write is reached through :mod:`fleetbench.common.files` (no link below the folder the user named).
 
 torch is imported only where checkpoints are read or written, so analysis stays light.
 """
@@ -21,18 +22,59 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import pickle
 import sys
 from pathlib import Path
 from typing import Callable
 
-from . import ConfigError, atomic_write, atomic_write_bytes, atomic_write_text
+from . import ConfigError, atomic_write, atomic_write_bytes, atomic_write_text, files
 
 #: The sections of config.json that make a run what it is (its ``config_hash``), and the trainer
 #: fields that do not change what is learned or logged (a resume may change them).
 CONFIG_SECTIONS = ("algo", "scenario", "seed", "algo_config", "env_overrides", "scenario_config", "trainer_config")
 NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
+
+
+#: config.json's fields and their kinds (what every reader relies on); others are free-form.
+_CONFIG_KINDS = {"algo": str, "scenario": str, "seed": int, "algo_config": dict, "env_overrides": dict,
+                 "scenario_config": dict, "trainer_config": dict, "config_hash": str, "versions": dict,
+                 "steps_per_update": int, "traits": dict, "device": str, "cpu": dict}
+MAX_DEPTH = 16  # a config.json is 3 deep; json.loads itself accepts ~1,000 before a RecursionError
+
+
+def config_problem(meta: dict) -> str | None:
+    """What is wrong with a config.json's structure (None: nothing): the fields readers use, where
+    present, of their kinds (a reader that needs an absent one says so: analysis skips another
+    tool's config.json with its reason); versions as integers where they are counted; no nesting
+    beyond MAX_DEPTH, no number beyond 64 bits, no non-finite number. Checked on every read."""
+    for k, kind in _CONFIG_KINDS.items():
+        v = meta.get(k)
+        if v is not None and (not isinstance(v, kind) or (kind is int and isinstance(v, bool))):
+            if k in ("algo", "scenario", "seed"):
+                return f"algo/scenario must be text and seed an integer, got {k} = {type(v).__name__}"
+            return f"{k} must be {'an integer' if kind is int else 'text' if kind is str else 'a mapping'}, got {type(v).__name__}"
+    if "seed" in meta and not 0 <= meta["seed"] < 2**64:
+        return f"seed must be in [0, 2**64), got {meta['seed']}"
+    for k in ("environment", "algorithm_revision"):
+        versions = meta.get("versions") or {}
+        v = versions.get(k)
+        if k in versions and not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 10**6):
+            return f"versions.{k} must be an integer >= 0, got {v!r}"[:200]  # revision 0: before revisions
+    stack = [(meta, 1)]
+    while stack:
+        obj, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return f"is nested deeper than {MAX_DEPTH} levels"
+        for v in (obj.values() if isinstance(obj, dict) else obj):
+            if isinstance(v, (dict, list)):
+                stack.append((v, depth + 1))
+            elif isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 2**64:
+                return "holds an integer beyond 64 bits"
+            elif isinstance(v, float) and not math.isfinite(v):
+                return "holds a non-finite number"
+    return None
 
 
 def config_digest(config: dict) -> str:
@@ -98,10 +140,10 @@ class RunDir:
         owner gets the one-line error, or waits with ``wait``."""
         import fcntl
 
-        self.path.mkdir(parents=True, exist_ok=True)
+        files.make_dirs(self.path)
         self.refuse_links()
         try:  # O_NOFOLLOW: a link planted after the check is not followed either
-            f = os.fdopen(os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o666), "a+")
+            f = os.fdopen(files.open_file(self.path / LOCK, os.O_RDWR | os.O_CREAT | os.O_APPEND), "a+")
         except OSError as exc:
             raise ConfigError(f"run: cannot open {self.path / LOCK} ({exc.strerror})") from None
         try:
@@ -158,18 +200,21 @@ class RunDir:
             if h != meta["config_hash"]:
                 raise ConfigError(f"run: {self.config_path} does not hash to its config_hash ({h} != "
                                   f"{meta['config_hash']!r}): it was edited after the run started; refusing it")
+        problem = config_problem(meta)  # after the hash: an edited fleetbench config is named as edited
+        if problem:
+            raise ConfigError(f"run: {self.config_path}: {problem}")
         return meta
 
     def start(self, meta: dict) -> None:
         """A fresh start: the checkpoints folder, config.json (atomically, last of the start's
         files to matter: before it lands the directory is a partial start) and an empty log (a
         killed first run may have left rows)."""
-        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        files.make_dirs(self.ckpt_dir)
         for p in self.path.iterdir():  # a killed start's half-written config.json
             if self._config_temp(p):
-                p.unlink()
+                files.unlink(p)
         atomic_write_text(self.config_path, json.dumps(meta, indent=2, default=str) + "\n")
-        open(self.log_path, "w").close()
+        os.close(files.open_file(self.log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC))
 
     def done(self) -> dict | None:
         """DONE's contents ({} if it is unreadable), or None if the run is not marked done."""
@@ -177,20 +222,24 @@ class RunDir:
             return None
         try:
             d = json.loads(self.done_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
+        except (ValueError, RecursionError):  # not JSON, not UTF-8, a 5,000-digit number, deep nesting
             return {}
-        return d if isinstance(d, dict) else {}
+        if not isinstance(d, dict):
+            return {}
+        # only fields of the kinds fleetbench writes: callers compare them with budgets
+        return {k: v for k, v in d.items() if (k in ("env_steps", "updates") and type(v) is int and v >= 0)
+                or (k == "stopped_early" and type(v) is bool)}
 
     def mark_done(self, counters: dict) -> None:
         atomic_write_text(self.done_path, json.dumps({"env_steps": counters["env_steps"], "updates": counters["update"],
                                                       "stopped_early": counters["stopped_early"]}) + "\n")
 
     def clear_done(self) -> None:
-        self.done_path.unlink(missing_ok=True)
+        files.unlink(self.done_path)
 
     def write_slim(self, meta: dict, payload: dict) -> Path:
         """A shipped policy: policy.pt (the actor's checkpoint), then config.json."""
-        self.path.mkdir(parents=True, exist_ok=True)
+        files.make_dirs(self.path)
         atomic_write_bytes(self.path / SLIM, checkpoint_bytes(payload))
         atomic_write_text(self.config_path, json.dumps(meta, indent=2, default=str) + "\n")
         return self.path
@@ -199,7 +248,7 @@ class RunDir:
 
     def open_log(self):
         """The log, opened for appending (rows are flushed as written; fsync at checkpoints)."""
-        return open(self.log_path, "a")
+        return os.fdopen(files.open_file(self.log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT), "a")
 
     def log_size(self) -> int:
         return os.path.getsize(self.log_path)
@@ -210,10 +259,10 @@ class RunDir:
         path = self.log_path
         if not path.exists():
             echo(f"warning: {path} is missing; its rows up to the checkpoint are lost, continuing with a new log")
-            path.touch()
+            os.close(files.open_file(path, os.O_WRONLY | os.O_CREAT))
             return
         size = path.stat().st_size
-        with open(path, "r+b") as f:
+        with os.fdopen(files.open_file(path, os.O_RDWR), "r+b") as f:
             if size >= offset:
                 f.truncate(offset)
                 return
@@ -246,7 +295,7 @@ class RunDir:
         for line in reversed(tail):
             try:
                 return int(json.loads(line).get("env_steps", 0))
-            except (json.JSONDecodeError, ValueError, TypeError, AttributeError):
+            except (ValueError, TypeError, AttributeError, RecursionError):
                 continue
         return 0
 
@@ -261,7 +310,7 @@ class RunDir:
     def drop_partial_checkpoints(self) -> None:
         """Writes that were killed half-way: never renamed, never read."""
         for stale in self.ckpt_dir.glob(".ckpt_*"):
-            stale.unlink()
+            files.unlink(stale)
 
     def write_checkpoint(self, update: int, payload: dict) -> Path:
         """Atomic (temporary file, fsync, rename) and checksummed; the newest two are kept, so one
@@ -279,7 +328,7 @@ class RunDir:
 
         atomic_write(path, w)
         for old in self.checkpoints()[KEEP_CHECKPOINTS:]:
-            old.unlink()
+            files.unlink(old)
         return path
 
     def load_checkpoint(self, scenario: str, num_agents: int, accept: Callable[[dict, Path], None] | None = None,
@@ -308,8 +357,10 @@ class RunDir:
 def _checked(path: Path, scenario: str, num_agents: int) -> dict:
     try:
         ck = read_checkpoint(path)
-        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        if not isinstance(ck, dict) or type(ck.get("format")) is not int or ck["format"] != CHECKPOINT_FORMAT:
             raise ValueError("not a fleetbench checkpoint")
+        if type(ck.get("num_agents")) is not int or not isinstance(ck.get("scenario"), str):
+            raise ValueError("its scenario and number of robots are not recorded")
     except Exception as exc:  # noqa: BLE001
         why = str(exc) or type(exc).__name__
         raise ConfigError(f"checkpoint: {path} is corrupted or not a fleetbench checkpoint ({why})") from None
@@ -317,6 +368,53 @@ def _checked(path: Path, scenario: str, num_agents: int) -> dict:
         raise ConfigError(f"checkpoint: {path} is from {ck.get('scenario')} (N = {ck.get('num_agents')}), "
                           f"not {scenario} (N = {num_agents})")
     return ck
+
+
+#: A training checkpoint's counters: each an integer >= 0 (``wall`` seconds, ``stopped_early`` a bool).
+COUNTERS = ("update", "env_steps", "cum_depletions", "cum_episodes", "above")
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def counters_problem(ck: dict, keys: tuple[str, ...] = COUNTERS) -> str | None:
+    """What is wrong with a checkpoint's counters (None: nothing); eval and export read two of them."""
+    c = ck.get("counters")
+    if not isinstance(c, dict):
+        return "has no counters"
+    for k in keys:
+        if not (type(c.get(k)) is int and 0 <= c[k] < 2**53):
+            return f"counters.{k} must be an integer >= 0, got {c.get(k)!r}"[:200]
+    return None
+
+
+def training_payload_problem(ck: dict, num_envs: int) -> str | None:
+    """What is wrong with a checksummed training checkpoint's payload (None: nothing), checked
+    before any of it is restored, so that resuming from it cannot fail half-way (a checksum proves
+    the file is whole, not that whoever wrote it was fleetbench)."""
+    import numpy as np
+
+    problem = counters_problem(ck)
+    if problem:
+        return problem
+    c = ck["counters"]
+    if not (_number(c.get("wall")) and c["wall"] >= 0) or not isinstance(c.get("stopped_early"), bool):
+        return "counters.wall must be seconds >= 0 and counters.stopped_early true or false"
+    for k in ("algo", "env"):
+        if not isinstance(ck.get(k), dict):
+            return f"has no {k} state (a mapping)"
+    ep = ck.get("ep_return")
+    if not (isinstance(ep, np.ndarray) and ep.shape == (num_envs,) and ep.dtype.kind == "f" and np.isfinite(ep).all()):
+        return f"ep_return must be {num_envs} finite numbers (one per environment)"
+    ev = ck.get("last_eval")
+    if ev is not None and not (isinstance(ev, dict) and all(isinstance(k, str) and (_number(v) or v is None)
+                                                               for k, v in ev.items())):
+        return "last_eval must be empty or a mapping of metric names to numbers"
+    off = ck.get("log_offset")
+    if not (isinstance(off, int) and not isinstance(off, bool) and 0 <= off < 2**53):
+        return f"log_offset must be a byte count >= 0, got {off!r}"[:200]
+    return None
 
 
 # --- the checkpoint format ----------------------------------------------------------------------
@@ -405,13 +503,30 @@ def upgrade_checkpoints(run: str | os.PathLike) -> list[str]:
 
 # --- the log format -----------------------------------------------------------------------------
 
+def _row_problem(row: dict) -> str | None:
+    """Why a metrics row cannot be read (None: it can): every value a number, text, true/false or
+    null (no nesting); update and eval rows with their step count."""
+    kind = row.get("kind")
+    if kind not in ("update", "eval"):
+        return None  # other tools' rows ride along; nothing of fleetbench reads them
+    for k, v in row.items():
+        if k == "kind" or (v is None and (kind == "update" or k == "lambda")):
+            continue  # an update without finished episodes has no train_* values; an arm without lambda none
+        if not (isinstance(v, float) or (isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2**64)):
+            return f"is an {kind} row whose {k!r} is not a number"  # NaN is a number here: "no value"
+    v = row.get("env_steps")
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v < 0:
+        return f"is an {kind} row without an env_steps number >= 0"
+    return None
+
+
 def read_metrics(path: str | os.PathLike) -> list[dict]:
     """metrics.jsonl rows. A last line cut off by a killed writer (no newline after it, no NUL
     byte in it) is ignored; any other bad line raises, a last one that ends in a newline included
     (the writer finished it: it is damage, not a torn write), and so do NUL bytes (a file system
     that lost data), rows that are not JSON objects and update or eval rows without ``env_steps``."""
     path = Path(path)
-    rows = []
+    rows, first = [], {}
     text = path.read_text(errors="replace") if path.exists() else ""
     lines = text.split("\n")
     for i, line in enumerate(lines):
@@ -422,14 +537,21 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
             raise ConfigError(f"{where} holds NUL bytes (a damaged file)")
         try:
             row = json.loads(line)
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:  # the torn tail of an interrupted run: never got its newline
+        except (ValueError, RecursionError) as exc:  # a JSONDecodeError, a 5,000-digit number, deep nesting
+            if i == len(lines) - 1 and isinstance(exc, json.JSONDecodeError):  # the torn tail of an interrupted run
                 break
             raise ConfigError(f"{where} is not valid JSON") from None
         if not isinstance(row, dict):
             raise ConfigError(f"{where} is not a JSON object")
-        steps = row.get("env_steps")
-        if row.get("kind") in ("update", "eval") and (not isinstance(steps, (int, float)) or isinstance(steps, bool)):
-            raise ConfigError(f"{where} is an {row['kind']} row without an env_steps number")
+        problem = _row_problem(row)
+        if problem:
+            raise ConfigError(f"{where} {problem}")
+        kind = row.get("kind") if isinstance(row.get("kind"), str) else None
+        if kind in first:  # analysis reads every row of a kind alike: none may lack what the first holds
+            lacks = sorted(first[kind] - row.keys())
+            if lacks:
+                raise ConfigError(f"{where} is an {kind} row without {lacks[0]!r}, which the log's first {kind} row holds")
+        elif kind in ("update", "eval"):
+            first[kind] = set(row)
         rows.append(row)
     return rows

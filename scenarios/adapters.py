@@ -4,11 +4,19 @@
   ``env_method("action_masks")``; SuperSuit's Stable-Baselines3 vector env cannot forward it. The
   wrapper answers it from the ``action_mask`` field of the observations it passes through (so
   each mask is the one of the observation the policy sees, including after an autoreset).
+- ``episode_info_keys(env)``: the PettingZoo view's ``episode_<metric>`` info keys, for SB3's
+  ``VecMonitor(venv, info_keywords=...)``: each finished episode's goal completion, depletion rate,
+  mean battery (the benchmark's headline numbers) then land in ``model.ep_info_buffer``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def episode_info_keys(env) -> tuple[str, ...]:
+    """``episode_<metric>`` for every episode metric of a PettingZoo view's scenario."""
+    return tuple(f"episode_{m}" for m in env.env.spec.episode_metrics)
 
 
 def sb3_action_masks(venv):

@@ -165,6 +165,42 @@ class StepResult:
         return [f.name for f in dataclasses.fields(self)]
 
 
+def state_problem(ref: Any, got: Any, where: str = "state", optional: frozenset = frozenset()) -> str | None:
+    """Where ``got`` (a saved state) differs in structure from ``ref`` (this object's own
+    ``get_state()``): a missing key, an array of another shape or kind, a list of another length,
+    a number where text was. None when it fits. Restoring from a file someone else wrote then
+    fails before anything is set, with the one-line error, instead of half-way with a KeyError."""
+    if isinstance(ref, dict):
+        if not isinstance(got, dict):
+            return f"{where} must be a mapping"
+        for k, v in ref.items():
+            if k not in got:
+                if k in optional:
+                    continue
+                return f"{where}.{k} is missing"
+            bad = state_problem(v, got[k], f"{where}.{k}", optional)
+            if bad:
+                return bad
+        return None
+    if isinstance(ref, np.ndarray):
+        ok = isinstance(got, np.ndarray) and got.shape == ref.shape and (
+            got.dtype.kind == ref.dtype.kind or {got.dtype.kind, ref.dtype.kind} <= {"i", "u"})
+        return None if ok else f"{where} must be an array of shape {list(ref.shape)} ({ref.dtype.kind} kind)"
+    if isinstance(ref, (list, tuple)):
+        if not isinstance(got, (list, tuple)) or len(got) != len(ref):
+            return f"{where} must be a list of {len(ref)}"
+        return next((b for i, (r, g) in enumerate(zip(ref, got)) if (b := state_problem(r, g, f"{where}[{i}]", optional))),
+                    None)
+    if isinstance(ref, bool) or ref is None:
+        return None if type(got) is type(ref) or ref is None else f"{where} must be true or false"
+    if isinstance(ref, (int, float)):
+        ok = isinstance(got, (int, float)) and not isinstance(got, bool) and (isinstance(ref, float) or isinstance(got, int))
+        return None if ok else f"{where} must be a number"
+    if isinstance(ref, str):
+        return None if isinstance(got, str) else f"{where} must be text"
+    return None
+
+
 def env_seeds(seed: int | Sequence[int], num_envs: int) -> list[int]:
     """Per-environment seeds: an int seeds E independent streams (prefix-stable: env e's seed does
     not depend on ``num_envs``), or a sequence gives E seeds as they are."""

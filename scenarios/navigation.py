@@ -15,7 +15,8 @@ import numpy as np
 from fleetbench.common import ConfigError, need
 
 from .actions import ACTION_NAMES, ACTIONS, NUM_ACTIONS
-from .base import ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM, Scenario, ScenarioSpec, StepResult, spaced_points
+from .base import (ENERGY_TERMS, SAFETY_LAYER_TERMS, TASK_TERM, Scenario, ScenarioSpec, StepResult, spaced_points,
+                   state_problem)
 from .cbf import qp_rows
 from .energy.battery import BATTERY_DRAINS, BATTERY_SOURCES, MASK_MODES, Battery, full_step_use
 from .energy.predictor import ENERGY_METHODS
@@ -101,8 +102,10 @@ class NavigationConfig:
 
     def validate(self) -> None:
         need(self, self.num_agents >= 1, "num_agents", ">= 1")
-        need(self, self.horizon >= 1, "horizon", ">= 1")
-        need(self, self.substeps >= 1, "substeps", ">= 1")
+        # an episode is a rollout's worth of memory and time: 100,000 steps is 1,000x the paper's 100
+        need(self, 1 <= self.horizon <= 100_000, "horizon", "in [1, 100000] (1,000 times the paper's 100 steps)")
+        # each substep re-runs the controller and the barrier filter: 100 is 10x the paper's 10
+        need(self, 1 <= self.substeps <= 100, "substeps", "in [1, 100] (10 times the paper's 10 per step)")
         need(self, 1 <= self.filter_every <= self.substeps, "filter_every", "in [1, substeps]")
         need(self, 0 < self.goal_radius <= 1.0, "goal_radius", "in (0, 1] (metres)")
         need(self, 0 < self.step_size <= 1.0, "step_size", "in (0, 1] (metres)")
@@ -323,9 +326,16 @@ class NavigationEnv(Scenario):
         return st
 
     def set_state(self, st: dict) -> None:
-        if tuple(st["shape"]) != (self.num_envs, self.num_agents):
-            raise ConfigError(f"env state: saved for [E, N] = {list(st['shape'])}, this env is "
+        """Restore ``get_state()``; a state of another structure is the one-line error, nothing set."""
+        shape = st.get("shape") if isinstance(st, dict) else None
+        if not isinstance(shape, (list, tuple)) or len(shape) != 2:
+            raise ConfigError("env state: must be a mapping saved by get_state() (with its [E, N] shape)")
+        if tuple(shape) != (self.num_envs, self.num_agents):
+            raise ConfigError(f"env state: saved for [E, N] = {list(shape)}, this env is "
                               f"{[self.num_envs, self.num_agents]}")
+        bad = state_problem(self.get_state(), st, "env state", optional=frozenset({"_battery_start", "_restricted"}))
+        if bad:
+            raise ConfigError(bad)
         for k in self._STATE:
             if k == "_battery_start" and k not in st:  # a checkpoint from before energy_used was recorded:
                 continue  # set below from the battery (the episode under way undercounts its energy)

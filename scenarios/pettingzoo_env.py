@@ -3,8 +3,14 @@
 Agents are ``robot_0 .. robot_{N-1}``. Observations are ``{"observation", "action_mask"}`` dicts;
 on an episode's last step both belong to the finished episode. The scalar reward is the task
 term; other algorithms weight the unweighted terms in ``info[agent]["reward_<term>"]``
-themselves. Infos are flat floats with the same keys at ``reset`` and ``step`` (``cost`` and one
-``reward_<term>`` per reward term), so TorchRL and SuperSuit can stack them. ``state()`` is the
+themselves. Infos are flat floats with the same keys at ``reset`` and ``step`` (``cost``, one
+``reward_<term>`` per reward term and one ``episode_<metric>`` per metric of the scenario spec), so
+TorchRL and SuperSuit can stack them. The ``episode_*`` values are the fleet's episode metrics
+(goal completion, depletion rate, mean battery, ...) at an episode's last step and NaN before it,
+and the next ``reset`` repeats them (NaN if no episode ended before it): an autoresetting wrapper
+that merges the reset's infos over the last step's (SuperSuit) keeps them. What Gymnasium's
+RecordEpisodeStatistics reports, kept flat; SB3 users collect them with
+``VecMonitor(venv, info_keywords=("episode_goal_completion", ...))`` (``scenarios.adapters``). ``state()`` is the
 global state (the fleet-wide fields of the scenario's critic state: every ``fleet_*`` field and
 ``time_left``), described by ``state_space``. ``action_masks()`` gives the [N, actions] mask in
 agent order (what sb3-contrib's MaskablePPO asks for; ``scenarios.adapters.sb3_action_masks``
@@ -57,6 +63,7 @@ class FleetParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.metadata = {"name": name, "render_modes": list(RENDER_MODES), "render_fps": 10}
         self._result = None
+        self._ended = None  # the metrics of the episode that ended at the last step (its reset repeats them)
         self._mask = None  # [N, A] int8: the mask that belongs to the observation last returned
         self._figure = None
         self._final_frame = None
@@ -81,7 +88,8 @@ class FleetParallelEnv(ParallelEnv):
         own = {f for f, _ in spec.state_fields if not (f.startswith("fleet_") or f == "time_left")}
         self._state_cols = spec.columns("state", drop=tuple(own))
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(len(self._state_cols),), dtype=np.float32)
-        self._info_keys = ("cost",) + tuple(f"reward_{t}" for t in spec.reward_terms)
+        self._info_keys = (("cost",) + tuple(f"reward_{t}" for t in spec.reward_terms)
+                           + tuple(f"episode_{m}" for m in spec.episode_metrics))
 
     @property
     def env(self):
@@ -101,9 +109,12 @@ class FleetParallelEnv(ParallelEnv):
         return {a: {"observation": obs[i].copy(), "action_mask": self._mask[i].copy()}
                 for i, a in enumerate(self.possible_agents)}
 
-    def _infos(self, cost: np.ndarray, terms: dict) -> dict[str, dict[str, float]]:
-        return {a: {"cost": float(cost[i]), **{f"reward_{k}": float(terms[k][i]) for k in self._env.spec.reward_terms}}
-                for i, a in enumerate(self.possible_agents)}
+    def _infos(self, cost: np.ndarray, terms: dict, episode: dict | None = None) -> dict[str, dict[str, float]]:
+        """``episode``: the finished episode's metrics (floats), else NaN."""
+        ep = {f"episode_{m}": episode[m] if episode is not None else float("nan")
+              for m in self._env.spec.episode_metrics}
+        return {a: {"cost": float(cost[i]), **{f"reward_{k}": float(terms[k][i]) for k in self._env.spec.reward_terms},
+                    **ep} for i, a in enumerate(self.possible_agents)}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         result = self._env.reset(seed=[seed] if seed is not None else None)
@@ -114,7 +125,8 @@ class FleetParallelEnv(ParallelEnv):
         obs = self._obs(result.obs[0], result.action_mask[0])
         if self.render_mode == "human":
             self.render()
-        return obs, self._infos(zeros, {k: zeros for k in self._env.spec.reward_terms})
+        ended, self._ended = self._ended, None
+        return obs, self._infos(zeros, {k: zeros for k in self._env.spec.reward_terms}, ended)
 
     def step(self, actions: dict[str, int]):
         if self._result is None:
@@ -150,7 +162,8 @@ class FleetParallelEnv(ParallelEnv):
         rew = {a: float(result.reward_terms["task"][0, i]) for i, a in enumerate(self.possible_agents)}
         term = {a: bool(result.terminated[0]) for a in self.possible_agents}
         trunc = {a: bool(result.truncated[0]) for a in self.possible_agents}
-        infos = self._infos(result.cost[0], {k: v[0] for k, v in result.reward_terms.items()})
+        self._ended = {m: float(v[0]) for m, v in result.info["episode"].items()} if done else None
+        infos = self._infos(result.cost[0], {k: v[0] for k, v in result.reward_terms.items()}, self._ended)
         if done:
             self.agents = []
         self._result = result

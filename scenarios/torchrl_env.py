@@ -24,6 +24,8 @@ one at the partial ``reset`` TorchRL then asks for. Requires ``torchrl`` (the ``
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict import TensorDict
@@ -55,6 +57,12 @@ class FleetTorchRLEnv(EnvBase):
             from fleetbench.common import ConfigError
 
             raise ConfigError(f"weights: unknown reward terms {sorted(unknown)}; the scenario has {list(spec.reward_terms)}")
+        bad = sorted(k for k, w in self.weights.items() if isinstance(w, bool) or not isinstance(w, (int, float))
+                     or not math.isfinite(w))
+        if bad:
+            from fleetbench.common import ConfigError
+
+            raise ConfigError(f"weights.{bad[0]}: must be a finite number, got {self.weights[bad[0]]!r}")
         if state not in ("agent", "global"):
             from fleetbench.common import ConfigError
 
@@ -127,7 +135,13 @@ class FleetTorchRLEnv(EnvBase):
 
     def _step(self, tensordict: TensorDict) -> TensorDict:
         act = tensordict["robot", "action"]
-        if act.ndim == 3:  # one-hot
+        if act.ndim == 3:  # one-hot: exactly one 1 per robot (argmax would make NaN or all-zero rows action 0)
+            if act.shape[-1] != self._env.spec.num_actions or not (((act == 0) | (act == 1)).all()
+                                                                   and (act.sum(-1) == 1).all()):
+                from fleetbench.common import ConfigError
+
+                raise ConfigError(f"action: a one-hot action must be {self._env.spec.num_actions} wide with one 1 and "
+                                  "zeros elsewhere for every robot")
             act = act.argmax(-1)
         r = self._env.step(act.cpu().numpy())
         self._result = r

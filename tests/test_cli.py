@@ -86,7 +86,7 @@ def test_every_flag_has_help_and_version_works(capsys):
                 assert a.help and a.help.strip(), (path, a.option_strings)
         if path == ("train",):
             text = sp.format_help()
-            assert "(default: 0)" in text and "sea-mappo" in text and "navigation-n14" in text
+            assert "(default: cpu)" in text and "sea-mappo" in text and "navigation-n14" in text
     with pytest.raises(SystemExit) as e:
         main(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.startswith("fleetbench ")
@@ -281,3 +281,64 @@ def test_every_tuning_space_names_real_fields_with_valid_ranges():
             assert lo < hi and scale in ("linear", "log") and (scale == "linear" or lo > 0), (name, key)
             default = getattr(cfg_cls(), key, None)
             assert default is None or lo <= default <= hi, (name, key, default)  # the paper's value is inside
+
+
+# --- configs as files, runs as starting points (issue 41, item 4) -----------------------------------
+
+TINY = ["--set", "num_envs=2", "--set", "rollout_steps=10", "--set", "chunk_length=5", "--set", "hidden=16",
+        "--set", "num_minibatches=2", "--set", "train.eval_envs=2", "--set", "ppo_epochs=1", "--quiet"]
+
+
+def _config(run) -> dict:
+    return json.loads((run / "config.json").read_text())
+
+
+def test_a_config_file_sets_what_set_does_and_set_overrides_it(tmp_path, capsys):
+    toml = tmp_path / "exp.toml"
+    toml.write_text('lr = 0.001\nhidden = 16\n[train]\neval_envs = 3\n[env]\nhorizon = 50\n')
+    args = ["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20", "--config", str(toml), *TINY]
+    assert main([*args, "--out", str(tmp_path / "a"), "--set", "lr=0.005"]) == 0
+    cfg = _config(tmp_path / "a")  # the file's lr and eval_envs (3), each overridden by --set (TINY's is 2)
+    assert cfg["algo_config"]["lr"] == 0.005 and cfg["trainer_config"]["eval_envs"] == 2
+    assert cfg["env_overrides"]["horizon"] == 50
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["precision"] in ("fp32", "bf16") and summary["torch_threads"] >= 1  # what auto resolved to
+    (tmp_path / "bad.toml").write_text("[algo]\nlr = 1\n")
+    assert main(["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20",
+                 "--config", str(tmp_path / "bad.toml")]) == 2
+    assert "table [algo]" in capsys.readouterr().err
+
+
+def test_train_from_a_run_reuses_its_config_and_set_changes_it(tmp_path, capsys):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["train", "--algo", "mappo", "--scenario", "navigation-n4", "--seed", "3", "--steps", "20",
+                 "--out", str(a), "--set", "lr=0.004", *TINY]) == 0
+    assert main(["train", "--from", str(a), "--steps", "20", "--out", str(b), "--set", "gamma=0.9", "--quiet"]) == 0
+    ca, cb = _config(a), _config(b)
+    assert (cb["algo"], cb["scenario"], cb["seed"]) == ("mappo", "navigation-n4", 3)
+    changed = {k for k in ca["algo_config"] if ca["algo_config"][k] != cb["algo_config"][k]}
+    assert changed == {"gamma"} and cb["trainer_config"] == ca["trainer_config"]
+    capsys.readouterr()
+    assert main(["train", "--from", str(a), "--steps", "20", "--quiet"]) == 2  # never into the run itself by default
+    assert "out: required with --from" in capsys.readouterr().err
+
+
+def test_the_mismatch_error_names_the_fields_that_differ_and_unknown_keys_get_a_suggestion(tmp_path, capsys):
+    out = tmp_path / "r"
+    base = ["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20", "--out", str(out), *TINY]
+    assert main(base) == 0
+    capsys.readouterr()
+    assert main([*base, "--set", "gamma=0.9"]) == 2
+    err = capsys.readouterr().err
+    assert "algo_config.gamma: 0.99 -> 0.9" in err and err.count("\n") == 1
+    assert main(["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20", "--set", "gama=0.9"]) == 2
+    assert "did you mean 'gamma'?" in capsys.readouterr().err
+
+
+def test_figures_for_a_users_runs_never_mix_in_the_committed_deployment(tmp_path, capsys):
+    run = tmp_path / "mine" / "mappo" / "navigation-n4" / "seed0"
+    assert main(["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20", "--out", str(run), *TINY]) == 0
+    capsys.readouterr()
+    assert main(["figures", "--runs", str(tmp_path / "mine")]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["deploy"] is None and not list((tmp_path / "mine" / "figures").glob("*deploy*"))

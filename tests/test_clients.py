@@ -38,6 +38,25 @@ def test_supersuit_and_sb3_ppo_train_a_few_thousand_steps():
     assert all(np.isfinite(p.detach().numpy()).all() for p in model.policy.parameters())
 
 
+def test_sb3_reads_the_benchmarks_episode_metrics_from_the_views_infos():
+    """The headline numbers reach an SB3 user: VecMonitor(info_keywords=...) over SuperSuit's vector
+    env puts each finished episode's metrics in ep_info_buffer (NaN never: they are read at done)."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from fleetbench.scenarios.adapters import episode_info_keys
+
+    keys = episode_info_keys(scenarios.parallel_env("navigation-n4"))
+    assert {"episode_goal_completion", "episode_depletion_rate", "episode_mean_battery"} <= set(keys)
+    venv = VecMonitor(_sb3_vec(), info_keywords=keys)
+    model = PPO("MultiInputPolicy", venv, n_steps=128, batch_size=256, n_epochs=1, verbose=0)
+    model.learn(2048)  # 256 steps per copy: at least two episodes of the 100-step horizon
+    assert len(model.ep_info_buffer) >= 8
+    for ep in model.ep_info_buffer:
+        assert 0.0 <= ep["episode_goal_completion"] <= 1.0 and 0.0 <= ep["episode_depletion_rate"] <= 1.0
+        assert 0.0 <= ep["episode_mean_battery"] <= 1.0 and ep["l"] <= 100
+
+
 def test_maskable_ppo_never_takes_a_masked_action():
     sb3_contrib = pytest.importorskip("sb3_contrib")
     from fleetbench.scenarios.adapters import sb3_action_masks
@@ -83,6 +102,8 @@ def test_view_contract_for_clients():
         obs, rew, term, trunc, info = env.step({a: 4 for a in env.agents})  # all drive right
         json.dumps(info)
         assert {a: set(v) for a, v in info.items()} == keys
+        finished = not env.agents
+        assert all(np.isfinite(v["episode_goal_completion"]) == finished for v in info.values())
         np.testing.assert_array_equal(env.action_masks(), np.stack([obs[a]["action_mask"] for a in env.possible_agents]).astype(bool))
         if not env.agents:
             break

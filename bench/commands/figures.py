@@ -19,8 +19,10 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
                     "instead of warning and listing it in REPORT.md")
     fg.add_argument("--finished-only", action="store_true",
                     help="only runs with DONE: what a fresh clone holds while a matrix still trains here")
-    fg.add_argument("--deploy", default="results/deploy.json",
-                    help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues, where it exists")
+    fg.add_argument("--deploy", default=None,
+                    help="deployment data from `testbed compare` for the Figure 8 / Table 9 analogues (default: "
+                         "results/deploy.json for a profile's own runs folder, none otherwise: a user's runs never "
+                         "get the committed deployment mixed in unless asked)")
     fg.set_defaults(func=run)
 
 
@@ -32,6 +34,10 @@ def run(args) -> int:
     here = Path(args.runs).resolve()
     prof = next((p for p in PROFILES.values() if default_dirs(p)[0].resolve() == here), None)
     out = args.out or (default_dirs(prof)[1] if prof else Path(args.runs) / "figures")
-    print(json.dumps(figures_for(prof, args.runs, out, deploy=args.deploy, strict=args.strict,
-                                 finished_only=args.finished_only), indent=2))
+    from fleetbench.common import files
+
+    with files.root(out):  # a computed default as well as a named one
+        deploy = args.deploy if args.deploy is not None else ("results/deploy.json" if prof is not None else None)
+        res = figures_for(prof, args.runs, out, deploy=deploy, strict=args.strict, finished_only=args.finished_only)
+    print(json.dumps(res, indent=2))
     return 0

@@ -8,7 +8,7 @@ import argparse
 import os
 
 __all__ = ["Parser", "POSITIVE", "NONNEG", "out_dir", "out_file", "device_type", "seed_option", "device_option",
-           "parse_overrides"]
+           "parse_overrides", "config_option", "read_config_file", "settings"]
 
 
 class _Help(argparse.HelpFormatter):
@@ -82,6 +82,49 @@ def seed_option(q, default: int = 0, what: str = "random seed") -> None:
 
 def device_option(q) -> None:
     q.add_argument("--device", type=device_type, default="cpu", help="torch device: cpu, cuda or cuda:N")
+
+
+def config_option(q) -> None:
+    q.add_argument("--config", default=None, metavar="FILE.toml",
+                   help="settings from a TOML file: algorithm fields at the top, [env] and [train] tables for "
+                        "env.FIELD and train.FIELD (the keys of --set; --set overrides the file)")
+
+
+def read_config_file(path: str) -> dict:
+    """A TOML settings file as ``--set``'s KEY -> value (typed: TOML's numbers, strings, booleans, arrays)."""
+    import tomllib
+
+    from fleetbench.common import ConfigError
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as exc:
+        raise ConfigError(f"--config: cannot read {path} ({exc.strerror})") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--config: {path} is not valid TOML ({' '.join(str(exc).split())})") from None
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            if k not in ("env", "train"):
+                raise ConfigError(f"--config: {path}: table [{k}] is not one of [env] and [train]")
+            for kk, vv in v.items():
+                if isinstance(vv, dict):
+                    raise ConfigError(f"--config: {path}: [{k}.{kk}] nests too deep; write {k}.{kk} = VALUE")
+                out[f"{k}.{kk}"] = vv
+        else:
+            out[k] = v
+    return out
+
+
+def settings(args, as_text: bool = False) -> dict:
+    """The run settings a command was given: ``--config FILE`` first, ``--set`` over it
+    (``as_text``: every value as ``--set`` would spell it, for plans stored as text)."""
+    base = read_config_file(args.config) if getattr(args, "config", None) else {}
+    if as_text:
+        base = {k: str(v).lower() if isinstance(v, bool) else ",".join(map(str, v)) if isinstance(v, list) else str(v)
+                for k, v in base.items()}
+    return {**base, **parse_overrides(args.set)}
 
 
 def parse_overrides(pairs: list[str]) -> dict:

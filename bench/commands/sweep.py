@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .options import POSITIVE, NONNEG, out_dir, parse_overrides
+from .options import NONNEG, POSITIVE, config_option, out_dir, settings
 
 
 def add(sub, algos: list[str], scens: list[str]) -> None:
@@ -21,6 +21,7 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
     sw.add_argument("--seeds", type=NONNEG, nargs="+", default=[0, 1], help="seeds per grid point")
     sw.add_argument("--steps", type=POSITIVE, required=True, help="environment steps per run")
     sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings shared by every run")
+    config_option(sw)
     sw.add_argument("--runs", type=out_dir, default=None, help="the sweep's own folder (default runs/sweep-ALGO-SCENARIO)")
     sw.add_argument("--out", type=out_dir, default=None, help="figure and table (default RUNS/figures)")
     sw.add_argument("--backend", default="process", choices=["process", "ray"], help="where the runs train")
@@ -31,7 +32,7 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
 def run(args) -> int:
     from fleetbench.bench.sweep import parse_grid, plan, sweep
 
-    p = plan(args.algo, args.scenario, parse_grid(args.grid), args.seeds, args.steps, parse_overrides(args.set))
+    p = plan(args.algo, args.scenario, parse_grid(args.grid), args.seeds, args.steps, settings(args, as_text=True))
     runs = args.runs or Path("runs") / f"sweep-{args.algo}-{args.scenario}"
     res = sweep(p, runs, backend=args.backend, workers=args.workers, out=args.out,
                 echo=lambda s: print(s, file=sys.stderr))

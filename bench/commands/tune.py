@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from .options import POSITIVE, NONNEG, out_dir, parse_overrides
+from .options import NONNEG, POSITIVE, config_option, out_dir, settings
 
 
 def add(sub, algos: list[str], scens: list[str]) -> None:
@@ -22,6 +22,7 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
     tu.add_argument("--space", action="append", default=[], metavar="KEY=LOW:HIGH[:log]",
                     help="search this instead of the config's tuning_space (repeatable)")
     tu.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="settings shared by every trial")
+    config_option(tu)
     tu.add_argument("--runs", type=out_dir, default=None, help="the study's folder (default runs/tune/ALGO-SCENARIO)")
     tu.add_argument("--confirm-seeds", type=NONNEG, default=2,
                     help="retrain the best trials and the untuned setting on this many further seeds; the best "
@@ -53,7 +54,7 @@ def run(args) -> int:
     from fleetbench.bench.studies import tune
 
     runs = args.runs or Path("runs") / "tune" / f"{args.algo}-{args.scenario}"
-    res = tune(Path(runs), args.algo, args.scenario, args.trials, args.steps, parse_overrides(args.set),
+    res = tune(Path(runs), args.algo, args.scenario, args.trials, args.steps, settings(args, as_text=True),
                seed=args.seed, space=_parse_space(args.space), echo=lambda s: print(s, file=sys.stderr),
                confirm_seeds=args.confirm_seeds, confirm_top=args.confirm_top, objective=args.objective)
     res.pop("all", None)
