@@ -11,6 +11,7 @@ continues a finished run.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import time
@@ -184,6 +185,9 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     torch.set_num_threads(torch_threads(spec.trainer_cfg.torch_threads))
     _check_memory(spec)
+    if spec.trainer_cfg.tensorboard and importlib.util.find_spec("tensorboard") is None:  # asked for: never silence
+        raise ConfigError("train.tensorboard: true, but tensorboard is not installed (pip install tensorboard, or "
+                          "the [tensorboard] extra); metrics.jsonl is always written")
     rd = RunDir(out)
     if rd.path.exists() and not rd.path.is_dir():
         raise ConfigError(f"out: {rd} exists and is not a directory")
@@ -327,11 +331,8 @@ def _postfix(last_eval: dict | None, headline: tuple[str, ...]) -> dict:
 
 
 def _tensorboard(run: Path, echo):
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:
-        echo("tensorboard not installed; logging to metrics.jsonl only")
-        return None
+    from torch.utils.tensorboard import SummaryWriter  # installed: train() checked before anything started
+
     return SummaryWriter(str(files.make_dirs(run / "tensorboard")))  # it opens its files by path: no link on the way
 
 

@@ -342,3 +342,16 @@ def test_figures_for_a_users_runs_never_mix_in_the_committed_deployment(tmp_path
     assert main(["figures", "--runs", str(tmp_path / "mine")]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["deploy"] is None and not list((tmp_path / "mine" / "figures").glob("*deploy*"))
+
+
+def test_a_requested_logger_that_is_not_installed_is_an_error_never_silence(tmp_path, capsys):
+    import importlib.util
+
+    args = ["train", "--algo", "mappo", "--scenario", "navigation-n4", "--steps", "20", "--out", str(tmp_path / "r"),
+            "--set", "train.tensorboard=true", *TINY]
+    if importlib.util.find_spec("tensorboard") is None:
+        assert main(args) == 2
+        assert "train.tensorboard: true, but tensorboard is not installed" in capsys.readouterr().err
+        assert not (tmp_path / "r").exists()
+    else:
+        assert main(args) == 0 and any((tmp_path / "r" / "tensorboard").iterdir())
