@@ -27,7 +27,7 @@ from fleetbench.common.rundir import RunDir
 
 from .trainer import TIMING_KEYS
 
-__all__ = ["Check", "check_scenario", "check_algorithm", "TINY_TRAINING"]
+__all__ = ["Check", "check_scenario", "check_algorithm", "registry_stays_light", "TINY_TRAINING"]
 
 
 @dataclass
@@ -35,9 +35,32 @@ class Check:
     name: str
     ok: bool
     detail: str = ""
+    warn: bool = False  # passes, with something the plugin's author should fix (said as WARN)
 
     def line(self) -> str:
-        return f"{'PASS' if self.ok else 'FAIL'}  {self.name}" + (f": {self.detail}" if self.detail else "")
+        tag = "FAIL" if not self.ok else "WARN" if self.warn else "PASS"
+        return f"{tag}  {self.name}" + (f": {self.detail}" if self.detail else "")
+
+
+def registry_stays_light(name: str) -> Check:
+    """Reading the registry (what ``fleetbench list`` and ``--help`` do) and building the plugin's
+    config, in a fresh interpreter: a plugin whose entry point imports torch makes every command
+    start seconds slower (docs/plugins.md: register the class by name, ``target=``)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, time; t = time.perf_counter(); from fleetbench.algorithms import algorithm_config, "
+            f"algorithm_names; algorithm_names(); algorithm_config({name!r}); "
+            "print('torch' in sys.modules, round(time.perf_counter() - t, 2))")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    if p.returncode != 0:
+        return Check("registry read without torch", False, (p.stderr.strip().splitlines() or ["failed"])[-1])
+    heavy, secs = p.stdout.split()
+    if heavy == "True":
+        return Check("registry read without torch", True, f"reading the registry and {name}'s config imports torch "
+                     f"({secs} s): every `fleetbench list` and `--help` pays it; register the class by name "
+                     "(register_algorithm(name, Config, target='module:Class'), docs/plugins.md)", warn=True)
+    return Check("registry read without torch", True, f"{secs} s")
 
 
 def _run(name: str, fn: Callable[[], str | None]) -> Check:

@@ -2,6 +2,7 @@
 the examples/ plugins included (the README's test command installs them)."""
 
 import dataclasses
+import os
 
 import pytest
 
@@ -69,3 +70,17 @@ def test_one_mask_setting_the_scenarios():
         resolve("sea-mappo", "navigation-n4", 0, {"env.mask": "off"})
     with pytest.raises(ConfigError, match="env_mask"):
         algorithm_config("sea-mappo", env_mask="paper")  # the retired second field is gone
+
+
+def test_check_warns_when_reading_the_registry_imports_torch(tmp_path, monkeypatch):
+    """The shipped plugin registers by name: reading the registry stays light. An interpreter in
+    which torch is imported at start (a sitecustomize standing in for a plugin's entry point that
+    imports it) gets the WARN with the fix, and still passes."""
+    from fleetbench.bench.conformance import registry_stays_light
+
+    light = registry_stays_light("ippo")
+    assert light.ok and not light.warn, light.line()
+    (tmp_path / "sitecustomize.py").write_text("import torch\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH")) if p))
+    heavy = registry_stays_light("ippo")
+    assert heavy.ok and heavy.warn and "target=" in heavy.detail and heavy.line().startswith("WARN"), heavy.line()

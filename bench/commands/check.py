@@ -17,13 +17,13 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
 
 
 def run(args) -> int:
-    from fleetbench.bench.conformance import check_algorithm, check_scenario
+    from fleetbench.bench.conformance import check_algorithm, check_scenario, registry_stays_light
 
     if args.what == "algorithm":
         from fleetbench.algorithms import algorithm_entry
 
         algorithm_entry(args.name)  # unknown name -> one-line error
-        checks = check_algorithm(args.name, args.scenario)
+        checks = check_algorithm(args.name, args.scenario) + [registry_stays_light(args.name)]
     else:
         from fleetbench import scenarios
         scenarios.scenario_config(args.name)
