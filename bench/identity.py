@@ -25,6 +25,11 @@ __all__ = ["RunSpec", "resolve", "load_run", "env_version", "algorithm_revision"
            "MAX_SEED", "settings_of_run"]
 
 
+def _plain(value: Any) -> Any:
+    """A value as config.json stores it (tuples as lists, other types as text): what runs compare."""
+    return json.loads(json.dumps(value, default=str))
+
+
 @dataclass
 class RunSpec:
     algo: str
@@ -66,7 +71,6 @@ class RunSpec:
                                     **getattr(type(self.algo_cfg), "legacy", {})},
                     "scenario_config": dataclasses.asdict(scenarios.scenario_config(self.scenario)),
                     "trainer_config": dataclasses.asdict(TrainerConfig())}
-        plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731  (tuples == lists, as stored)
         for section, dflt in defaults.items():
             old, new = dict(meta.get(section) or {}), cur[section]
             for k in set(old) | set(new):
@@ -74,7 +78,7 @@ class RunSpec:
                     continue
                 if k not in new:
                     return False  # a field that no longer exists: not the same code's run
-                if plain(old[k] if k in old else dflt.get(k)) != plain(new[k]):
+                if _plain(old[k] if k in old else dflt.get(k)) != _plain(new[k]):
                     return False
         return True
 
@@ -83,14 +87,13 @@ class RunSpec:
         """The fields in which a run directory's config.json (``meta``) differs from this run, as
         ``section.field: old -> new`` (at most ``limit``; for the one-line mismatch error)."""
         cur = self.to_json()
-        plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731
         out = [f"{k}: {meta.get(k)!r} -> {cur[k]!r}" for k in ("algo", "scenario", "seed") if meta.get(k) != cur[k]]
         for section in ("algo_config", "env_overrides", "trainer_config"):
             old, new = meta.get(section) or {}, cur[section]
             for k in sorted(set(old) | set(new)):
                 if section == "trainer_config" and k in self.NON_SEMANTIC:
                     continue
-                if plain(old.get(k)) != plain(new.get(k)):
+                if _plain(old.get(k)) != _plain(new.get(k)):
                     out.append(f"{section}.{k}: {old.get(k, '(absent)')!r} -> {new.get(k, '(absent)')!r}")
         return out[:limit] + ([f"and {len(out) - limit} more"] if len(out) > limit else [])
 

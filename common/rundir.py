@@ -57,8 +57,8 @@ def config_problem(meta: dict) -> str | None:
             return f"{k} must be {'an integer' if kind is int else 'text' if kind is str else 'a mapping'}, got {type(v).__name__}"
     if "seed" in meta and not 0 <= meta["seed"] < 2**64:
         return f"seed must be in [0, 2**64), got {meta['seed']}"
+    versions = meta.get("versions") or {}
     for k in ("environment", "algorithm_revision"):
-        versions = meta.get("versions") or {}
         v = versions.get(k)
         if k in versions and not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 10**6):
             return f"versions.{k} must be an integer >= 0, got {v!r}"[:200]  # revision 0: before revisions
