@@ -99,6 +99,24 @@ def _legend(ax, **kw) -> None:
         ax.legend(**kw)
 
 
+def _no_data(ax, what: str) -> None:
+    """An axes that nothing was drawn on says so, instead of showing empty 0-1 axes."""
+    ax.text(0.5, 0.5, f"no data: {what}", ha="center", va="center", transform=ax.transAxes, fontsize=8,
+            color="0.35", wrap=True)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _steps_formatter():
+    """Env-step ticks: thousands as "12k" on budgets where that reads better, plain below 10,000
+    (a smoke run's 240 steps are not "0.24k")."""
+    from matplotlib.ticker import FuncFormatter
+
+    def fmt(v, _):
+        return f"{v / 1000:g}k" if abs(v) >= 10_000 else f"{v:g}"
+    return FuncFormatter(fmt)
+
+
 def _curve(ax, arm: str, b, label: str | None = None, under: int = 0) -> None:
     """One arm's mean and band. Identical curves still show every arm: the markers start at a
     per-arm phase, and an arm drawn ``under`` others gets a wider line and larger hollow markers,
@@ -125,6 +143,8 @@ def _curves(ax, g: dict[str, list[Run]], key: str, arms: list[str], kind: str = 
         _curve(ax, a, b, under=under)
     ax.set_xlabel("environment steps")
     ax.grid(alpha=0.3)
+    if not bands:
+        _no_data(ax, f"no run logged {key!r} ({kind} rows)")
     return seeds
 
 
@@ -178,15 +198,14 @@ def _lagrangian_figure(plt, runs: list[Run], scen: str, out_dir: Path) -> list[s
             if k > 1:
                 axis.fill_between(x, lo, hi, color=c, alpha=0.13, lw=0)
         ax.axhline(lim * rs[0].num_agents, color=c, ls="--", lw=0.9)
-    ax.set_ylabel("training depletion events per episode (dashed: the limit, per robot-episode x N)", fontsize=8)
+    ax.set_ylabel("training depletion events per episode\n(dashed: the limit, per robot-episode x N)", fontsize=8)
     ax.set_title("The cost the Lagrangian runs reach against their limits", fontsize=9)
     bx.set_ylabel("Lagrange multiplier lambda", fontsize=8)
     bx.set_title("The multiplier over training", fontsize=9)
-    from matplotlib.ticker import FuncFormatter
-
     for axis in (ax, bx):
         axis.set_xlabel("environment steps")
-        axis.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))  # half-width panels
+        axis.xaxis.set_major_formatter(_steps_formatter())  # half-width panels
+        axis.ticklabel_format(axis="y", useOffset=False)  # a constant multiplier is 0.001, not "1e-11+1e-3"
         axis.grid(alpha=0.3)
         _legend(axis, fontsize=7)
     fig.suptitle(f"Lagrangian constraint handling, {scen}; {BAND}", fontsize=9)
@@ -331,6 +350,9 @@ def _constraint_figures(plt, runs, g, arms, scen, out_dir: Path) -> list[str]:
         for k, (p, (x, y)) in enumerate(zip(pts, xy)):
             ax.annotate(f"{p['lambda']:g}", (x, y), fontsize=6, xytext=(4, -9 if k % 2 == 0 else 4), textcoords="offset points")
     ax.set_xlim(-0.03 * max(xmax, 1.0), 1.08 * max(xmax, 1.0))  # a count: from 0, never a symmetric +-0.04
+    if xmax == 0 and arms:  # every arm at 0: say it, so that a column of points at x = 0 is not read as a bug
+        ax.text(0.5, 0.02, "no arm lost a robot in training: every point is at 0", ha="center", va="bottom",
+                transform=ax.transAxes, fontsize=7, color="0.35")
     ax.set_xlabel("cumulative depletion events in training (robots lost; lower is better)", fontsize=8)
     ax.set_ylabel("goal completion at the end of training (mean of the last 3 evaluations)", fontsize=8)
     ax.set_title(f"Task performance against depletions paid while learning, {scen}\n"

@@ -7,7 +7,11 @@ from dataclasses import dataclass
 
 from fleetbench.common import ConfigError
 
-__all__ = ["TrainerConfig"]
+__all__ = ["TrainerConfig", "PROTOCOL_CADENCE"]
+
+#: What the reproduction profiles, tuning studies and benchmarks set: evaluate exactly every
+#: ``eval_every`` of the budget (their rules and objectives read the evaluations at that cadence).
+PROTOCOL_CADENCE = {"train.eval_min_steps": "0"}
 
 
 @dataclass(frozen=True)
@@ -15,6 +19,12 @@ class TrainerConfig:
     """Trainer settings (``--set train.KEY=VALUE``)."""
 
     eval_every: float = 0.01  # evaluate every this fraction of the training budget (paper: 1%)
+    # ... but at least this many env steps apart (and always after the last update): a short run does
+    # not spend a 64-episode evaluation on every update (ten of the paper's 1,600-step updates). 0:
+    # exactly every eval_every, as the reproduction profiles and tuning studies run (PROTOCOL_CADENCE).
+    # Ignored with early stopping, whose patience counts evaluations. Learning does not depend on it
+    # (evaluations are greedy, in their own environments), so it is not part of a run's identity.
+    eval_min_steps: int = 16_000
     eval_envs: int = 64  # separate greedy test environments (paper 6.2)
     eval_seed: int = 1_000_003  # test environments are seeded (seed + eval_seed), the same every evaluation
     checkpoint_every: int = 10  # updates between checkpoints (and always at the end)
@@ -24,6 +34,8 @@ class TrainerConfig:
     # at them (a run matrix's workers run with 1 each)
     torch_threads: int = 0
     tensorboard: bool = False
+    # also write updates.csv and evals.csv beside metrics.jsonl (rewritten from it at every checkpoint)
+    csv: bool = False
     # warm start (bench/imitation.py): DAgger iterations of the scenario's scripted policy into the
     # actor before the RL phase; 0 = none. The teacher's env steps are logged, not counted in the budget.
     imitation_iters: int = 0
@@ -35,6 +47,8 @@ class TrainerConfig:
     def validate(self) -> None:
         if not 0 < self.eval_every <= 1:
             raise ConfigError(f"train.eval_every: must be in (0, 1], got {self.eval_every!r}")
+        if self.eval_min_steps < 0:
+            raise ConfigError(f"train.eval_min_steps: must be >= 0 (0 = exactly every eval_every), got {self.eval_min_steps!r}")
         for k in ("eval_envs", "checkpoint_every"):
             if getattr(self, k) < 1:
                 raise ConfigError(f"train.{k}: must be >= 1, got {getattr(self, k)!r}")

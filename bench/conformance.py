@@ -207,7 +207,7 @@ def _audit_line(scenario: str, algos: list[str] | None, overrides: dict) -> str:
 
 #: The smallest training that exercises everything (two updates of two envs).
 TINY_TRAINING = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
-                 "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5",
+                 "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.eval_min_steps": "0",
                  "train.checkpoint_every": "1", "train.torch_threads": "1", "precision": "fp32"}
 
 

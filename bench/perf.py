@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +18,8 @@ from fleetbench import scenarios
 from fleetbench.scenarios.actions import ACTION_NAMES
 from fleetbench.scenarios.policies import random_actions
 from fleetbench.common.rundir import RunDir
+
+from .config import PROTOCOL_CADENCE
 
 OFFICIAL_MS_PER_STEP_N7 = 45.0
 
@@ -134,54 +137,83 @@ def training_flops_per_env_step(algo) -> float:
 SHARES = ("sim", "inference", "update", "eval", "checkpoint")
 
 
+def run_rates(log: list[dict]) -> dict:
+    """The rates a run's metrics.jsonl says it trained at: "training alone" is the env steps of its
+    updates over their logged time (simulation + inference + update, what each row's steps_per_s
+    measures), "end to end" its steps over its wall time (evaluations and checkpoints included) and
+    "without evaluation" the same wall time less the evaluations'."""
+    ups = [r for r in log if r["kind"] == "update"]
+    evals = [r for r in log if r["kind"] == "eval"]
+    per = ups[0]["env_steps"] // ups[0]["update"]
+    steps = per * len(ups)
+    alone = sum(per / r["steps_per_s"] for r in ups)
+    # a row's wall_s is the run's clock when the update ended: the last evaluation comes after it
+    wall = ups[-1]["wall_s"] + sum(r["eval_s"] for r in evals if r["update"] == ups[-1]["update"])
+    eval_s = sum(r["eval_s"] for r in evals)
+    shares = {k: sum(r[f"share_{k}"] * per / r["steps_per_s"] for r in ups) / wall for k in ("sim", "inference", "update")}
+    shares["eval"] = eval_s / wall
+    shares["checkpoint"] = max(0.0, 1.0 - sum(shares.values()))  # checkpoints, logging, after_rollout
+    return {"updates": len(ups), "evaluations": len(evals), "env_steps": steps, "training_alone": steps / alone,
+            "end_to_end": steps / wall, "without_evaluation": steps / max(wall - eval_s, 1e-9), "shares": shares}
+
+
 def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", updates: int = 4, seed: int = 0,
                 threads: int = 2, precisions: tuple[str, ...] = ("fp32", "bf16"), eval_period: int = 2,
-                echo=print) -> list[dict]:
-    """End-to-end training throughput at the paper's configuration, for each precision in one run:
-    env-steps/s over a whole run of ``updates`` updates (rollouts, updates, an evaluation and a
-    checkpoint every ``eval_period`` updates: what a run of 100 x eval_period updates does at the
-    default 1% cadence), the time shares, and the ratio to the float32 matmul floor measured here.
-    "checkpoint" holds everything else too: checkpoints, log rows, setting the run up."""
+                keep: str | None = None, extra: dict | None = None, echo=print) -> list[dict]:
+    """End-to-end training throughput at the paper's configuration, for each precision: a real
+    ``fleetbench train`` process (what a user runs, from a cold start) of ``updates`` updates with an
+    evaluation and a checkpoint every ``eval_period`` updates (what a run of 100 x eval_period updates
+    does at the default 1% cadence). Every rate is read from that run's own metrics.jsonl
+    (:func:`run_rates`), so the benchmark's "training alone" is the rate the run logs; the ratio to the
+    float32 matmul floor is measured here. ``keep``: leave the runs in this folder."""
+    import subprocess
+    import sys
     import tempfile
 
-    from .trainer import build, train
+    from fleetbench.common.hardware import cpu_description, cpu_summary
 
     from .identity import resolve
+    from .trainer import build
 
+    cpu = cpu_description()
+    echo(f"CPU: {cpu_summary(cpu)}, "
+         f"{threads} torch thread(s)")
     peak = matmul_peak_gflops(threads, "fp32")
     rows = []
-    for precision in precisions:
-        over = {"train.eval_every": str(eval_period / updates), "train.checkpoint_every": str(eval_period),
-                "train.torch_threads": str(threads), "precision": precision}
-        spec = resolve(algo, scenario, seed, over)
-        per_update = spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
-        with tempfile.TemporaryDirectory() as d:
-            train(spec, per_update, f"{d}/warm-up", progress=False, echo=lambda s: None)  # caches, kernels
-            t0 = time.perf_counter()
-            train(spec, updates * per_update, f"{d}/timed", progress=False, echo=lambda s: None)
-            span = time.perf_counter() - t0
-            log = RunDir(f"{d}/timed").read_log()
-        ups = [r for r in log if r["kind"] == "update"]
-        evals = [r for r in log if r["kind"] == "eval"]
-        t = {k: sum(r[f"share_{k}"] * per_update / r["steps_per_s"] for r in ups) for k in ("sim", "inference", "update")}
-        t["eval"] = sum(r["eval_s"] for r in evals)
-        t["checkpoint"] = max(0.0, span - sum(t.values()))  # checkpoints, logging, setting up the run
-        sps = len(ups) * per_update / span
-        flops = training_flops_per_env_step(build(spec, "cpu")[1])
-        floor = peak * 1e9 / flops
-        shares = {k: t[k] / span for k in SHARES}
-        ratio = sps / rows[0]["env_steps_per_s"] if rows else 1.0
-        echo(f"{algo} on {scenario}, {precision}: {sps:.0f} env-steps/s end to end ({ratio:.2f}x the first; "
-             f"{len(ups)} updates after a warm-up run, {len(evals)} evaluations of {spec.trainer_cfg.eval_envs} envs and "
-             f"{len(ups) // eval_period} checkpoints; "
-             f"torch threads {threads})")
-        echo("    shares: " + ", ".join(f"{k} {shares[k]:.0%}" for k in SHARES)
-             + f"; training alone (no evaluation): {len(ups) * per_update / (span - t['eval']):.0f} env-steps/s")
-        echo(f"    float32 matmul floor: {floor:.0f} env-steps/s ({peak:.0f} GFLOP/s measured, "
-             f"{flops / 1e6:.1f} MFLOP per env step); this run is {sps / floor:.2f}x it")
-        rows.append({"algo": algo, "scenario": scenario, "precision": precision, "env_steps_per_s": sps,
-                     "shares": shares, "fp32_floor_env_steps_per_s": floor, "ratio_to_fp32_floor": sps / floor,
-                     "fp32_matmul_gflops": peak, "wall_s": span})
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(keep) if keep else Path(tmp)
+        for precision in precisions:
+            over = {**PROTOCOL_CADENCE, "train.eval_every": str(eval_period / updates),
+                    "train.checkpoint_every": str(eval_period), "train.torch_threads": str(threads),
+                    "precision": precision, **(extra or {})}
+            spec = resolve(algo, scenario, seed, over)
+            per_update = spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
+            run = root / f"{algo}-{precision}"
+            cmd = [sys.executable, "-m", "fleetbench", "train", "--algo", algo, "--scenario", scenario, "--seed",
+                   str(seed), "--steps", str(updates * per_update), "--out", str(run), "--quiet"]
+            for k, v in over.items():
+                cmd += ["--set", f"{k}={v}"]
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise RuntimeError(f"bench train: `{' '.join(cmd)}` failed: {(proc.stderr or proc.stdout).strip()[-400:]}")
+            r = run_rates(RunDir(run).read_log())
+            flops = training_flops_per_env_step(build(spec, "cpu")[1])
+            floor = peak * 1e9 / flops
+            ratio = r["end_to_end"] / rows[0]["env_steps_per_s"] if rows else 1.0
+            echo(f"{algo} on {scenario}, {spec.algo_cfg.precision}: {r['end_to_end']:.0f} env-steps/s end to end "
+                 f"({ratio:.2f}x the first; one `fleetbench train` process from a cold start, {r['updates']} updates, "
+                 f"{r['evaluations']} evaluations of {spec.trainer_cfg.eval_envs} envs)")
+            echo(f"    without evaluation {r['without_evaluation']:.0f}; training alone (what metrics.jsonl logs: "
+                 f"simulation, inference, update) {r['training_alone']:.0f} env-steps/s")
+            echo("    shares: " + ", ".join(f"{k} {r['shares'][k]:.0%}" for k in SHARES))
+            echo(f"    float32 matmul floor: {floor:.0f} env-steps/s ({peak:.0f} GFLOP/s measured, "
+                 f"{flops / 1e6:.1f} MFLOP per env step); this run is {r['end_to_end'] / floor:.2f}x it end to end, "
+                 f"{r['training_alone'] / floor:.2f}x training alone")
+            rows.append({"algo": algo, "scenario": scenario, "precision": spec.algo_cfg.precision,
+                         "env_steps_per_s": r["end_to_end"], "without_evaluation": r["without_evaluation"],
+                         "training_alone": r["training_alone"], "shares": r["shares"], "run": str(run) if keep else None,
+                         "fp32_floor_env_steps_per_s": floor, "ratio_to_fp32_floor": r["end_to_end"] / floor,
+                         "fp32_matmul_gflops": peak, "cpu": cpu, "threads": threads})
     return rows
 
 
@@ -201,7 +233,7 @@ def bench_parity(steps: int = 51_200, seeds: tuple[int, ...] = (0, 1, 2), runs: 
 
     jobs = []
     for algo, over in PARITY_ARMS.items():
-        jobs += expand([algo], [scenario], seeds, steps, {"train.eval_every": "0.0625", **over},
+        jobs += expand([algo], [scenario], seeds, steps, {**PROTOCOL_CADENCE, "train.eval_every": "0.0625", **over},
                        {p: {"precision": p} for p in ("fp32", "bf16")})
     run_matrix(jobs, runs, workers=workers, echo=echo)
     res = write_parity(runs, out)
@@ -240,4 +272,116 @@ def bench_collisions(n: int = 14, env_steps: int = 1_000_000, num_envs: int = 64
            "certificate": env.config.certificate, "seconds": time.perf_counter() - t0}
     if echo:
         echo(json.dumps(out))
+    return out
+
+
+#: torch.profiler op names -> the breakdown's categories (self CPU time; the rest is "elementwise")
+_PROFILE_CATEGORIES = {
+    "matmul": ("aten::mm", "aten::addmm", "aten::bmm"),
+    "copies, gathers, casts": ("aten::copy_", "aten::index", "aten::cat", "aten::stack", "aten::clone",
+                               "aten::_to_copy", "aten::contiguous", "aten::index_select", "aten::gather"),
+    "optimizer and clipping": ("aten::_fused_adam_", "aten::linalg_vector_norm", "Optimizer.step#Adam.step",
+                               "aten::_foreach_norm", "aten::_foreach_mul_", "aten::addcdiv_", "aten::lerp_",
+                               "aten::sqrt", "aten::addcmul_"),
+    "layer norm": ("aten::native_layer_norm", "aten::native_layer_norm_backward"),
+    "GRU scan's own Python loop": ("_GRUScan", "_GRUScanBackward"),
+}
+
+
+def _profile_breakdown(fn) -> dict[str, float]:
+    """Seconds of one call of ``fn`` by category (self CPU time of the torch ops, on the calling
+    thread, which waits for the other threads' share); "Python and dispatch" is the wall time that
+    no op accounts for."""
+    from torch.profiler import ProfilerActivity, profile
+
+    t0 = time.perf_counter()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    wall = time.perf_counter() - t0
+    out = {k: 0.0 for k in _PROFILE_CATEGORIES} | {"elementwise": 0.0}
+    for e in prof.key_averages():
+        cat = next((k for k, names in _PROFILE_CATEGORIES.items() if e.key in names), None)
+        if cat is None and not e.key.startswith("aten::"):
+            continue  # autograd and profiler bookkeeping nodes: their children are counted
+        out[cat or "elementwise"] += e.self_cpu_time_total / 1e6
+    out["Python and dispatch"] = max(0.0, wall - sum(out.values()))
+    out["wall (profiled)"] = wall
+    return out
+
+
+def bench_update(algo: str = "sea-mappo", scenario: str = "navigation-n7", rounds: int = 3, threads: int = 2,
+                 precision: str = "fp32", seed: int = 0, profile: bool = False, extra: dict | None = None,
+                 echo=print) -> dict:
+    """One PPO update at the paper's configuration against the reference implementation's update
+    (marlbenchmark/on-policy rMAPPO, rebuilt shape for shape in bench/peer.py) at its own MPE shapes
+    and at ours, interleaved (ours, theirs, theirs at our shapes; ``rounds`` times) in one process.
+    The update is ours on a real rollout of ``scenario`` (restored to the same weights every
+    round); the target is ours <= theirs x the ratio of matmul work per sample. ``extra``: other
+    settings of ours (the reference follows its rollout, network and PPO sizes)."""
+    import copy
+
+    import torch
+
+    from fleetbench.common.hardware import cpu_description, cpu_summary, keep_freed_memory
+
+    from .identity import resolve
+    from .peer import PeerUpdate, matmul_macs
+    from .trainer import _collect, build
+
+    torch.set_num_threads(threads)
+    keep_freed_memory()
+    spec = resolve(algo, scenario, seed, {"precision": precision, "train.torch_threads": str(threads), **(extra or {})})
+    cfg = spec.algo_cfg
+    env, ours = build(spec, "cpu")
+    res = env.reset()
+    ours.begin(res)
+    st = {"result": res, "ep_return": np.zeros(env.num_envs), "counters": {"cum_depletions": 0}}
+    _collect(ours, env, st)
+    buf = ours._buf
+    _, state = ours.view(st["result"].obs, st["result"].state)
+    last_v, last_c = ours.values_of(state)
+    start = copy.deepcopy(ours.state_dict())
+
+    def ours_update():
+        ours.load_state_dict(copy.deepcopy(start))
+        ours.ppo_update(buf, last_v, last_c)
+
+    shape = dict(agents=env.num_agents, envs=cfg.num_envs, steps=cfg.rollout_steps, hidden=cfg.hidden,
+                 epochs=cfg.ppo_epochs, minibatches=cfg.num_minibatches, chunk=cfg.chunk_length, seed=seed)
+    mpe = (42, 294, 5)  # simple_spread at N = 7: observation, state (7 x 42), actions
+    peers = {"on-policy shapes (MPE, obs 42, state 294)": PeerUpdate(*mpe, **shape),
+             f"on-policy at our shapes (obs {ours.obs_dim}, state {ours.state_dim})":
+                 PeerUpdate(ours.obs_dim, ours.state_dim, ours.num_actions, **shape)}
+    nets = [(ours.obs_dim, ours.num_actions), (ours.state_dim, 1)] + ([(ours.state_dim, 1)] if ours.uses_cost else [])
+    work = matmul_macs(nets, cfg.hidden) / matmul_macs([(mpe[0], mpe[2]), (mpe[1], 1)], cfg.hidden)
+    cpu = cpu_description()
+    echo(f"CPU: {cpu_summary(cpu)}; "
+         f"torch {torch.__version__}, {threads} thread(s), {precision}")
+    fns = {f"fleetbench {algo}": ours_update} | {k: p.run for k, p in peers.items()}
+    for fn in fns.values():  # warm-up: kernels, caches, first allocations
+        fn()
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    per = cfg.num_envs * cfg.rollout_steps
+    echo(f"PPO update of {per:,} env steps ({cfg.ppo_epochs} epochs x {cfg.num_minibatches} minibatches, hidden "
+         f"{cfg.hidden}, chunks of {cfg.chunk_length}), seconds over {rounds} interleaved rounds:")
+    for k, v in times.items():
+        echo(f"  {k:48s} median {np.median(v):6.2f}  (" + " ".join(f"{x:.2f}" for x in v) + ")")
+    name, ref = f"fleetbench {algo}", next(iter(peers))
+    ratios = [a / b for a, b in zip(times[name], times[ref])]
+    echo(f"  ours / theirs per round: median {np.median(ratios):.3f} (" + " ".join(f"{r:.2f}" for r in ratios)
+         + f"); target <= {work:.3f}, the matmul work per sample ours / theirs")
+    out = {"cpu": cpu, "threads": threads, "precision": precision, "seconds": times, "ratio_per_round": ratios,
+           "matmul_work_ratio": work, "target_met": bool(np.median(ratios) <= work)}
+    if profile:
+        out["breakdown"] = {k: _profile_breakdown(fn) for k, fn in fns.items() if not k.startswith("on-policy at")}
+        cats = list(next(iter(out["breakdown"].values())))
+        echo("breakdown (torch.profiler, one profiled call each; seconds):")
+        echo(f"  {'':48s} " + " ".join(f"{k[:12]:>12s}" for k in out["breakdown"]))
+        for c in cats:
+            echo(f"  {c:48s} " + " ".join(f"{b[c]:12.2f}" for b in out["breakdown"].values()))
     return out

@@ -94,7 +94,7 @@ def eval_run(run_dir: str | Path, episodes: int = 64, seed: int = 12345, device:
 
     bar = Progress(f"eval {spec.scenario}", env.config.horizon, unit="RL step", every_s=10)
     res = evaluate_policy(algo, env, list(env.env_seeds), per_episode=True, progress=bar)
-    bar.close()
+    bar.close(finished=True)  # every episode has ended, at the horizon or before
     per = res.pop("per_episode")
     spread = {}
     for k, v in per.items():
@@ -152,7 +152,8 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
         bats.append(env.battery[0].copy())
         lost = env.lost[0].copy()
         frames.append(rgb_frame(env.poses[0], goals, env.battery[0], lost, arena, cfg.b_crit, cfg.b_mask))
-    bar.close()
+    bar.update(len(traj) - 1)  # the steps the episode took (traj holds the start too)
+    bar.close(finished=True)  # an episode that ends early says 100%, not an ETA
     traj, bats = np.array(traj), np.array(bats)
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
     ax.add_patch(Rectangle((-1.6, -1.0), 3.2, 2.0, fill=False, lw=2))
@@ -166,8 +167,15 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
         ax.annotate(f"g{i}", goals[i], textcoords="offset points", xytext=(4, -10), fontsize=7, color=colors[i])
         bx.plot(bats[:, i], color=colors[i], label=f"robot {i}")
     ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    from matplotlib.lines import Line2D
+
+    marks = [Line2D([], [], marker="o", ls="none", color="0.3", mfc="white", mew=2, label="start"),
+             Line2D([], [], marker="o", ls="none", color="0.3", label="end"),
+             Line2D([], [], ls="--", color="0.3", label=f"goal (radius {env.config.goal_radius:g} m)"),
+             Line2D([], [], color="0.3", label="path (colour: robot, as on the right)")]
+    ax.legend(handles=marks, fontsize=7, loc="upper right")
+    ax.set_xlabel("x [m]")  # the demo's units notation
+    ax.set_ylabel("y [m]")
     ax.set_xlim(-1.7, 1.7)
     ax.set_ylim(-1.1, 1.1)
     ax.set_title(f"{spec.algo} on {spec.scenario} after {ck['counters']['env_steps']:,} steps (seed {seed})\n"
@@ -188,8 +196,31 @@ def render_run(run_dir: str | Path, out: str | None = None, seed: int = 0) -> st
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     gif = path.with_suffix(".gif")
-    _write_gif(gif, frames, fps=10)
+    _write_gif(gif, label_frames(frames, f"{spec.algo} on {spec.scenario}, seed {seed}", env.config.horizon, n), fps=10)
     return str(path)
+
+
+def label_frames(frames: list[np.ndarray], title: str, horizon: int, n: int, scale: int = 2) -> list[np.ndarray]:
+    """The render's frames, enlarged ``scale`` times (nearest neighbour: the discs stay crisp), with a
+    header (the title and "step t / horizon"), a key to the colours, and each battery bar's robot
+    index under it (Pillow's built-in font: no font files needed)."""
+    from PIL import Image, ImageDraw
+
+    out = []
+    for t, f in enumerate(frames):
+        h, w = f.shape[:2]
+        big = Image.fromarray(f).resize((w * scale, h * scale), Image.NEAREST)
+        canvas = Image.new("RGB", (w * scale, h * scale + 44), "white")
+        canvas.paste(big, (0, 30))
+        d = ImageDraw.Draw(canvas)
+        d.text((6, 3), f"{title}    step {t} / {horizon}", fill="black")
+        d.text((6, 16), "disc: robot, green full -> red at b_crit, grey lost; cross: its goal; "
+                        "bars: battery (red line b_crit, orange b_mask)", fill=(90, 90, 90))
+        bw = max(2, w // max(n, 1)) * scale
+        for i in range(n):  # robot indices under the battery bars
+            d.text((i * bw + bw // 2 - 3, 30 + h * scale + 2), str(i), fill="black")
+        out.append(np.asarray(canvas))
+    return out
 
 
 def _write_gif(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:

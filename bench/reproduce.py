@@ -30,6 +30,7 @@ from pathlib import Path
 
 from fleetbench.common import ConfigError, files
 
+from .config import PROTOCOL_CADENCE
 from .matrix import expand, run_matrix
 
 ALGOS = ["mappo", "ea-mappo", "sea-mappo", "mappo-lag", "mappo-pidlag"]
@@ -81,6 +82,10 @@ class Profile:
     #: settings per algorithm for every run of it, beside its tuned ones: e.g. the multiplier rule a
     #: committed matrix was trained with, now that the arm's default is another
     algo_settings: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        # a profile's runs evaluate exactly every train.eval_every (its rules read evaluations at that cadence)
+        object.__setattr__(self, "overrides", {**PROTOCOL_CADENCE, **self.overrides})
 
     def families(self) -> tuple:
         return ((self.main_scenario, tuple(self.scaling_scenarios)),) + tuple(self.more_families)

@@ -20,6 +20,7 @@ from pathlib import Path
 from fleetbench.common import ConfigError, files
 from fleetbench.common.rundir import CONFIG, RunDir
 
+from .config import PROTOCOL_CADENCE
 from .objectives import DESCRIPTIONS, last3
 
 SPACE = {"w_safety": (0.05, 1.0), "w_ready": (0.01, 0.5), "w_deplete": (0.5, 5.0), "env.b_mask": (0.15, 0.50)}
@@ -166,7 +167,7 @@ def confirm(study_dir: Path, algo: str, scenario: str, steps: int, overrides: di
         for s in range(seed + 1, seed + 1 + n_seeds):
             run = study_dir / "confirm" / name / f"seed{s}"
             rd = RunDir(run)
-            spec = resolve(algo, scenario, s, {**overrides, **{k: str(v) for k, v in params.items()}})
+            spec = resolve(algo, scenario, s, {**PROTOCOL_CADENCE, **overrides, **{k: str(v) for k, v in params.items()}})
             done = rd.done()
             fits = done is not None and spec.same_run(rd.read_config()) and (
                 done.get("env_steps", 0) >= steps or bool(done.get("stopped_early")))
@@ -257,8 +258,8 @@ def _run_study(study_dir: Path, algo: str, scenario: str, space: dict, n_trials:
 
     def objective(trial, slot: int):
         params = {k: trial.suggest_float(k, lo, hi, log=scale == "log") for k, (lo, hi, scale) in space.items()}
-        ov = {**overrides, **{k: str(v) for k, v in params.items()}}
-        spec = resolve(algo, scenario, seed, ov)
+        ov = {**PROTOCOL_CADENCE, **overrides, **{k: str(v) for k, v in params.items()}}
+        spec = resolve(algo, scenario, seed, ov)  # scored by its last evaluations: at the study's cadence
         run = study_dir / f"trial_{slot:03d}"
         summary = train(spec, steps, run, progress=False, echo=lambda s: None)
         return objective_fn(summary["last_eval"], RunDir(run).read_log())

@@ -23,7 +23,7 @@ import torch
 from fleetbench import scenarios
 from fleetbench.algorithms import algorithm_entry
 from fleetbench.common import ConfigError, files
-from fleetbench.common.hardware import cpu_description, torch_threads
+from fleetbench.common.hardware import cpu_description, keep_freed_memory, torch_threads
 from fleetbench.common.progress import Progress
 from fleetbench.common.rundir import CHECKPOINT_FORMAT, RunDir, training_payload_problem
 
@@ -184,6 +184,7 @@ def train(spec: RunSpec, steps: int, out: str | Path, device: str = "cpu", progr
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("device: cuda requested but torch sees no CUDA device")
     torch.set_num_threads(torch_threads(spec.trainer_cfg.torch_threads))
+    keep_freed_memory()  # the update's tensors reuse freed memory instead of page-faulting it in again
     _check_memory(spec)
     if spec.trainer_cfg.tensorboard and importlib.util.find_spec("tensorboard") is None:  # asked for: never silence
         raise ConfigError("train.tensorboard: true, but tensorboard is not installed (pip install tensorboard, or "
@@ -213,6 +214,8 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
         echo(f"steps: {steps:,} rounded up to {num_updates * steps_per_update:,} "
              f"({num_updates} update(s) of num_envs x rollout = {steps_per_update:,} env steps)")
     eval_every = max(1, int(round(num_updates * tc.eval_every)))
+    if not tc.early_stop_patience:  # the floor: at least eval_min_steps env steps between evaluations
+        eval_every = max(eval_every, -(-tc.eval_min_steps // steps_per_update))
     eval_env = scenarios.make(spec.scenario, num_envs=tc.eval_envs, seed=spec.seed + tc.eval_seed, **spec.env_overrides)
     eval_seeds = list(eval_env.env_seeds)
 
@@ -243,6 +246,8 @@ def _train(spec: RunSpec, steps: int, rd: RunDir, h: str, device: str, progress:
     def checkpoint() -> None:
         log.flush()
         os.fsync(log.fileno())
+        if tc.csv:  # derived from the log, so a resume's cut never leaves a row the log lacks
+            rd.write_csv()
         rd.write_checkpoint(counters["update"], {
             "format": CHECKPOINT_FORMAT, "scenario": spec.scenario, "num_agents": n, "algo_name": spec.algo,
             "config_hash": h, "algo": algo.state_dict(), "env": env.get_state(), "counters": dict(counters),

@@ -87,3 +87,35 @@ def available_memory(meminfo: str | Path = "/proc/meminfo") -> int:
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (ValueError, OSError, AttributeError):
         return 2**62  # unknown: no bound
+
+
+#: glibc's mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory(mmap_threshold: int = 32 * 2**20, trim_threshold: int = 2**30) -> bool:
+    """Ask glibc's allocator to keep freed blocks for reuse instead of handing them back to the
+    kernel, so that the update's tensors (a few MB each, allocated and freed in every minibatch)
+    do not page-fault their memory in again on every use. Measured on the 2-core AMD EPYC: 150,000
+    to 300,000 page faults and 0.5-1.1 s of system time per PPO update at the paper's settings,
+    against none once set (docs/performance.md). Blocks up to ``mmap_threshold`` come from the
+    heap (glibc's maximum, 32 MB on 64-bit); the heap's top is returned only beyond
+    ``trim_threshold``. No effect on any number computed. False where the C library is not glibc."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(mallopt(_M_TRIM_THRESHOLD, trim_threshold))
+
+
+def cpu_summary(cpu: dict | None = None) -> str:
+    """One line naming the CPU a benchmark ran on (what `lscpu` would say that changes its numbers)."""
+    cpu = cpu_description() if cpu is None else cpu
+    yn = lambda flag: "yes" if cpu.get(flag) else "no"  # noqa: E731
+    return (f"{cpu.get('model_name')} (family {cpu.get('family')}, model {cpu.get('model')}, "
+            f"AVX-512 {yn('avx512')}, bf16 units {yn('bf16_matrix_units')})")

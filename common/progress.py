@@ -65,7 +65,13 @@ class Progress:
         print(f"[{self.label}] {n}/{self.total:,.0f} {self.unit}s ({pct:.0f}%)  {per}  "
               f"elapsed {_fmt_s(el)}  ETA {_fmt_s(eta)}{extra}", file=self.stream, flush=True)
 
-    def close(self, **postfix) -> None:
+    def close(self, finished: bool = False, **postfix) -> None:
+        """``finished``: the work ended where it stands (an episode that ends before the horizon):
+        the last line says 100%, not an ETA for steps that will never run."""
+        if finished:
+            self.total = self.n
+            if self.bar is not None:
+                self.bar.total = self.n
         if not self.enabled:
             return
         if self.bar is not None:

@@ -32,9 +32,10 @@ from typing import Callable
 from . import ConfigError, atomic_write, atomic_write_bytes, atomic_write_text, files
 
 #: The sections of config.json that make a run what it is (its ``config_hash``), and the trainer
-#: fields that do not change what is learned or logged (a resume may change them).
+#: fields that do not change what is learned (a resume may change them; ``eval_min_steps`` changes
+#: how often a short run logs an evaluation, never what it learns).
 CONFIG_SECTIONS = ("algo", "scenario", "seed", "algo_config", "env_overrides", "scenario_config", "trainer_config")
-NON_SEMANTIC = ("torch_threads", "tensorboard", "checkpoint_every")
+NON_SEMANTIC = ("torch_threads", "tensorboard", "csv", "checkpoint_every", "eval_min_steps")
 
 
 #: config.json's fields and their kinds (what every reader relies on); others are free-form.
@@ -274,6 +275,26 @@ class RunDir:
 
     def read_log(self) -> list[dict]:
         return read_metrics(self.log_path)
+
+    def write_csv(self) -> list[Path]:
+        """metrics.jsonl as spreadsheets: ``updates.csv`` and ``evals.csv``, one column per key (the
+        union over the rows, in first-seen order; a value a row lacks is empty), rewritten whole
+        from the log, so that they never hold a row the log does not (after a resume cut it)."""
+        import csv
+        import io
+
+        rows = self.read_log()
+        out = []
+        for kind, name in (("update", "updates.csv"), ("eval", "evals.csv")):
+            sel = [r for r in rows if r.get("kind") == kind]
+            cols = list(dict.fromkeys(k for r in sel for k in r if k != "kind"))
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+            w.writeheader()
+            w.writerows([{k: ("" if r.get(k) is None else r[k]) for k in cols} for r in sel])
+            atomic_write_text(self.path / name, buf.getvalue())
+            out.append(self.path / name)
+        return out
 
     def log_mtime(self) -> float:
         """When the log was last written (0 if there is none): a run resumed in this sitting has

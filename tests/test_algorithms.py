@@ -20,7 +20,7 @@ from fleetbench.bench.identity import resolve
 from fleetbench.common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "2",
-        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.checkpoint_every": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.eval_min_steps": "0", "train.checkpoint_every": "1",
         "train.torch_threads": "1", "precision": "fp32"}  # fp32: the exactness checks are float32's
 
 
@@ -789,3 +789,44 @@ def test_the_plugin_hooks_entropy_schedule_budget_and_advantage_normalisation(tm
     train(resolve("raw-advantage-mappo", "navigation-n4", 0, TINY), 20, tmp_path / "raw", progress=False,
           echo=lambda s: None)
     assert seen["std"] == seen["policy_std"] and abs(seen["std"] - 1.0) > 0.05  # not standardised
+
+
+def test_a_short_run_evaluates_at_most_every_eval_min_steps_and_a_protocol_at_its_cadence(tmp_path):
+    """The default floor keeps a short run from evaluating after every update; 0 (what profiles and
+    studies set) evaluates exactly every eval_every; the last update always evaluates; early
+    stopping keeps its cadence; and the floor is not part of the run's identity (learning is the same)."""
+    evals = lambda run: [r["update"] for r in _rows(run) if r["kind"] == "eval"]  # noqa: E731
+    # 20 env steps per update, 6 updates, eval_every 0.5 -> every 3 updates
+    _, every = _train(tmp_path, steps=120, name="every")
+    _, floor = _train(tmp_path, steps=120, name="floor", **{"train.eval_min_steps": "100"})  # >= 5 updates apart
+    _, last = _train(tmp_path, steps=120, name="last", **{"train.eval_min_steps": "16000"})
+    _, stop = _train(tmp_path, steps=120, name="stop", **{"train.eval_min_steps": "16000",
+                                                         "train.early_stop_patience": "50"})
+    assert evals(every) == [3, 6] and evals(floor) == [5, 6] and evals(last) == [6] and evals(stop) == [3, 6]
+    updates = lambda run: [r for r in _rows(run) if r["kind"] == "update"]  # noqa: E731
+    assert updates(every) == updates(floor) == updates(last)  # the same learning, fewer evaluations
+    spec = resolve("sea-mappo", "navigation-n4", 0, {**TINY, "train.eval_min_steps": "16000"})
+    assert spec.config_hash() == resolve("sea-mappo", "navigation-n4", 0, TINY).config_hash()
+    assert "eval_min_steps" in json.loads((floor / "config.json").read_text())["trainer_config"]
+
+
+def test_train_csv_holds_the_logs_rows_also_after_a_resume(tmp_path):
+    """`train.csv=true` writes updates.csv and evals.csv beside metrics.jsonl, the same rows and
+    values; after a stop and a resume they hold exactly the log's rows (not part of the run's identity)."""
+    import csv
+
+    _train(tmp_path, steps=80, name="csv", stop_after=1, **{"train.csv": "true"})
+    _, run = _train(tmp_path, steps=80, name="csv", **{"train.csv": "true"})
+    log = [json.loads(line) for line in open(run / "metrics.jsonl")]
+    for kind, name in (("update", "updates.csv"), ("eval", "evals.csv")):
+        rows = list(csv.DictReader(open(run / name)))
+        want = [r for r in log if r["kind"] == kind]
+        assert len(rows) == len(want) > 0
+        for got, r in zip(rows, want):
+            for k, v in r.items():
+                if k == "kind":
+                    continue
+                assert (got[k] == "" and v is None) or (isinstance(v, (int, float)) and float(got[k]) == float(v)) \
+                    or got[k] == str(v), (k, got[k], v)
+    assert resolve("sea-mappo", "navigation-n4", 0, {**TINY, "train.csv": "true"}).config_hash() == \
+        resolve("sea-mappo", "navigation-n4", 0, TINY).config_hash()

@@ -179,7 +179,7 @@ def test_a_sweep_over_two_values_and_two_seeds_writes_its_figure_and_table(tmp_p
     """fleetbench sweep through the matrix on tiny budgets; a rerun trains nothing; a different
     grid in the same folder is refused."""
     tiny = ["num_envs=2", "rollout_steps=10", "chunk_length=5", "hidden=16", "ppo_epochs=1", "num_minibatches=2",
-            "train.eval_envs=2", "train.eval_every=0.5", "precision=fp32"]
+            "train.eval_envs=2", "train.eval_every=0.5", "train.eval_min_steps=0", "precision=fp32"]
     cmd = ["sweep", "--algo", "ippo", "--scenario", "navigation-n4", "--grid", "lr=0.0005,0.002", "--seeds", "0", "1",
            "--steps", "20", "--runs", str(tmp_path / "sw"), "--workers", "2"] + [x for t in tiny for x in ("--set", t)]
     p = subprocess.run([sys.executable, "-m", "fleetbench", *cmd], capture_output=True, text=True)
@@ -212,7 +212,7 @@ def test_render_frames_carry_axis_ticks_every_half_metre():
 
 
 TINY_TRAIN = ["--set=num_envs=2", "--set=rollout_steps=10", "--set=chunk_length=5", "--set=hidden=16",
-              "--set=ppo_epochs=1", "--set=num_minibatches=2", "--set=train.eval_envs=2", "--set=train.eval_every=0.5",
+              "--set=ppo_epochs=1", "--set=num_minibatches=2", "--set=train.eval_envs=2", "--set=train.eval_every=0.5", "--set=train.eval_min_steps=0",
               "--set=train.torch_threads=1", "--set=precision=fp32"]
 
 

@@ -19,7 +19,7 @@ from fleetbench.bench.trainer import train
 from fleetbench.common import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
-        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.eval_min_steps": "0", "train.torch_threads": "1",
         "train.checkpoint_every": "1", "precision": "fp32"}
 ROOT = Path(__file__).resolve().parents[1]
 quiet = lambda s: None  # noqa: E731

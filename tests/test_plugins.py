@@ -91,7 +91,7 @@ def test_a_lagrangian_plugin_lands_in_the_reports_lagrangian_rows(tmp_path):
     (pkg := tmp_path / "pkg").mkdir()
     env = _plugin(pkg, "my_lag", "fleetbench.algorithms", "my-lag", LAGRANGIAN)
     tiny = ["--set=num_envs=2", "--set=rollout_steps=10", "--set=chunk_length=5", "--set=hidden=16",
-            "--set=ppo_epochs=1", "--set=num_minibatches=2", "--set=train.eval_envs=2", "--set=train.eval_every=0.5",
+            "--set=ppo_epochs=1", "--set=num_minibatches=2", "--set=train.eval_envs=2", "--set=train.eval_every=0.5", "--set=train.eval_min_steps=0",
             "--set=train.torch_threads=1", "--set=precision=fp32", "--set=env.horizon=10"]
     runs = tmp_path / "runs"
     for algo in ("my-lag", "mappo"):

@@ -23,7 +23,7 @@ from fleetbench.bench.trainer import TIMING_KEYS
 from fleetbench.scenarios import ConfigError
 
 TINY = {"num_envs": "2", "rollout_steps": "10", "chunk_length": "5", "hidden": "16", "ppo_epochs": "1",
-        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.torch_threads": "1",
+        "num_minibatches": "2", "train.eval_envs": "2", "train.eval_every": "0.5", "train.eval_min_steps": "0", "train.torch_threads": "1",
         "precision": "fp32"}
 
 

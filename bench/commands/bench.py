@@ -28,13 +28,35 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
     bt = bsub.add_parser("train", help="end-to-end training throughput at the paper's configuration")
     bt.add_argument("--algo", default="sea-mappo", choices=algos, help="registered algorithm")
     bt.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
-    bt.add_argument("--updates", type=POSITIVE, default=4, help="timed PPO updates per precision (after a warm-up one)")
+    bt.add_argument("--updates", type=POSITIVE, default=4,
+                    help="PPO updates per precision, in one `fleetbench train` process from a cold start")
     bt.add_argument("--eval-period", type=POSITIVE, default=2,
                     help="evaluate and checkpoint every this many updates (a long run's 1%% cadence)")
     bt.add_argument("--threads", type=POSITIVE, default=2, help="torch threads")
     bt.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
                     help="network precisions to time, in one run (ratios are against the first)")
+    bt.add_argument("--keep", type=out_dir, default=None, help="leave the timed runs in this folder")
+    bt.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="other settings of the timed runs (as for train)")
     bt.set_defaults(func=run_train)
+    bu = bsub.add_parser("update", help="the PPO update alone against the reference implementation's (on-policy "
+                         "rMAPPO's shapes), interleaved in one process")
+    bu.add_argument("--algo", default="sea-mappo", choices=algos, help="registered algorithm (a recurrent MAPPO)")
+    bu.add_argument("--scenario", default="navigation-n7", choices=scens, help="registered scenario")
+    bu.add_argument("--rounds", type=POSITIVE, default=3, help="interleaved rounds (after a warm-up one)")
+    bu.add_argument("--threads", type=POSITIVE, default=2, help="torch threads")
+    bu.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="our network precision")
+    bu.add_argument("--profile", action="store_true", help="also a torch.profiler breakdown of each update")
+    bu.add_argument("--out", type=out_file, default=None, help="also write the result as JSON here")
+    bu.set_defaults(func=run_update)
+    bo = bsub.add_parser("peer", help="end-to-end training speed against marlbenchmark/on-policy itself (its own "
+                         "virtual environment), interleaved rounds")
+    bo.add_argument("--onpolicy", required=True, metavar="CHECKOUT", help="a checkout of marlbenchmark/on-policy")
+    bo.add_argument("--venv", default=None, help="its virtual environment (default: CHECKOUT/.fleetbench-peer-venv)")
+    bo.add_argument("--rounds", type=POSITIVE, default=3, help="interleaved rounds")
+    bo.add_argument("--threads", type=POSITIVE, default=2, help="torch threads on both sides")
+    bo.add_argument("--out", type=out_file, default=None, help="also write the result as JSON here")
+    bo.set_defaults(func=run_peer)
     bp = bsub.add_parser("parity", help="bf16 vs float32 learning parity: MAPPO and SEA-MAPPO, seeds x precisions")
     bp.add_argument("--steps", type=POSITIVE, default=51_200, help="env steps per run")
     bp.add_argument("--seeds", type=NONNEG, nargs="+", default=[0, 1, 2], help="seeds per arm and precision")
@@ -64,7 +86,31 @@ def run_train(args) -> int:
     from fleetbench.bench.perf import bench_train
 
     bench_train(args.algo, args.scenario, args.updates, threads=args.threads, precisions=tuple(args.precision),
-                eval_period=args.eval_period)
+                eval_period=args.eval_period, keep=args.keep, extra=parse_overrides(args.set))
+    return 0
+
+
+def run_update(args) -> int:
+    import json
+
+    from fleetbench.bench.perf import bench_update
+    from fleetbench.common import atomic_write_text
+
+    res = bench_update(args.algo, args.scenario, args.rounds, args.threads, args.precision, profile=args.profile)
+    if args.out:
+        atomic_write_text(args.out, json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+def run_peer(args) -> int:
+    import json
+
+    from fleetbench.bench.peer_onpolicy import bench_peer
+    from fleetbench.common import atomic_write_text
+
+    res = bench_peer(args.onpolicy, args.venv, args.rounds, threads=args.threads)
+    if args.out:
+        atomic_write_text(args.out, json.dumps(res, indent=2) + "\n")
     return 0
 
 
