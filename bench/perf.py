@@ -189,6 +189,10 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
             spec = resolve(algo, scenario, seed, over)
             per_update = spec.algo_cfg.num_envs * spec.algo_cfg.rollout_steps
             run = root / f"{algo}-{precision}"
+            if run.exists():  # a finished run would be "nothing to do", and its old log timed again
+                from fleetbench.common import ConfigError
+
+                raise ConfigError(f"keep: {run} exists; name an empty folder (the benchmark times a fresh run)")
             cmd = [sys.executable, "-m", "fleetbench", "train", "--algo", algo, "--scenario", scenario, "--seed",
                    str(seed), "--steps", str(updates * per_update), "--out", str(run), "--quiet"]
             for k, v in over.items():

@@ -80,3 +80,14 @@ def test_bench_update_times_ours_beside_the_reference_at_the_same_sizes():
     for b in res["breakdown"].values():  # the categories account for the profiled wall time
         assert abs(sum(v for k, v in b.items() if k != "wall (profiled)") - b["wall (profiled)"]) < 1e-6 or \
             b["Python and dispatch"] == 0.0
+
+
+def test_bench_train_never_times_an_old_run_again(tmp_path):
+    import pytest
+
+    from fleetbench.common import ConfigError
+
+    (tmp_path / "mappo-fp32").mkdir()
+    with pytest.raises(ConfigError, match="keep: .* exists"):
+        bench_train("mappo", "navigation-n4", updates=2, threads=1, precisions=("fp32",), keep=str(tmp_path),
+                    extra=TINY, echo=lambda s: None)
