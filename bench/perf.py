@@ -162,8 +162,8 @@ def bench_train(algo: str = "sea-mappo", scenario: str = "navigation-n7", update
                 keep: str | None = None, extra: dict | None = None, echo=print) -> list[dict]:
     """End-to-end training throughput at the paper's configuration, for each precision: a real
     ``fleetbench train`` process (what a user runs, from a cold start) of ``updates`` updates with an
-    evaluation and a checkpoint every ``eval_period`` updates (what a run of 100 x eval_period updates
-    does at the default 1% cadence). Every rate is read from that run's own metrics.jsonl
+    evaluation and a checkpoint every ``eval_period`` updates (a reproduction profile's cadence, exactly:
+    ``PROTOCOL_CADENCE``; a user's run under the default floor evaluates less often). Every rate is read from that run's own metrics.jsonl
     (:func:`run_rates`), so the benchmark's "training alone" is the rate the run logs; the ratio to the
     float32 matmul floor is measured here. ``keep``: leave the runs in this folder."""
     import subprocess

@@ -31,7 +31,8 @@ def add(sub, algos: list[str], scens: list[str]) -> None:
     bt.add_argument("--updates", type=POSITIVE, default=4,
                     help="PPO updates per precision, in one `fleetbench train` process from a cold start")
     bt.add_argument("--eval-period", type=POSITIVE, default=2,
-                    help="evaluate and checkpoint every this many updates (a long run's 1%% cadence)")
+                    help="evaluate and checkpoint every this many updates (a protocol's cadence: "
+                         "train.eval_min_steps=0)")
     bt.add_argument("--threads", type=POSITIVE, default=2, help="torch threads")
     bt.add_argument("--precision", nargs="+", choices=("fp32", "bf16"), default=["fp32", "bf16"],
                     help="network precisions to time, in one run (ratios are against the first)")
@@ -90,28 +91,28 @@ def run_train(args) -> int:
     return 0
 
 
-def run_update(args) -> int:
-    import json
+def _write_result(out: str | None, res: dict) -> int:
+    """``--out``: the benchmark's result as JSON (written whole, then renamed)."""
+    if out:
+        import json
 
-    from fleetbench.bench.perf import bench_update
-    from fleetbench.common import atomic_write_text
+        from fleetbench.common import atomic_write_text
 
-    res = bench_update(args.algo, args.scenario, args.rounds, args.threads, args.precision, profile=args.profile)
-    if args.out:
-        atomic_write_text(args.out, json.dumps(res, indent=2) + "\n")
+        atomic_write_text(out, json.dumps(res, indent=2) + "\n")
     return 0
+
+
+def run_update(args) -> int:
+    from fleetbench.bench.perf import bench_update
+
+    return _write_result(args.out, bench_update(args.algo, args.scenario, args.rounds, args.threads, args.precision,
+                                                profile=args.profile))
 
 
 def run_peer(args) -> int:
-    import json
-
     from fleetbench.bench.peer_onpolicy import bench_peer
-    from fleetbench.common import atomic_write_text
 
-    res = bench_peer(args.onpolicy, args.venv, args.rounds, threads=args.threads)
-    if args.out:
-        atomic_write_text(args.out, json.dumps(res, indent=2) + "\n")
-    return 0
+    return _write_result(args.out, bench_peer(args.onpolicy, args.venv, args.rounds, threads=args.threads))
 
 
 def run_parity(args) -> int:
